@@ -1,0 +1,31 @@
+# Two commands for a fresh machine (see README): `make render`, then `make test`.
+# Each creates the virtual environment on first use and reinstalls when pyproject.toml changes.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: render test lint bench textures clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+render: $(STAMP)
+	$(BIN)/nmcompare render scenes/cube.yaml --out out
+
+test: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_modes.py
+
+textures: $(STAMP)
+	$(BIN)/python res/make_textures.py
+
+clean:
+	rm -rf out .pytest_cache

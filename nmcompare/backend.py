@@ -1,0 +1,51 @@
+"""The single place that imports Mitsuba and picks its variant.
+
+Every other module gets Mitsuba through `load_mitsuba()`, so the libLLVM search in
+`nmcompare.llvm` always runs before drjit is imported, and a missing GPU or LLVM is one
+clear sentence instead of an abort.
+"""
+
+from __future__ import annotations
+
+import functools
+
+from .errors import UserError
+from .llvm import ensure_libllvm
+
+DEFAULT_VARIANT = "llvm_ad_rgb"
+SUPPORTED_VARIANTS = ("llvm_ad_rgb", "cuda_ad_rgb")
+
+
+@functools.cache
+def _import_mitsuba():
+    ensure_libllvm()
+    import drjit  # noqa: F401  (imported for its side effect of loading libLLVM)
+    import mitsuba
+
+    return mitsuba
+
+
+def load_mitsuba(variant: str = DEFAULT_VARIANT):
+    """Import mitsuba with `variant` active and return the module."""
+    if variant not in SUPPORTED_VARIANTS:
+        raise UserError(
+            f"Variant '{variant}' is not supported; use one of {', '.join(SUPPORTED_VARIANTS)}."
+        )
+    mi = _import_mitsuba()
+    if mi.variant() != variant:
+        if variant not in mi.variants():
+            raise UserError(f"This Mitsuba build has no '{variant}' variant.")
+        try:
+            mi.set_variant(variant)
+        except (ImportError, RuntimeError) as err:
+            hint = " (it needs an NVIDIA GPU and driver)" if variant.startswith("cuda") else ""
+            raise UserError(f"Mitsuba variant '{variant}' cannot start here{hint}: {err}") from None
+        if variant.startswith("cuda"):
+            import drjit as dr
+
+            if not dr.has_backend(dr.JitBackend.CUDA):
+                raise UserError(
+                    f"Variant '{variant}' needs an NVIDIA GPU with a CUDA driver, and none was "
+                    "found; use render.variant: llvm_ad_rgb."
+                )
+    return mi
