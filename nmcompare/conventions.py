@@ -82,7 +82,7 @@ def bitangent(normal: np.ndarray, tangent: np.ndarray, sign) -> np.ndarray:
 
 
 def uv_area_sign(uv0: np.ndarray, uv1: np.ndarray, uv2: np.ndarray) -> np.ndarray:
-    """Sign of the UV area of triangles (OpenGL convention): -1 on a mirrored island, 0 if degenerate."""
+    """Sign of the UV area (OpenGL convention): -1 on a mirrored island, 0 if degenerate."""
     d1 = np.asarray(uv1, np.float64) - uv0
     d2 = np.asarray(uv2, np.float64) - uv0
     return np.sign(d1[..., 0] * d2[..., 1] - d2[..., 0] * d1[..., 1])

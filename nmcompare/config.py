@@ -1,0 +1,323 @@
+"""Scene configuration: the YAML schema, its validation and its error messages.
+
+A config is read once, validated against the pydantic models below, and has its paths
+resolved relative to the YAML file. Every mistake becomes one `UserError` sentence that
+names the file, the line, the key and what to do: an unknown key comes with the nearest
+valid one, a wrong type or range with the value given.
+"""
+
+from __future__ import annotations
+
+import difflib
+from pathlib import Path
+from typing import Annotated, Literal, Union
+
+import yaml
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PositiveInt,
+    ValidationError,
+    field_validator,
+)
+
+from .conventions import NORMAL_CONVENTIONS
+from .errors import UserError
+
+MODES = ("flat", "no_tangent", "mitsuba", "tbn")
+"""Shading modes, in the order they are shown: see `nmcompare.shaders`."""
+
+TANGENT_METHODS = ("face", "vertex", "mikktspace")
+BUILTIN_MESHES = ("cube",)
+
+Vec3 = tuple[float, float, float]
+NonNegVec3 = tuple[
+    Annotated[float, Field(ge=0)], Annotated[float, Field(ge=0)], Annotated[float, Field(ge=0)]
+]
+
+
+class Strict(BaseModel):
+    """Base model: unknown keys are errors, and values are checked on assignment too."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class Camera(Strict):
+    origin: Vec3 = (3.0, 2.5, 4.0)
+    target: Vec3 = (0.0, 0.0, 0.0)
+    up: Vec3 = (0.0, 1.0, 0.0)
+    fov: Annotated[float, Field(gt=0, lt=180)] = 40.0
+    """Field of view in degrees, along the image's horizontal axis."""
+    width: PositiveInt = 512
+    height: PositiveInt = 512
+
+
+class Render(Strict):
+    spp: PositiveInt = 64
+    seed: Annotated[int, Field(ge=0)] = 0
+    max_depth: Literal["auto"] | PositiveInt = "auto"
+    variant: Literal["llvm_ad_rgb", "cuda_ad_rgb"] = "llvm_ad_rgb"
+
+
+class MitsubaNormalmap(Strict):
+    """Options of Mitsuba's own `normalmap` BSDF, used by the `mitsuba` mode."""
+
+    flip_invalid_normals: bool = True
+    use_shadowing_function: bool = True
+
+
+class Transform(Strict):
+    """Applied to the mesh before anything else: scale, then rotate (X, Y, Z), then translate."""
+
+    translate: Vec3 = (0.0, 0.0, 0.0)
+    rotate: Vec3 = (0.0, 0.0, 0.0)
+    """Euler angles in degrees, applied about X, then Y, then Z."""
+    scale: Annotated[float, Field(gt=0)] | tuple[float, float, float] = 1.0
+
+    @field_validator("scale")
+    @classmethod
+    def _positive_scale(cls, value):
+        if isinstance(value, tuple) and min(value) <= 0:
+            raise ValueError("every scale factor must be greater than 0")
+        return value
+
+
+class Object(Strict):
+    mesh: str = "cube"
+    """`cube` (built in) or a mesh file."""
+    albedo: str | NonNegVec3 = (0.5, 0.5, 0.5)
+    """An image (sRGB PNG/JPEG or linear EXR) or a linear [r, g, b]."""
+    normal_map: str | NonNegVec3 | None = None
+    """An image (raw, decoded as 2*rgb-1; PNG or float EXR) or a constant texel [r, g, b]."""
+    normal_convention: Literal[NORMAL_CONVENTIONS] = "opengl"  # type: ignore[valid-type]
+    normal_scale: Annotated[float, Field(ge=0)] = 1.0
+    """Multiplies the decoded x and y, as glTF's normalTexture.scale."""
+    tangents: Literal[TANGENT_METHODS] = "vertex"  # type: ignore[valid-type]
+    filter: Literal["bilinear", "nearest"] = "bilinear"
+    """Texture filter for albedo and normal map (wrap mode: repeat)."""
+    transform: Transform = Transform()
+
+
+class PointLight(Strict):
+    type: Literal["point"]
+    position: Vec3
+    intensity: NonNegVec3 = (1.0, 1.0, 1.0)
+
+
+class DirectionalLight(Strict):
+    type: Literal["directional"]
+    direction: Vec3
+    """The direction the light travels in (from the light toward the scene)."""
+    irradiance: NonNegVec3 = (1.0, 1.0, 1.0)
+
+    @field_validator("direction")
+    @classmethod
+    def _nonzero(cls, value):
+        if sum(c * c for c in value) == 0:
+            raise ValueError("the direction must not be the zero vector")
+        return value
+
+
+class ConstantLight(Strict):
+    type: Literal["constant"]
+    radiance: NonNegVec3 = (1.0, 1.0, 1.0)
+
+
+Light = Annotated[Union[PointLight, DirectionalLight, ConstantLight], Field(discriminator="type")]  # noqa: UP007
+
+
+class Scene(Strict):
+    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]+$")] = "scene"
+    camera: Camera = Camera()
+    render: Render = Render()
+    objects: Annotated[list[Object], Field(min_length=1)]
+    lights: list[Light] = []
+    modes: Annotated[list[Literal[MODES]], Field(min_length=1)] = list(MODES)  # type: ignore[valid-type]
+    mitsuba: MitsubaNormalmap = MitsubaNormalmap()
+
+    @field_validator("modes")
+    @classmethod
+    def _unique(cls, value):
+        if len(set(value)) != len(value):
+            raise ValueError("each mode may be listed once")
+        return value
+
+
+_LIGHT_TYPES = {"point": PointLight, "directional": DirectionalLight, "constant": ConstantLight}
+
+
+class SceneConfig:
+    """A validated scene plus where it came from, with its paths resolved."""
+
+    def __init__(self, scene: Scene, path: Path, text: str):
+        self.scene = scene
+        self.path = path
+        self.text = text
+
+    @property
+    def base_dir(self) -> Path:
+        return self.path.parent
+
+    def resolve(self, value: str) -> Path:
+        """A path from the YAML, relative to the YAML file's folder."""
+        return (self.base_dir / Path(value).expanduser()).resolve()
+
+
+def load_config(path: str | Path) -> SceneConfig:
+    """Read, parse and validate a scene file; every problem is a one-sentence UserError."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise UserError(f"{path}: no such scene file (resolved to {path.resolve()}).") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise UserError(f"{path}: cannot read the scene file ({err}).") from None
+    return parse_config(text, path)
+
+
+def parse_config(text: str, path: str | Path = "<string>") -> SceneConfig:
+    path = Path(path)
+    try:
+        data = yaml.safe_load(text)
+        root = yaml.compose(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f":{mark.line + 1}" if mark is not None else ""
+        problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+        raise UserError(f"{path}{where}: YAML syntax error: {problem}; fix the YAML.") from None
+    if not isinstance(data, dict):
+        raise UserError(f"{path}: a scene file must be a mapping of keys such as 'objects:'.")
+    try:
+        scene = Scene.model_validate(data)
+    except ValidationError as err:
+        raise UserError(_describe(err, path, root)) from None
+    config = SceneConfig(scene, path.resolve() if path.name != "<string>" else path, text)
+    _check_files(config, root)
+    return config
+
+
+def _check_files(config: SceneConfig, root) -> None:
+    for i, obj in enumerate(config.scene.objects):
+        for key in ("mesh", "albedo", "normal_map"):
+            value = getattr(obj, key)
+            if not isinstance(value, str) or (key == "mesh" and value in BUILTIN_MESHES):
+                continue
+            resolved = config.resolve(value)
+            if not resolved.is_file():
+                line = _line_of(root, ("objects", i, key))
+                hint = f" or one of the built-in meshes: {', '.join(BUILTIN_MESHES)}"
+                raise UserError(
+                    f"{config.path}{line}: objects[{i}].{key}: file '{value}' not found "
+                    f"(resolved to {resolved}); fix the path, which is relative to the "
+                    f"scene file{hint if key == 'mesh' else ''}."
+                )
+
+
+def _describe(err: ValidationError, path: Path, root) -> str:
+    """The first validation error as one sentence."""
+    first = err.errors()[0]
+    raw_loc = first["loc"]
+    loc = tuple(part for part in raw_loc if not _is_union_tag(part))
+    where = _dotted(loc)
+    line = _line_of(root, loc)
+    kind = first["type"]
+    if kind == "extra_forbidden":
+        valid = _valid_keys(raw_loc[:-1])
+        near = difflib.get_close_matches(str(loc[-1]), valid, n=1, cutoff=0.5)
+        suggestion = f"did you mean '{near[0]}'?" if near else f"valid keys: {', '.join(valid)}."
+        parent = _dotted(loc[:-1]) or "the top level"
+        return f"{path}{line}: unknown key '{loc[-1]}' in {parent}; {suggestion}"
+    if kind in ("missing", "too_short", "too_long") and loc and isinstance(loc[-1], int):
+        loc, kind = loc[:-1], "length"
+    if kind in ("too_short", "too_long", "length", "tuple_type") and _is_vector(loc):
+        line = _line_of(root, loc)
+        return f"{path}{line}: {_dotted(loc)} must be a list of 3 numbers, like [1.0, 2.0, 3.0]."
+    if kind == "missing":
+        return f"{path}{line}: '{where}' is required; add it (see the README's scene keys)."
+    value = first.get("input")
+    if kind == "union_tag_invalid":
+        tags = ", ".join(f"'{t}'" for t in _LIGHT_TYPES)
+        return (
+            f"{path}{line}: {where}.type = {value.get('type')!r} is not valid; use one of {tags}."
+        )
+    if any(_is_union_tag(part) for part in raw_loc) and loc[-1:] == ("max_depth",):
+        return f"{path}{line}: {where} = {value!r} is not valid; use 'auto' or an integer >= 1."
+    message = first["msg"]
+    if kind == "literal_error":
+        message = message.replace("Input should be", "use")
+    else:
+        message = message.replace("Input should be", "it must be")
+    return f"{path}{line}: {where} = {value!r} is not valid; {message[0].lower()}{message[1:]}."
+
+
+def _is_vector(loc) -> bool:
+    return bool(loc) and loc[-1] in (
+        "origin", "target", "up", "translate", "rotate", "scale", "albedo", "normal_map",
+        "position", "intensity", "direction", "irradiance", "radiance",
+    )  # fmt: skip
+
+
+def _is_union_tag(part) -> bool:
+    """Parts pydantic adds to a location inside a union ('point', "literal['auto']", 'int')."""
+    return isinstance(part, str) and (
+        part in _LIGHT_TYPES
+        or part in ("int", "str", "float", "tuple[float, float, float]")
+        or part.startswith(("literal[", "function-", "constrained-", "nullable["))
+    )
+
+
+def _dotted(loc) -> str:
+    text = ""
+    for part in loc:
+        text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else str(part))
+    return text
+
+
+def _valid_keys(loc) -> list[str]:
+    """Field names of the model found at `loc` (for "did you mean")."""
+    model: type[BaseModel] = Scene
+    for part in loc:
+        if isinstance(part, int):
+            continue
+        if part in _LIGHT_TYPES:
+            model = _LIGHT_TYPES[part]
+            continue
+        annotation = model.model_fields[part].annotation
+        nested = _model_in(annotation)
+        if nested is None:
+            return []
+        model = nested
+    return list(model.model_fields)
+
+
+def _model_in(annotation):
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in getattr(annotation, "__args__", ()):
+        found = _model_in(arg)
+        if found is not None:
+            return found
+    return None
+
+
+def _line_of(root, loc) -> str:
+    """':LINE' of the YAML node at `loc` (the key's line for mappings), or '' if unknown."""
+    node, key_node = root, None
+    for part in loc:
+        key_node = None
+        if isinstance(node, yaml.MappingNode):
+            for k, v in node.value:
+                if k.value == str(part):
+                    node, key_node = v, k
+                    break
+            else:
+                break
+        elif isinstance(node, yaml.SequenceNode) and isinstance(part, int):
+            if part >= len(node.value):
+                break
+            node = node.value[part]
+        else:
+            break
+    target = key_node or node
+    return f":{target.start_mark.line + 1}" if target is not None else ""

@@ -1,0 +1,163 @@
+"""Render every shading mode of a scene with the same camera, lights, sampler and seed.
+
+Besides radiance, each mode gets its world-space shading normal at the first hit,
+computed here because a Python BSDF has no `sh_frame` for Mitsuba's `aov` integrator to
+read. First-hit rays go through pixel centres (as a rasterizer samples), so these layers
+line up with the OpenGL reference pixel for pixel.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .backend import load_mitsuba
+from .config import SceneConfig
+from .conventions import uv_to_mitsuba
+from .scene import PreparedObject, build_scene, plan_max_depth, prepare_objects
+
+
+@dataclass
+class FirstHit:
+    """What the ray through each pixel centre hits (mode-independent), row 0 at the top."""
+
+    valid: np.ndarray  # (H, W) bool
+    position: np.ndarray  # (H, W, 3) float32
+    uv: np.ndarray  # (H, W, 2) float32, OpenGL convention
+    geo_normal: np.ndarray  # (H, W, 3) float32
+    object_id: np.ndarray  # (H, W) int32, -1 where nothing is hit
+    prim_id: np.ndarray  # (H, W) int32, triangle index within the object, -1 on a miss
+
+
+@dataclass
+class ModeImage:
+    mode: str
+    radiance: np.ndarray  # (H, W, 3) float32, linear
+    normal: np.ndarray  # (H, W, 3) float32, world-space shading normal (0 on a miss)
+    seconds: float  # wall time of the radiance render, kernel compilation included
+
+
+@dataclass
+class RenderResult:
+    config: SceneConfig
+    objects: list[PreparedObject]
+    modes: dict[str, ModeImage]
+    first_hit: FirstHit
+    spp: int
+    seed: int
+    max_depth: int
+    variant: str
+    versions: dict[str, str] = field(default_factory=dict)
+
+
+def package_versions() -> dict[str, str]:
+    names = ("nmcompare", "mitsuba", "drjit", "numpy", "OpenEXR", "trimesh")
+    out = {}
+    for name in names:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = "unknown"
+    return out
+
+
+def pixel_centre_rays(mi, sensor):
+    """One ray per pixel through its centre, in row-major order (row 0 at the top)."""
+    import drjit as dr
+
+    size = sensor.film().crop_size()
+    width, height = int(size[0]), int(size[1])
+    index = dr.arange(mi.UInt32, width * height)
+    x = mi.Float(index % width) + 0.5
+    y = mi.Float(index // width) + 0.5
+    film_pos = mi.Point2f(x / width, y / height)
+    rays, _ = sensor.sample_ray(0.0, 0.5, film_pos, mi.Point2f(0.5, 0.5))
+    return rays, (height, width)
+
+
+def _shape_masks(mi, si, shapes):
+
+    return [(si.shape == mi.ShapePtr(shape)) & si.is_valid() for shape in shapes]
+
+
+def _image(values: np.ndarray, valid: np.ndarray, h: int, w: int) -> np.ndarray:
+    values = np.where(valid[:, None], values, 0.0)
+    return values.reshape(h, w, -1).astype(np.float32)
+
+
+def render(
+    config: SceneConfig,
+    modes: list[str] | None = None,
+    spp: int | None = None,
+    on_mode_start: Callable[[str], None] | None = None,
+    on_mode_done: Callable[[ModeImage], None] | None = None,
+) -> RenderResult:
+    """Render `modes` (default: the config's) and their first-hit normals."""
+    settings = config.scene.render
+    mi = load_mitsuba(settings.variant)
+    import drjit as dr
+
+    modes = list(modes or config.scene.modes)
+    spp = int(spp or settings.spp)
+    objects = prepare_objects(config)
+    images: dict[str, ModeImage] = {}
+    hit = None
+    for mode in modes:
+        if on_mode_start:
+            on_mode_start(mode)
+        scene, parts = build_scene(mi, config, objects, mode)
+        start = time.perf_counter()
+        radiance = mi.render(scene, spp=spp, seed=settings.seed)
+        dr.eval(radiance)
+        dr.sync_thread()
+        radiance = np.array(radiance, dtype=np.float32)
+        seconds = time.perf_counter() - start
+        rays, (h, w) = pixel_centre_rays(mi, scene.sensors()[0])
+        si = scene.ray_intersect(rays)
+        masks = _shape_masks(mi, si, [shape for shape, _ in parts])
+        if hit is None:
+            hit = _first_hit_layers(si, masks, h, w)
+        normal = mi.Vector3f(0.0)
+        for mask, (_, shading) in zip(masks, parts, strict=True):
+            normal = dr.select(mask, shading.normal(si, mask), normal)
+        image = ModeImage(
+            mode,
+            np.ascontiguousarray(radiance[..., :3]),
+            _image(np.array(normal).T, hit.valid.ravel(), h, w),
+            seconds,
+        )
+        images[mode] = image
+        if on_mode_done:
+            on_mode_done(image)
+    return RenderResult(
+        config=config,
+        objects=objects,
+        modes=images,
+        first_hit=hit,
+        spp=spp,
+        seed=settings.seed,
+        max_depth=plan_max_depth(config, objects),
+        variant=settings.variant,
+        versions=package_versions(),
+    )
+
+
+def _first_hit_layers(si, masks, h: int, w: int) -> FirstHit:
+    object_id = np.full(h * w, -1, np.int32)
+    for k, mask in enumerate(masks):
+        object_id[np.array(mask, dtype=bool)] = k
+    valid = object_id >= 0
+    prim = np.where(valid, np.array(si.prim_index, dtype=np.int64), -1).astype(np.int32)
+    uv_mi = np.array(si.uv, dtype=np.float64).T
+    return FirstHit(
+        valid=valid.reshape(h, w),
+        position=_image(np.array(si.p).T, valid, h, w),
+        uv=_image(uv_to_mitsuba(uv_mi), valid, h, w),  # (u, 1 - v) is its own inverse
+        geo_normal=_image(np.array(si.n).T, valid, h, w),
+        object_id=object_id.reshape(h, w),
+        prim_id=prim.reshape(h, w),
+    )

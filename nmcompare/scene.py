@@ -1,0 +1,237 @@
+"""From a validated config to render-ready objects, and from those to Mitsuba scenes.
+
+`prepare_objects` does everything that does not need Mitsuba (meshes, transforms,
+tangents, texels) and its output feeds both the path tracer (`build_scene`) and the
+OpenGL reference, so the two see identical data.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import meshes as meshes_mod
+from .config import Object as ObjectConfig
+from .config import SceneConfig
+from .conventions import uv_to_mitsuba
+from .errors import UserError
+from .meshes import Mesh
+from .shaders import SIGN_ATTRIBUTE, TANGENT_ATTRIBUTE, shader_classes
+from .tangents import compute_tangents, split_by_corner_tangents
+from .textures import load_albedo, load_normal_map
+
+DIRECT_ONLY_DEPTH = 2  # camera ray + one bounce to the lights
+GENERAL_DEPTH = 8
+
+
+@dataclass
+class PreparedObject:
+    """One object in world space, split so per-vertex tangents equal per-corner ones."""
+
+    index: int
+    config: ObjectConfig
+    mesh: Mesh
+    tangents: np.ndarray  # (V, 4) float32: T.xyz, w
+    albedo: np.ndarray  # (H, W, 3) float32 linear
+    normal_map: np.ndarray | None  # (H, W, 3) float32 OpenGL-green encoded, or None
+    convex: bool
+
+    @property
+    def filter(self) -> str:
+        return self.config.filter
+
+
+def load_object_mesh(config: SceneConfig, index: int) -> Mesh:
+    obj = config.scene.objects[index]
+    if obj.mesh == "cube":
+        mesh = meshes_mod.cube()
+    else:
+        raise UserError(
+            f"{config.path}: objects[{index}].mesh: '{obj.mesh}': mesh files are not supported "
+            "yet; use mesh: cube."
+        )
+    t = obj.transform
+    return meshes_mod.transformed(mesh, meshes_mod.transform_matrix(t.translate, t.rotate, t.scale))
+
+
+def prepare_objects(config: SceneConfig) -> list[PreparedObject]:
+    prepared = []
+    for i, obj in enumerate(config.scene.objects):
+        where = f"{config.path}: objects[{i}]"
+        mesh = load_object_mesh(config, i)
+        corner = compute_tangents(mesh.positions, mesh.normals, mesh.uvs, mesh.faces, obj.tangents)
+        positions, normals, uvs, tangents, faces = split_by_corner_tangents(
+            mesh.positions, mesh.normals, mesh.uvs, mesh.faces, corner
+        )
+        mesh = Mesh(positions, normals, uvs, faces.astype(np.int64))
+
+        def resolved(value):
+            return config.resolve(value) if isinstance(value, str) else None
+
+        albedo = load_albedo(obj.albedo, resolved(obj.albedo), f"{where}.albedo")
+        normal_map = load_normal_map(
+            obj.normal_map,
+            resolved(obj.normal_map),
+            f"{where}.normal_map",
+            obj.normal_convention,
+            obj.normal_scale,
+        )
+        prepared.append(
+            PreparedObject(i, obj, mesh, tangents, albedo, normal_map, meshes_mod.is_convex(mesh))
+        )
+    return prepared
+
+
+def plan_max_depth(config: SceneConfig, objects: list[PreparedObject]) -> int:
+    """`render.max_depth: auto`: a lone convex object sees no other surface, so direct
+    light is exact (depth 2); anything else gets `GENERAL_DEPTH` bounces."""
+    depth = config.scene.render.max_depth
+    if depth != "auto":
+        return int(depth)
+    return DIRECT_ONLY_DEPTH if len(objects) == 1 and objects[0].convex else GENERAL_DEPTH
+
+
+def look_at_dict(camera) -> dict:
+    return {"origin": list(camera.origin), "target": list(camera.target), "up": list(camera.up)}
+
+
+def sensor_dict(mi, config: SceneConfig, sampler: dict | None = None) -> dict:
+    cam = config.scene.camera
+    return {
+        "type": "perspective",
+        "fov": cam.fov,
+        "fov_axis": "x",
+        "near_clip": 0.01,
+        "far_clip": 1e4,
+        "to_world": mi.ScalarTransform4f().look_at(**look_at_dict(cam)),
+        "film": {
+            "type": "hdrfilm",
+            "width": cam.width,
+            "height": cam.height,
+            "rfilter": {"type": "box"},
+            "pixel_format": "rgb",
+        },
+        "sampler": sampler or {"type": "independent", "sample_count": config.scene.render.spp},
+    }
+
+
+def emitter_dicts(config: SceneConfig) -> dict:
+    out = {}
+    for i, light in enumerate(config.scene.lights):
+        if light.type == "point":
+            d = {"position": list(light.position), "intensity": _rgb(light.intensity)}
+        elif light.type == "directional":
+            d = {"direction": list(light.direction), "irradiance": _rgb(light.irradiance)}
+        else:
+            d = {"radiance": _rgb(light.radiance)}
+        out[f"light_{i}_{light.type}"] = {"type": light.type, **d}
+    return out
+
+
+def _rgb(value) -> dict:
+    return {"type": "rgb", "value": [float(c) for c in value]}
+
+
+def texture_dict(mi, texels: np.ndarray, filter_type: str) -> dict:
+    """Raw float texels as a Mitsuba texture (1x1 becomes a constant)."""
+    if texels.shape[:2] == (1, 1):
+        return _rgb(texels[0, 0])
+    return {
+        "type": "bitmap",
+        "data": mi.TensorXf(np.ascontiguousarray(texels, dtype=np.float32)),
+        "raw": True,
+        "filter_type": filter_type,
+        "wrap_mode": "repeat",
+    }
+
+
+@dataclass
+class Shading:
+    """An object's BSDF in one mode and the world-space shading normal that BSDF uses."""
+
+    bsdf: object
+    normal: object  # callable(si, active) -> mi.Vector3f
+
+
+def shading_for(mi, config: SceneConfig, obj: PreparedObject, mode: str) -> Shading:
+    """The BSDF an object gets in a shading mode, with its first-hit normal function."""
+    nested = mi.load_dict(
+        {"type": "diffuse", "reflectance": texture_dict(mi, obj.albedo, obj.filter)}
+    )
+    if mode == "flat" or obj.normal_map is None:
+        return Shading(nested, lambda si, active=True: si.sh_frame.n)
+    texture = mi.load_dict(texture_dict(mi, obj.normal_map, obj.filter))
+    classes = shader_classes(mi.variant())
+    if mode == "mitsuba":
+        options = config.scene.mitsuba
+        bsdf = mi.load_dict(
+            {
+                "type": "normalmap",
+                "normalmap": texture,
+                "bsdf": nested,
+                "flip_invalid_normals": options.flip_invalid_normals,
+                "use_shadowing_function": options.use_shadowing_function,
+            }
+        )
+
+        def normal(si, active=True):
+            return classes.mitsuba_normal(texture, si, options.flip_invalid_normals, active)
+
+        return Shading(bsdf, normal)
+    if mode == "tbn":
+        bsdf = classes.TangentSpaceBSDF(nested, texture)
+    elif mode == "no_tangent":
+        bsdf = classes.WorldSpaceBSDF(nested, texture)
+    else:
+        raise ValueError(f"unknown mode {mode!r}")
+    return Shading(bsdf, lambda si, active=True: bsdf.shading_frame(si, active).n)
+
+
+def mitsuba_mesh(mi, obj: PreparedObject, bsdf):
+    """A Mitsuba mesh with our positions, normals, Mitsuba-convention UVs and tangents."""
+    mesh = obj.mesh
+    props = mi.Properties()
+    props["bsdf"] = bsdf
+    m = mi.Mesh(
+        f"object_{obj.index}",
+        len(mesh.positions),
+        len(mesh.faces),
+        props=props,
+        has_vertex_normals=True,
+        has_vertex_texcoords=True,
+    )
+    params = mi.traverse(m)
+    params["vertex_positions"] = mi.Float(mesh.positions.astype(np.float32).ravel())
+    params["vertex_normals"] = mi.Float(mesh.normals.astype(np.float32).ravel())
+    params["vertex_texcoords"] = mi.Float(uv_to_mitsuba(mesh.uvs).astype(np.float32).ravel())
+    params["faces"] = mi.UInt32(mesh.faces.astype(np.uint32).ravel())
+    params.update()
+    m.add_attribute(TANGENT_ATTRIBUTE, 3, mi.Float(obj.tangents[:, :3].ravel()))
+    m.add_attribute(SIGN_ATTRIBUTE, 1, mi.Float(obj.tangents[:, 3].copy()))
+    return m
+
+
+def build_scene(
+    mi,
+    config: SceneConfig,
+    objects: list[PreparedObject],
+    mode: str,
+    integrator: dict | None = None,
+    sampler: dict | None = None,
+):
+    """The Mitsuba scene of one shading mode (everything but the BSDFs is shared) and
+    each object's `(shape, Shading)`, in object order."""
+    scene = {
+        "type": "scene",
+        "integrator": integrator or {"type": "path", "max_depth": plan_max_depth(config, objects)},
+        "sensor": sensor_dict(mi, config, sampler),
+        **emitter_dicts(config),
+    }
+    parts = []
+    for obj in objects:
+        shading = shading_for(mi, config, obj, mode)
+        shape = mitsuba_mesh(mi, obj, shading.bsdf)
+        scene[f"object_{obj.index}"] = shape
+        parts.append((shape, shading))
+    return mi.load_dict(scene, optimize=False), parts

@@ -1,0 +1,168 @@
+"""Shading modes: the BSDFs that perturb the shading normal, and their first-hit normals.
+
+Four modes, one idea each (names as in the YAML `modes` list):
+
+- `flat`: the nested BSDF as is, no normal map.
+- `no_tangent`: the decoded texel used directly as a *world-space* normal, the lab's left
+  image: every face sees the same normal, so they are lit alike.
+- `mitsuba`: Mitsuba's `normalmap` BSDF. Its frame is per face, `s = dp/du` projected on
+  the normal and `t = n x s`, with no handedness, so a mirrored UV island reads green
+  upside down.
+- `tbn`: `TangentSpaceBSDF`, ours. It reads per-vertex tangents and handedness signs
+  (`TANGENT_ATTRIBUTE`, `SIGN_ATTRIBUTE`) and builds T, B = sign * cross(N, T), N.
+
+Below-surface policy (our two Python BSDFs, a deliberate choice):
+
+1. *Viewer below the perturbed surface* (`n_p . wi < BEND_EPSILON`): n_p is bent toward
+   wi, `n_p + (BEND_EPSILON - n_p . wi) wi`, renormalised, just enough to face the viewer.
+   The bend is continuous (zero at the threshold) and leaves every other pixel untouched,
+   unlike Mitsuba's flip, which mirrors the tilt and jumps.
+2. *Light below the geometric surface* (`ng . wo` and `ng . wi` of opposite signs): no
+   reflection. A reflective surface cannot pass light through itself, whatever its
+   normal map says; this is what stops light leaking onto faces that face away from it.
+3. Light below the perturbed surface but above the geometric one: the nested BSDF's own
+   rule (zero for a diffuse surface).
+
+`sample`, `eval`, `pdf` and `eval_pdf` all apply the same frame and the same masks, so
+the density of `sample` is `pdf` (checked with `mitsuba.chi2` in the tests).
+"""
+
+from __future__ import annotations
+
+import functools
+from types import SimpleNamespace
+
+from .backend import load_mitsuba
+
+TANGENT_ATTRIBUTE = "vertex_tangent"  # 3 floats: T, interpolated, not normalised
+SIGN_ATTRIBUTE = "vertex_tangent_sign"  # 1 float: w = +1 or -1, B = w * cross(N, T)
+BEND_EPSILON = 1e-2
+
+
+@functools.cache
+def shader_classes(variant: str) -> SimpleNamespace:
+    """The Python BSDF classes for a Mitsuba variant (a BSDF subclasses that variant's type)."""
+    mi = load_mitsuba(variant)
+    import drjit as dr
+
+    def decode(texture, si, active):
+        """normalize(2 * rgb - 1) of an OpenGL-green texel, as the lab's shader does."""
+        rgb = texture.eval(si, active)
+        return dr.normalize(mi.Vector3f(rgb.x, rgb.y, rgb.z) * 2.0 - 1.0)
+
+    def bend_toward(n, wi):
+        """Policy 1: tilt n just enough that it faces wi (see the module docstring)."""
+        c = dr.dot(n, wi)
+        return dr.select(c < BEND_EPSILON, dr.normalize(n + (BEND_EPSILON - c) * wi), n)
+
+    def frame_from(n, s_hint):
+        """Frame with normal n and s along s_hint projected on n (any s if degenerate)."""
+        s = s_hint - n * dr.dot(n, s_hint)
+        ok = dr.squared_norm(s) > 1e-12
+        fallback = mi.Frame3f(n)
+        s = dr.select(ok, dr.normalize(s), fallback.s)
+        return mi.Frame3f(s, dr.cross(n, s), n)
+
+    class PerturbedNormalBSDF(mi.BSDF):
+        """A nested BSDF evaluated in a frame whose normal `world_normal()` supplies."""
+
+        def __init__(self, nested, normalmap):
+            super().__init__(mi.Properties())
+            self.nested = nested
+            self.normalmap = normalmap
+            self.m_flags = nested.m_flags
+            self.m_components = [nested.flags(i) for i in range(nested.component_count())]
+
+        def world_normal(self, si, active):
+            """(unbent world-space shading normal, a hint for the frame's s axis)."""
+            raise NotImplementedError
+
+        def shading_frame(self, si, active=True):
+            """The world-space frame the nested BSDF is evaluated in (policy 1 applied)."""
+            n, s_hint = self.world_normal(si, active)
+            return frame_from(bend_toward(n, si.to_world(si.wi)), s_hint)
+
+        def _perturbed(self, si, active):
+            frame = self.shading_frame(si, active)
+            wi = si.to_world(si.wi)
+            psi = mi.SurfaceInteraction3f(si)
+            psi.sh_frame = frame
+            psi.wi = frame.to_local(wi)
+            return frame, psi, dr.dot(si.n, wi)
+
+        def sample(self, ctx, si, sample1, sample2, active=True):
+            frame, psi, cos_i = self._perturbed(si, active)
+            bs, weight = self.nested.sample(ctx, psi, sample1, sample2, active)
+            wo = frame.to_world(bs.wo)
+            valid = active & (cos_i * dr.dot(si.n, wo) > 0) & (bs.pdf > 0)  # policy 2
+            bs.wo = si.to_local(wo)
+            bs.pdf = dr.select(valid, bs.pdf, 0.0)
+            return bs, dr.select(valid, weight, 0.0)
+
+        def eval(self, ctx, si, wo, active=True):
+            frame, psi, cos_i = self._perturbed(si, active)
+            wo_world = si.to_world(wo)
+            valid = active & (cos_i * dr.dot(si.n, wo_world) > 0)
+            value = self.nested.eval(ctx, psi, frame.to_local(wo_world), valid)
+            return dr.select(valid, value, 0.0)
+
+        def pdf(self, ctx, si, wo, active=True):
+            frame, psi, cos_i = self._perturbed(si, active)
+            wo_world = si.to_world(wo)
+            valid = active & (cos_i * dr.dot(si.n, wo_world) > 0)
+            return dr.select(valid, self.nested.pdf(ctx, psi, frame.to_local(wo_world), valid), 0.0)
+
+        def eval_pdf(self, ctx, si, wo, active=True):
+            frame, psi, cos_i = self._perturbed(si, active)
+            wo_world = si.to_world(wo)
+            valid = active & (cos_i * dr.dot(si.n, wo_world) > 0)
+            value, pdf = self.nested.eval_pdf(ctx, psi, frame.to_local(wo_world), valid)
+            return dr.select(valid, value, 0.0), dr.select(valid, pdf, 0.0)
+
+        def eval_diffuse_reflectance(self, si, active=True):
+            return self.nested.eval_diffuse_reflectance(si, active)
+
+        def traverse(self, callback):
+            pass  # nothing differentiable is exposed
+
+        def to_string(self):
+            return f"{type(self).__name__}[nested={self.nested}]"
+
+    class TangentSpaceBSDF(PerturbedNormalBSDF):
+        """The `tbn` mode: n = normalize(T x + B y + N z), B = sign * cross(N, T)."""
+
+        def world_normal(self, si, active):
+            n = si.sh_frame.n
+            t = mi.Vector3f(si.shape.eval_attribute_3(TANGENT_ATTRIBUTE, si, active))
+            sign = dr.sign(si.shape.eval_attribute_1(SIGN_ATTRIBUTE, si, active))
+            t = t - n * dr.dot(n, t)  # Gram-Schmidt: interpolation leaves T off the plane
+            t = dr.select(dr.squared_norm(t) > 1e-12, dr.normalize(t), mi.Frame3f(n).s)
+            b = sign * dr.cross(n, t)
+            m = decode(self.normalmap, si, active)
+            return dr.normalize(t * m.x + b * m.y + n * m.z), t
+
+    class WorldSpaceBSDF(PerturbedNormalBSDF):
+        """The `no_tangent` mode: the decoded texel taken as a world-space normal."""
+
+        def world_normal(self, si, active):
+            return decode(self.normalmap, si, active), si.dp_du
+
+    def mitsuba_normal(normalmap, si, flip_invalid_normals=True, active=True):
+        """World-space normal of Mitsuba's `normalmap` BSDF, as its `frame()` computes it.
+
+        Mitsuba 3.9.1 does not expose `BSDF.sh_frame` to Python; this mirrors
+        src/bsdfs/normalmap.cpp and is checked against the `aov` integrator's sh_normal.
+        """
+        rgb = normalmap.eval(si, active)
+        n = mi.Vector3f(rgb.x, rgb.y, rgb.z) * 2.0 - 1.0
+        if flip_invalid_normals:
+            flip = mi.Frame3f.cos_theta(si.wi) * dr.dot(si.wi, n) <= 0
+            n = dr.select(flip, mi.Vector3f(-n.x, -n.y, n.z), n)
+        return si.to_world(dr.normalize(n))
+
+    return SimpleNamespace(
+        PerturbedNormalBSDF=PerturbedNormalBSDF,
+        TangentSpaceBSDF=TangentSpaceBSDF,
+        WorldSpaceBSDF=WorldSpaceBSDF,
+        mitsuba_normal=mitsuba_normal,
+    )
