@@ -42,10 +42,15 @@ def cmd_render(args: argparse.Namespace) -> None:
     from .render import render as render_modes
 
     config, out, spp = args.config, args.out, args.spp
+    from .backend import load_mitsuba
+    from .scene import prepare_objects
+
     cfg = load_config(config)
     mode_list = parse_modes(args.modes, config)
     if spp is not None and spp <= 0:
         raise UserError(f"--spp {spp} is not valid; use a positive number of samples per pixel.")
+    objects = prepare_objects(cfg)  # reads and checks every mesh and texture first
+    load_mitsuba(cfg.scene.render.variant)  # a missing LLVM or GPU is reported before any output
     out_dir = outputs.ensure_output_dir(out)
     name = cfg.scene.name
     status = console.status("")
@@ -61,7 +66,9 @@ def cmd_render(args: argparse.Namespace) -> None:
         console.print(f"  [green]done[/green] {image.mode:<11} {image.seconds:6.2f} s{flag}")
 
     console.print(f"[bold]{name}[/bold]: {config}")
-    result = render_modes(cfg, mode_list, spp, on_mode_start=started, on_mode_done=done)
+    result = render_modes(
+        cfg, mode_list, spp, on_mode_start=started, on_mode_done=done, objects=objects
+    )
     exr_path = exr.write_layers(
         out_dir / f"{name}.exr", exr.render_channels(result), exr.render_metadata(result)
     )

@@ -95,15 +95,19 @@ def render(
     spp: int | None = None,
     on_mode_start: Callable[[str], None] | None = None,
     on_mode_done: Callable[[ModeImage], None] | None = None,
+    objects: list[PreparedObject] | None = None,
 ) -> RenderResult:
-    """Render `modes` (default: the config's) and their first-hit normals."""
+    """Render `modes` (default: the config's) and their first-hit normals.
+
+    `objects` may be passed in when the caller already prepared (and so validated) them.
+    """
     settings = config.scene.render
     mi = load_mitsuba(settings.variant)
     import drjit as dr
 
     modes = list(modes or config.scene.modes)
     spp = int(spp or settings.spp)
-    objects = prepare_objects(config)
+    objects = objects if objects is not None else prepare_objects(config)
     images: dict[str, ModeImage] = {}
     hit = None
     for mode in modes:

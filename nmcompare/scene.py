@@ -232,6 +232,8 @@ def build_scene(
     for obj in objects:
         shading = shading_for(mi, config, obj, mode)
         shape = mitsuba_mesh(mi, obj, shading.bsdf)
+        if hasattr(shading.bsdf, "bind"):
+            shading.bsdf.bind(shape)
         scene[f"object_{obj.index}"] = shape
         parts.append((shape, shading))
     return mi.load_dict(scene, optimize=False), parts

@@ -39,8 +39,14 @@ def read_image(path: Path, where: str) -> tuple[np.ndarray, bool]:
                 pixels = np.asarray(image, dtype=np.float32) / 255.0
             else:
                 raise UserError(f"{where}: '{path}' has pixel format {mode}; save it as RGB.")
-    except (UnidentifiedImageError, OSError, SyntaxError) as err:
-        raise UserError(f"{where}: cannot read image '{path}' ({err}); re-save it.") from None
+    except UnidentifiedImageError:
+        raise UserError(
+            f"{where}: cannot read image '{path}' (not a recognised image format); re-save it "
+            "as PNG or EXR."
+        ) from None
+    except (OSError, SyntaxError) as err:
+        reason = getattr(err, "strerror", None) or str(err)
+        raise UserError(f"{where}: cannot read image '{path}' ({reason}); re-save it.") from None
     if pixels.ndim == 2:
         pixels = pixels[..., None]
     return pixels, False

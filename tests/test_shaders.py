@@ -50,6 +50,7 @@ def tbn_interaction(texel, wi_local, n: int, sign: float = 1.0):
     texture = mi.load_dict({"type": "rgb", "value": [float(c) for c in texel]})
     bsdf = classes.TangentSpaceBSDF(mi.load_dict({"type": "diffuse"}), texture)
     shape = mitsuba_mesh(mi, obj, bsdf)
+    bsdf.bind(shape)
     scene = mi.load_dict({"type": "scene", "quad": shape})
     ray = mi.Ray3f(mi.Point3f(dr.full(mi.Float, 0.1, n), 0.2, 1.0), mi.Vector3f(0.0, 0.0, -1.0))
     si = scene.ray_intersect(ray)

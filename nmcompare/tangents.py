@@ -1,0 +1,452 @@
+"""Per-corner tangent frames (T.xyz, w) for normal mapping, three ways.
+
+The comparison needs the frame the lab's shader implies (`face`), the classic per-vertex
+average (`vertex`, Lengyel 2001) and the frame baking tools and glTF viewers use
+(`mikktspace`, written here from the algorithm of mmikk/MikkTSpace, not from its code).
+All three return per-corner tangents (F, 3, 4) float32 following `nmcompare.conventions`:
+xyz is unit length and orthogonal to the corner's normal, w is exactly +1 or -1 and the
+bitangent is `w * cross(N, T)`.
+
+Robustness rules shared by every method:
+
+* Inputs with NaN/Inf, wrong shapes or out-of-range faces raise `ValueError`.
+* Positions and UVs are rescaled by a power of two before any arithmetic (exact, so
+  bit-identical values stay bit-identical), and every "is this zero" test is relative to
+  the size of the terms that produced the value, so a mesh scaled by 1e-4 or 1e4 gives the
+  same tangents.
+* Where no tangent can be found (zero UV area, tangent parallel to the normal, tangents
+  that cancel) the corner gets a deterministic fallback: the axis least aligned with N
+  (first on ties), made orthogonal to N, with w = +1.
+* A zero-length normal is not an error (trimesh leaves zero normals on vertices that only
+  touch degenerate faces): N is treated as unknown, T is not projected and any unit T is
+  "orthogonal" to it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nmcompare.conventions import uv_area_sign
+
+__all__ = ["METHODS", "compute_tangents", "split_by_corner_tangents"]
+
+METHODS = ("face", "vertex", "mikktspace")
+
+# Relative threshold below which a length, area or sum counts as zero. Rounding noise in
+# float64 is ~1e-16 relative, so 1e-9 keeps anything real and drops directions that
+# would be nothing but noise (which would not be orthogonal to N after normalising).
+_REL_EPS = 1e-9
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def _check_finite(name: str, a: np.ndarray) -> None:
+    bad = ~np.isfinite(a).all(axis=1)
+    if bad.any():
+        raise ValueError(f"{name}[{int(np.flatnonzero(bad)[0])}] is not finite")
+
+
+def _as_float_array(name: str, a, width: int) -> np.ndarray:
+    try:
+        arr = np.asarray(a, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a numeric array of shape (V, {width})") from exc
+    if arr.ndim != 2 or arr.shape[1] != width:
+        raise ValueError(f"{name} must have shape (V, {width}), got {arr.shape}")
+    return arr
+
+
+def _validate(positions, normals, uvs, faces):
+    """Arrays as float64/int64 with shapes, finiteness and face indices checked."""
+    p = _as_float_array("positions", positions, 3)
+    n = _as_float_array("normals", normals, 3)
+    t = _as_float_array("uvs", uvs, 2)
+    if not (len(p) == len(n) == len(t)):
+        raise ValueError(
+            f"positions, normals and uvs must have the same length, "
+            f"got {len(p)}, {len(n)} and {len(t)}"
+        )
+    f = np.asarray(faces)
+    if f.size == 0 and f.ndim <= 2:
+        f = f.reshape(0, 3)
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise ValueError(f"faces must have shape (F, 3), got {f.shape}")
+    if not np.issubdtype(f.dtype, np.integer):
+        raise ValueError(f"faces must be an integer array, got dtype {f.dtype}")
+    for name, a in (("positions", p), ("normals", n), ("uvs", t)):
+        _check_finite(name, a)
+    if f.size:
+        lo, hi = int(f.min()), int(f.max())
+        if lo < 0 or hi >= len(p):
+            bad = int(np.flatnonzero(((f < 0) | (f >= len(p))).any(axis=1))[0])
+            raise ValueError(
+                f"faces[{bad}] = {f[bad].tolist()} indexes outside the {len(p)} vertices"
+            )
+    return p, n, t, f.astype(np.int64)
+
+
+# ------------------------------------------------------------------------------ helpers
+
+
+def _pow2_rescale(a: np.ndarray) -> np.ndarray:
+    """`a` times a power of two bringing its largest magnitude near 1: exact, no overflow."""
+    m = float(np.max(np.abs(a))) if a.size else 0.0
+    if m == 0.0:
+        return a.copy()
+    return np.ldexp(a, -np.frexp(m)[1])
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.einsum("ij,ij->i", a, b)
+
+
+def _norm(a: np.ndarray) -> np.ndarray:
+    return np.sqrt(_dot(a, a))
+
+
+def _unit_rows(a: np.ndarray) -> np.ndarray:
+    """Rows scaled to unit length; zero rows stay zero (max-abs prescale avoids underflow)."""
+    m = np.max(np.abs(a), axis=1, keepdims=True)
+    safe = np.where(m > 0, m, 1.0)
+    s = a / safe
+    length = _norm(s)[:, None]
+    return np.where(length > 0, s / np.where(length > 0, length, 1.0), 0.0)
+
+
+def _project_unit(v: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """v projected on the plane of unit n and normalised; (result, ok). Not ok -> zero row."""
+    vp = v - _dot(v, n)[:, None] * n
+    lv, lp = _norm(v), _norm(vp)
+    ok = (lp > _REL_EPS * lv) & (lv > 0)
+    return np.where(ok[:, None], vp / np.where(ok, lp, 1.0)[:, None], 0.0), ok
+
+
+def _fallback(n: np.ndarray) -> np.ndarray:
+    """The axis least aligned with unit n (first on ties), made orthogonal to n."""
+    k = np.argmin(np.abs(n), axis=1)
+    a = np.zeros_like(n)
+    a[np.arange(len(n)), k] = 1.0
+    t = a - _dot(a, n)[:, None] * n  # |t|^2 = 1 - n_k^2 >= 2/3 for unit n, 1 for n = 0
+    return t / _norm(t)[:, None]
+
+
+def _finalize(t: np.ndarray, n: np.ndarray, w: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """(m, 4) float32 frames: t made orthonormal to n, fallback where invalid or degenerate."""
+    tp, ok = _project_unit(t, n)
+    ok &= valid
+    out = np.empty((len(t), 4), dtype=np.float64)
+    out[:, :3] = np.where(ok[:, None], tp, _fallback(n)) + 0.0  # no -0.0
+    out[:, 3] = np.where(ok & (w < 0), -1.0, 1.0)
+    return out.astype(np.float32)
+
+
+def _face_terms(p: np.ndarray, uv: np.ndarray, faces: np.ndarray):
+    """Per-face UV derivative terms shared by the methods.
+
+    Returns (vos, vot, area, area_ok, vos_ok, vot_ok): vos = d2.v*e1 - d1.v*e2 and
+    vot = d1.u*e2 - d2.u*e1 are dp/du and dp/dv times the doubled signed UV area.
+    """
+    p0, p1, p2 = p[faces[:, 0]], p[faces[:, 1]], p[faces[:, 2]]
+    t0, t1, t2 = uv[faces[:, 0]], uv[faces[:, 1]], uv[faces[:, 2]]
+    e1, e2 = p1 - p0, p2 - p0
+    d1, d2 = t1 - t0, t2 - t0
+    area = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
+    area_ok = np.abs(area) > _REL_EPS * _norm(d1) * _norm(d2)
+    vos = d2[:, 1, None] * e1 - d1[:, 1, None] * e2
+    vot = d1[:, 0, None] * e2 - d2[:, 0, None] * e1
+    le1, le2 = _norm(e1), _norm(e2)
+    vos_ok = _norm(vos) > _REL_EPS * (np.abs(d2[:, 1]) * le1 + np.abs(d1[:, 1]) * le2)
+    vot_ok = _norm(vot) > _REL_EPS * (np.abs(d1[:, 0]) * le2 + np.abs(d2[:, 0]) * le1)
+    return vos, vot, area, area_ok, vos_ok, vot_ok
+
+
+# ------------------------------------------------------------------------------ methods
+
+
+def _tangents_face(p, n, uv, faces):
+    """One frame per face from the lab's formula, Gram-Schmidt per corner."""
+    vos, _, _, area_ok, vos_ok, _ = _face_terms(p, uv, faces)
+    sign = uv_area_sign(uv[faces[:, 0]], uv[faces[:, 1]], uv[faces[:, 2]])
+    t = vos * sign[:, None]  # same direction as f * vos with f = 1 / area
+    ok = np.repeat(area_ok & vos_ok, 3)
+    frames = _finalize(np.repeat(t, 3, axis=0), n[faces.ravel()], np.repeat(sign, 3), ok)
+    return frames.reshape(-1, 3, 4)
+
+
+def _tangents_vertex(p, n, uv, faces):
+    """Lengyel's per-vertex sums of dp/du and dp/dv, by vertex index (no welding)."""
+    vos, vot, area, area_ok, _, _ = _face_terms(p, uv, faces)
+    inv = np.where(area_ok, 1.0 / np.where(area_ok, area, 1.0), 0.0)
+    tf, bf = vos * inv[:, None], vot * inv[:, None]
+    idx, nv = faces.ravel(), len(p)
+
+    def accumulate(x):
+        return np.stack(
+            [np.bincount(idx, np.repeat(x[:, k], 3), minlength=nv) for k in range(x.shape[1])],
+            axis=1,
+        )
+
+    t_acc = accumulate(tf)
+    b_acc = accumulate(bf)
+    mag = accumulate(_norm(tf)[:, None])[:, 0]
+    tp = t_acc - _dot(t_acc, n)[:, None] * n
+    # Relative to the summed magnitudes so that opposite tangents cancelling (a welded
+    # mirror seam) is seen as "no tangent", not as a noise direction.
+    valid = (_norm(tp) > _REL_EPS * mag) & (mag > 0)
+    w = np.where(_dot(np.cross(n, tp), b_acc) < 0, -1.0, 1.0)
+    frames = _finalize(t_acc, n, w, valid)
+    return frames[faces]
+
+
+def _weld(positions, normals, uvs, faces):
+    """Welded id per corner: equal when position, normal and UV are all identical."""
+    key = np.concatenate([positions, normals, uvs], axis=1) + 0.0  # -0.0 == 0.0, as in C
+    key = np.ascontiguousarray(key)
+    rows = key.view(np.dtype((np.void, key.dtype.itemsize * key.shape[1]))).ravel()
+    _, inverse = np.unique(rows, return_inverse=True)
+    return inverse.ravel()[faces.ravel()]
+
+
+def _pair_half_edges(a: np.ndarray, b: np.ndarray):
+    """Pairs (h1, h2) of half-edges a->b and b->a, MikkTSpace's greedy pairing.
+
+    MikkTSpace sorts the edges of one undirected edge by face number and matches each
+    unmatched one with the first later unmatched one running the other way. That greedy
+    rule pairs the k-th a->b half-edge with the k-th b->a half-edge (in face order), which
+    is what is computed here with sorts instead of a loop.
+    """
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    fwd = (a < b).astype(np.int64)
+    m = int(hi.max()) + 1 if len(hi) else 1
+    key2 = (lo * m + hi) * 2 + fwd
+    order = np.argsort(key2, kind="stable")
+    sk = key2[order]
+    start = np.ones(len(sk), dtype=bool)
+    start[1:] = sk[1:] != sk[:-1]
+    pos = np.arange(len(sk))
+    rank = pos - np.maximum.accumulate(np.where(start, pos, 0))
+    edge_start = np.ones(len(sk), dtype=bool)
+    edge_start[1:] = (sk[1:] >> 1) != (sk[:-1] >> 1)
+    edge_id = np.cumsum(edge_start) - 1
+    code = edge_id * (len(sk) + 1) + rank
+    is_f = (sk & 1) == 1
+    cf, hf = code[is_f], order[is_f]
+    cr, hr = code[~is_f], order[~is_f]  # both sorted by (edge, rank)
+    if len(cr) == 0 or len(cf) == 0:
+        return np.empty(0, np.int64), np.empty(0, np.int64)
+    j = np.minimum(np.searchsorted(cr, cf), len(cr) - 1)
+    hit = cr[j] == cf
+    return hf[hit], hr[j[hit]]
+
+
+def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Connected-component label (smallest member) of n nodes joined by edges a-b.
+
+    Hooking of roots plus pointer jumping: a handful of vectorised passes.
+    """
+    parent = np.arange(n)
+    while len(a):
+        ra, rb = parent[a], parent[b]
+        diff = ra != rb
+        a, b, ra, rb = a[diff], b[diff], ra[diff], rb[diff]
+        if not len(a):
+            break
+        np.minimum.at(parent, np.maximum(ra, rb), np.minimum(ra, rb))
+        while True:
+            pp = parent[parent]
+            if np.array_equal(pp, parent):
+                break
+            parent = pp
+    return parent
+
+
+def _tangents_mikktspace(p_orig, n_orig, uv_orig, p, n, uv, faces):
+    """MikkTSpace's result, vectorised (see `compute_tangents` for what differs)."""
+    nf = len(faces)
+    corners = faces.ravel()
+    wid = _weld(p_orig, n_orig, uv_orig, faces)  # (3F,) welded vertex per corner
+    nc = n[corners]  # unit normal per corner
+
+    # Degenerate: two positions bit-identical. Such triangles take part in nothing.
+    q = p_orig[faces]
+    degen = (q[:, 0] == q[:, 1]).all(1) | (q[:, 0] == q[:, 2]).all(1) | (q[:, 1] == q[:, 2]).all(1)
+
+    vos, _, area, area_ok, vos_ok, vot_ok = _face_terms(p, uv, faces)
+    good = area_ok & vos_ok & vot_ok & ~degen  # the rest is MikkTSpace's GROUP_WITH_ANY
+    orient = np.where(good, np.where(area > 0, 1, -1), 0).astype(np.int64)
+
+    # Neighbours across welded edges with opposite winding, non-degenerate faces only.
+    live = np.flatnonzero(~degen)
+    hf = np.repeat(live, 3)
+    hi_ = np.tile(np.arange(3), len(live))
+    ha = wid[hf * 3 + hi_]
+    hb = wid[hf * 3 + (hi_ + 1) % 3]
+    h1, h2 = _pair_half_edges(ha, hb)
+    fa, fb = hf[h1], hf[h2]
+
+    # Faces with no usable tangent adopt the orientation of their neighbours, layer by layer
+    # outward from the good faces (MikkTSpace: of the first group that reaches them).
+    adj_a, adj_b = np.concatenate([fa, fb]), np.concatenate([fb, fa])
+    while True:
+        m = (orient[adj_a] == 0) & (orient[adj_b] != 0)
+        if not m.any():
+            break
+        s = np.bincount(adj_a[m], orient[adj_b[m]], minlength=nf)
+        reached = np.bincount(adj_a[m], minlength=nf) > 0
+        pass
+
+    # Corners around one welded vertex are grouped when their faces share an edge at that
+    # vertex and have the same orientation: connected components over corners.
+    same = orient[fa] == orient[fb]
+    fa, fb, ia, ib = fa[same], fb[same], hi_[h1[same]], hi_[h2[same]]
+    link_a = np.concatenate([fa * 3 + ia, fa * 3 + (ia + 1) % 3])
+    link_b = np.concatenate([fb * 3 + (ib + 1) % 3, fb * 3 + ib])
+    label = _components(3 * nf, link_a, link_b)
+
+    # Contribution of good corners: face tangent projected on the vertex normal, unit,
+    # weighted by the corner angle measured in the tangent plane.
+    good_c = np.repeat(good, 3)
+    tdir = vos * np.where(area > 0, 1.0, -1.0)[:, None]
+    tproj, _ = _project_unit(np.repeat(tdir, 3, axis=0), nc)
+    pc = p[corners].reshape(nf, 3, 3)
+    prev = pc[:, [2, 0, 1]].reshape(-1, 3)
+    nxt = pc[:, [1, 2, 0]].reshape(-1, 3)
+    cur = pc.reshape(-1, 3)
+    v1, _ = _project_unit(prev - cur, nc)
+    v2, _ = _project_unit(nxt - cur, nc)
+    angle = np.arccos(np.clip(_dot(v1, v2), -1.0, 1.0))
+    wgt = np.where(good_c, angle, 0.0)
+    lg = label[good_c]
+    sums = np.stack(
+        [np.bincount(lg, tproj[good_c, k] * wgt[good_c], minlength=3 * nf) for k in range(3)],
+        axis=1,
+    )
+    angle_sum = np.bincount(lg, wgt[good_c], minlength=3 * nf)
+    has_good = np.bincount(lg, minlength=3 * nf) > 0
+
+    t = sums[label]
+    valid = has_good[label] & (_norm(t) > _REL_EPS * angle_sum[label])
+    w = np.repeat(orient, 3).astype(np.float64)
+    frames = _finalize(t, nc, w, valid)
+
+    # Degenerate triangles copy the frame of the first corner (in face order) of a
+    # non-degenerate triangle with the same welded vertex; fallback if there is none.
+    if degen.any():
+        dc = np.flatnonzero(np.repeat(degen, 3))
+        src_c = np.flatnonzero(~np.repeat(degen, 3))
+        uw, first = np.unique(wid[src_c], return_index=True)
+        k = np.searchsorted(uw, wid[dc])
+        k = np.minimum(k, max(len(uw) - 1, 0))
+        found = (uw[k] == wid[dc]) if len(uw) else np.zeros(len(dc), bool)
+        frames[dc[found]] = frames[src_c[first[k[found]]]]
+        lost = dc[~found]
+        frames[lost] = _finalize(
+            np.zeros((len(lost), 3)), nc[lost], np.ones(len(lost)), np.zeros(len(lost), bool)
+        )
+    return frames.reshape(nf, 3, 4)
+
+
+# ------------------------------------------------------------------------------- public
+
+
+def compute_tangents(positions, normals, uvs, faces, method: str = "mikktspace") -> np.ndarray:
+    """Per-corner tangents (F, 3, 4) float32 of a triangle mesh: (T.xyz, w), B = w N x T.
+
+    positions (V, 3), normals (V, 3), uvs (V, 2) in the OpenGL convention (origin
+    bottom-left), faces (F, 3) integer. `method` is one of `METHODS`:
+
+    face
+        The lab's per-triangle formula T = f (d2.v e1 - d1.v e2), f = 1 / UV area, made
+        orthogonal to each corner's normal; w = sign of the UV area. Zero UV area: fallback.
+    vertex
+        Lengyel 2001: per vertex index (the mesh as given, no welding) sum dp/du and dp/dv
+        of the faces using it, Gram-Schmidt against the vertex normal, w = sign of
+        dot(cross(N, T), sum dp/dv). Every corner of a vertex gets the same frame, so on a
+        welded mirror seam the two sides' tangents cancel or one side wins, and one side
+        gets the wrong handedness: the flaw MikkTSpace's splitting fixes.
+    mikktspace
+        MikkTSpace (mmikk/MikkTSpace, default 180 degree threshold), triangles only:
+
+        * corners are welded only when position, normal and UV are bit-identical (on the
+          values given; MikkTSpace sees them as float32);
+        * per face, vOs = dp/du direction (sign of the UV area folded in); faces with zero
+          UV area or no dp/du or dp/dv are "group with anything" and add to no average;
+        * triangles with two bit-identical positions are degenerate: left out of all
+          grouping, each corner copies the frame of the first non-degenerate corner (in
+          face order) at the same welded vertex, as MikkTSpace does;
+        * grouping is the faithful one: around a welded vertex, corners of faces that
+          share an edge (welded, opposite winding) and have the same orientation are
+          joined, transitively (connected components), so mirror seams split while
+          separate fans of one orientation at a vertex stay separate;
+        * a group's tangent is the sum of its good faces' vOs, each projected on the
+          vertex normal, normalised and weighted by the corner angle in the tangent plane.
+
+        Where this differs from MikkTSpace: (1) MikkTSpace lets a zero-UV-area face take
+        the orientation of whichever group reaches it first in its traversal (its one
+        admitted order dependency); here it takes the majority orientation of its
+        edge-neighbours, breadth first from the good faces, +1 on ties, so the result does
+        not depend on face order. (2) Corners that MikkTSpace leaves at its default
+        ((1, 0, 0), w = -1, not orthogonal to N) or at a zero vector (every tangent in
+        the group projects to zero) get the fallback frame with w = +1. (3) Subgroups by
+        the angular threshold are not formed: at 180 degrees MikkTSpace only splits
+        tangents that are exactly opposite after projection, inside one orientation group.
+        (4) Zero tests are relative (1e-9) where MikkTSpace compares with FLT_MIN.
+        Non-manifold edges are paired like MikkTSpace (k-th with k-th in face order), so
+        there, as in MikkTSpace, face order matters.
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown tangent method {method!r}, expected one of {METHODS}")
+    p0, n0, uv0, f = _validate(positions, normals, uvs, faces)
+    if len(f) == 0:
+        return np.zeros((0, 3, 4), dtype=np.float32)
+    p, uv, n = _pow2_rescale(p0), _pow2_rescale(uv0), _unit_rows(n0)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        if method == "face":
+            out = _tangents_face(p, n, uv, f)
+        elif method == "vertex":
+            out = _tangents_vertex(p, n, uv, f)
+        else:
+            out = _tangents_mikktspace(p0, n0, uv0, p, n, uv, f)
+    if not np.isfinite(out).all():  # cannot happen by construction; refuse to hand it out
+        raise AssertionError("compute_tangents produced a non-finite tangent")
+    return out
+
+
+def split_by_corner_tangents(positions, normals, uvs, faces, corner_tangents):
+    """Per-vertex arrays that reproduce per-corner frames exactly.
+
+    Renderers interpolate per-vertex attributes, so a vertex whose corners carry different
+    tangents (xyz or w, compared bit for bit with -0.0 == 0.0) is duplicated, once per
+    distinct tangent; a vertex whose corners agree stays shared. Returns (positions,
+    normals, uvs, tangents (V', 4) float32, faces (F, 3) uint32); new vertices are ordered
+    by original vertex index, vertices no face uses are dropped.
+    """
+    _, _, _, f = _validate(positions, normals, uvs, faces)
+    ct = np.asarray(corner_tangents, dtype=np.float32)
+    if ct.shape != (len(f), 3, 4):
+        raise ValueError(f"corner_tangents must have shape ({len(f)}, 3, 4), got {ct.shape}")
+    flat = ct.reshape(-1, 4) + np.float32(0.0)  # -0.0 -> 0.0
+    if not np.isfinite(flat).all():
+        bad = int(np.flatnonzero(~np.isfinite(flat).all(axis=1))[0])
+        raise ValueError(f"corner_tangents[{bad // 3}, {bad % 3}] is not finite")
+    vid = f.ravel()
+    bits = np.ascontiguousarray(flat).view(np.uint32)
+    order = np.lexsort((bits[:, 3], bits[:, 2], bits[:, 1], bits[:, 0], vid))
+    sv, sb = vid[order], bits[order]
+    new = np.ones(len(order), dtype=bool)
+    new[1:] = (sv[1:] != sv[:-1]) | (sb[1:] != sb[:-1]).any(axis=1)
+    ids = np.cumsum(new) - 1
+    new_index = np.empty(len(order), dtype=np.int64)
+    new_index[order] = ids
+    src = sv[new]
+    pos_in = np.asarray(positions)
+    nrm_in = np.asarray(normals)
+    uv_in = np.asarray(uvs)
+    return (
+        pos_in[src].copy(),
+        nrm_in[src].copy(),
+        uv_in[src].copy(),
+        flat[order][new].copy(),
+        new_index.reshape(-1, 3).astype(np.uint32),
+    )

@@ -1,0 +1,207 @@
+"""The command line: outputs on disk, and bad input that costs nothing.
+
+Each bad input must give exit status 2, one sentence on stderr that names the file,
+no traceback, and must leave earlier outputs byte for byte as they were.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import REPO, TEXTURES, scene_dict
+
+from nmcompare import exr
+from nmcompare.config import load_config
+from nmcompare.render import render
+
+CLI = [sys.executable, "-m", "nmcompare.cli"]
+
+
+def run_cli(*args, cwd=None):
+    return subprocess.run([*CLI, *map(str, args)], capture_output=True, text=True, cwd=cwd)
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    """One real CLI render (48x40, all modes), shared by the output tests."""
+    folder = tmp_path_factory.mktemp("render")
+    scene = scene_dict(
+        objects=[
+            {
+                "mesh": "cube",
+                "albedo": str(TEXTURES / "cube_diffuse.png"),
+                "normal_map": str(TEXTURES / "cube_normal.png"),
+            }
+        ],
+    )
+    scene["camera"].update(width=48, height=40)
+    import yaml
+
+    config = folder / "scene.yaml"
+    config.write_text(yaml.safe_dump(scene))
+    out = folder / "out"
+    proc = run_cli("render", config, "--out", out, "--spp", 2)
+    assert proc.returncode == 0, proc.stderr
+    return config, out, proc
+
+
+def test_render_writes_layers_and_preview(rendered):
+    config, out, proc = rendered
+    channels, meta = exr.read_layers(out / "test.exr")
+    modes = ["flat", "no_tangent", "mitsuba", "tbn"]
+    expected = {f"{m}.{c}" for m in modes for c in "RGB"}
+    expected |= {f"{m}.normal.{c}" for m in modes for c in "XYZ"}
+    expected |= {"position.X", "position.Y", "position.Z", "uv.U", "uv.V", "object_id", "prim_id"}
+    assert set(channels) == expected
+    assert channels["tbn.R"].shape == (40, 48) and channels["tbn.R"].dtype == np.float32
+    assert meta["spp"] == 2 and meta["variant"] == "llvm_ad_rgb" and meta["modes"] == ",".join(modes)
+    assert meta["config"] == config.read_text()
+    assert all(meta[f"seconds.{m}"] > 0 for m in modes)
+    assert meta["version.mitsuba"].startswith("3.9")
+    normal = exr.stack(channels, "tbn.normal", "XYZ")
+    hit = channels["object_id"] > 0
+    assert 200 < hit.sum() < 40 * 48
+    np.testing.assert_allclose(np.linalg.norm(normal[hit], axis=-1), 1.0, atol=1e-5)
+    assert np.all(normal[~hit] == 0)
+    from PIL import Image
+
+    with Image.open(out / "test.png") as png:
+        assert png.width > 4 * 48 and png.height > 2 * 40
+    for mode in modes:
+        assert mode in proc.stdout  # the table of modes and times
+    assert not list(out.glob("*.tmp")), "no temporary file may be left behind"
+
+
+def test_exr_values_read_back_exactly(rendered, tmp_path):
+    """The layers hold exactly the arrays the renderer produced (same config, same seed)."""
+    config, out, _ = rendered
+    result = render(load_config(config), spp=2)
+    path = exr.write_layers(
+        tmp_path / "again.exr", exr.render_channels(result), exr.render_metadata(result)
+    )
+    channels, meta = exr.read_layers(path)
+    for mode, image in result.modes.items():
+        np.testing.assert_array_equal(exr.stack(channels, mode, "RGB"), image.radiance)
+        np.testing.assert_array_equal(exr.stack(channels, f"{mode}.normal", "XYZ"), image.normal)
+    np.testing.assert_array_equal(channels["prim_id"].astype(int) - 1, result.first_hit.prim_id)
+    # The same seed gives the same image as the CLI run.
+    first, _ = exr.read_layers(out / "test.exr")
+    np.testing.assert_array_equal(first["tbn.G"], channels["tbn.G"])
+
+
+def bad_case(name, tmp_path):
+    """(scene text or None, extra CLI args) for each kind of bad input."""
+    import yaml
+
+    good = scene_dict()
+    text = yaml.safe_dump(good, sort_keys=False)
+
+    def with_normal_map(value):
+        scene = scene_dict()
+        scene["objects"][0]["normal_map"] = value
+        return yaml.safe_dump(scene, sort_keys=False)
+
+    if name == "yaml_syntax":
+        return text.replace("fov: 40", "fov: [40"), []
+    if name == "unknown_key":
+        return text.replace("albedo:", "albdo:"), []
+    if name == "wrong_type":
+        return text.replace("fov: 40", "fov: wide"), []
+    if name == "zero_spp":
+        return text.replace("spp: 4", "spp: 0"), []
+    if name == "negative_size":
+        return text.replace("width: 64", "width: -64"), []
+    if name == "unknown_mode":
+        return text.replace("- tbn", "- tbnn"), []
+    if name == "unknown_mode_flag":
+        return text, ["--modes", "flat,tbnn"]
+    if name == "missing_texture":
+        return with_normal_map("nope.png"), []
+    if name == "unreadable_image":
+        (tmp_path / "broken.png").write_bytes(b"not a png at all")
+        return with_normal_map("broken.png"), []
+    if name == "two_channel_normal_map":
+        from PIL import Image
+
+        Image.new("LA", (4, 4), (128, 255)).save(tmp_path / "la.png")
+        return with_normal_map("la.png"), []
+    if name == "nan_texels":
+        import OpenEXR
+
+        pixels = np.full((4, 4, 3), 0.5, np.float32)
+        pixels[2, 1, 0] = np.nan
+        with OpenEXR.File({"type": OpenEXR.scanlineimage}, {"RGB": pixels}) as f:
+            f.write(str(tmp_path / "nan.exr"))
+        return with_normal_map("nan.exr"), []
+    if name == "output_not_writable":
+        (tmp_path / "blocker").write_text("a file where the output folder should go")
+        return text, ["--out", tmp_path / "blocker" / "out"]
+    if name == "missing_scene":
+        return None, []
+    raise AssertionError(name)
+
+
+BAD = [
+    "yaml_syntax",
+    "unknown_key",
+    "wrong_type",
+    "zero_spp",
+    "negative_size",
+    "unknown_mode",
+    "unknown_mode_flag",
+    "missing_texture",
+    "unreadable_image",
+    "two_channel_normal_map",
+    "nan_texels",
+    "output_not_writable",
+    "missing_scene",
+]
+
+EXPECTED_WORDS = {
+    "yaml_syntax": ["scene.yaml:", "YAML syntax error"],
+    "unknown_key": ["scene.yaml:", "'albdo'", "did you mean 'albedo'"],
+    "wrong_type": ["scene.yaml:", "camera.fov", "'wide'"],
+    "zero_spp": ["scene.yaml:", "render.spp", "greater than 0"],
+    "negative_size": ["scene.yaml:", "camera.width", "-64"],
+    "unknown_mode": ["scene.yaml:", "'tbnn'", "'tbn'"],
+    "unknown_mode_flag": ["--modes", "'tbnn'", "scene.yaml"],
+    "missing_texture": ["scene.yaml:", "nope.png", "not found", "resolved to"],
+    "unreadable_image": ["scene.yaml", "broken.png", "cannot read"],
+    "two_channel_normal_map": ["scene.yaml", "la.png", "channel", "3 (RGB)"],
+    "nan_texels": ["scene.yaml", "nan.exr", "NaN", "row 2, column 1"],
+    "output_not_writable": ["blocker", "cannot be created"],
+    "missing_scene": ["scene.yaml", "no such scene file"],
+}
+
+
+@pytest.mark.parametrize("case", BAD)
+def test_bad_input_is_one_sentence_and_touches_nothing(case, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    earlier = {"test.exr": b"earlier exr bytes", "test.png": b"earlier png bytes"}
+    for name, data in earlier.items():
+        (out / name).write_bytes(data)
+    text, extra = bad_case(case, tmp_path)
+    config = tmp_path / "scene.yaml"
+    if text is not None:
+        config.write_text(text)
+    args = ["render", config, "--out", out, *extra] if "--out" not in extra else [
+        "render", config, *extra
+    ]  # fmt: skip
+    proc = run_cli(*args)
+    assert proc.returncode == 2, (proc.stdout, proc.stderr)
+    message = proc.stderr.strip()
+    assert "Traceback" not in proc.stderr and message.count("\n") == 0, message
+    for word in EXPECTED_WORDS[case]:
+        assert word in message, f"{word!r} missing from: {message}"
+    for name, data in earlier.items():
+        assert (out / name).read_bytes() == data
+    assert sorted(p.name for p in out.iterdir()) == sorted(earlier)
+
+
+def test_help_runs_from_the_repository():
+    proc = run_cli("--help", cwd=REPO)
+    assert proc.returncode == 0 and "render" in proc.stdout
