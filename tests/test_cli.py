@@ -57,7 +57,8 @@ def test_render_writes_layers_and_preview(rendered):
     expected |= {"position.X", "position.Y", "position.Z", "uv.U", "uv.V", "object_id", "prim_id"}
     assert set(channels) == expected
     assert channels["tbn.R"].shape == (40, 48) and channels["tbn.R"].dtype == np.float32
-    assert meta["spp"] == 2 and meta["variant"] == "llvm_ad_rgb" and meta["modes"] == ",".join(modes)
+    assert meta["spp"] == 2 and meta["variant"] == "llvm_ad_rgb"
+    assert meta["modes"] == ",".join(modes)
     assert meta["config"] == config.read_text()
     assert all(meta[f"seconds.{m}"] > 0 for m in modes)
     assert meta["version.mitsuba"].startswith("3.9")
@@ -82,7 +83,7 @@ def test_exr_values_read_back_exactly(rendered, tmp_path):
     path = exr.write_layers(
         tmp_path / "again.exr", exr.render_channels(result), exr.render_metadata(result)
     )
-    channels, meta = exr.read_layers(path)
+    channels, _ = exr.read_layers(path)
     for mode, image in result.modes.items():
         np.testing.assert_array_equal(exr.stack(channels, mode, "RGB"), image.radiance)
         np.testing.assert_array_equal(exr.stack(channels, f"{mode}.normal", "XYZ"), image.normal)

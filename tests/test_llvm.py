@@ -60,18 +60,19 @@ def test_only_llvm_14_and_15_is_a_clear_error(tmp_path):
 
 def test_environment_variable_naming_llvm_15_is_refused(tmp_path):
     old = touch(tmp_path / "libLLVM-15.so.1")
-    with pytest.raises(UserError, match="is LLVM 15, but Dr.Jit needs LLVM 16"):
+    with pytest.raises(UserError, match=r"is LLVM 15, but Dr\.Jit needs LLVM 16"):
         find_libllvm({"DRJIT_LIBLLVM_PATH": str(old)})
     with pytest.raises(UserError, match="is not a file"):
         find_libllvm({"DRJIT_LIBLLVM_PATH": str(tmp_path / "missing.so")})
 
 
-@pytest.mark.skipif(
-    not os.path.exists("/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1"), reason="needs the stock libLLVM 15"
-)
+STOCK_LLVM_15 = "/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1"
+
+
+@pytest.mark.skipif(not os.path.exists(STOCK_LLVM_15), reason="needs the stock libLLVM 15")
 def test_cli_with_llvm_15_exits_cleanly_instead_of_aborting(tmp_path):
     """The real trap: LLVM 15 would abort the process at the first render."""
-    env = dict(os.environ, DRJIT_LIBLLVM_PATH="/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1")
+    env = dict(os.environ, DRJIT_LIBLLVM_PATH=STOCK_LLVM_15)
     proc = subprocess.run(
         [sys.executable, "-m", "nmcompare.cli", "render", REPO / "scenes" / "cube.yaml", "--out",
          tmp_path / "out"],
