@@ -16,6 +16,7 @@ from rich.table import Table
 
 from .config import MODES, load_config
 from .errors import UserError
+from .validate import DEFAULT_TOLERANCE
 
 console = Console(stderr=True, highlight=False)
 out_console = Console(highlight=False)
@@ -90,6 +91,46 @@ def cmd_render(args: argparse.Namespace) -> None:
     out_console.print(f"wrote {exr_path}\nwrote {png_path}")
 
 
+def cmd_validate(args: argparse.Namespace) -> int:
+    """Check each tangent-space mode's normals against the OpenGL reference."""
+    from . import report as report_mod
+    from .backend import load_mitsuba
+    from .outputs import ensure_output_dir
+    from .scene import prepare_objects
+    from .validate import validate
+
+    if not args.tolerance > 0:
+        raise UserError(
+            f"--tolerance {args.tolerance} is not valid; use a positive angle in degrees."
+        )
+    cfg = load_config(args.config)
+    objects = prepare_objects(cfg)
+    load_mitsuba(cfg.scene.render.variant)
+    out_dir = ensure_output_dir(args.out)
+    report = validate(cfg, objects, tolerance=args.tolerance)
+    name = cfg.scene.name
+    written = [report_mod.write_validation_exr(out_dir / f"{name}.validate.exr", report)]
+    for mode in report.modes:
+        written.append(
+            report_mod.write_heatmap(out_dir / f"{name}.validate.{mode}.png", report, mode)
+        )
+    if args.json:
+        print(report_mod.to_json(report))
+    else:
+        for table in report_mod.validation_tables(report):
+            out_console.print(table)
+        out_console.print(report_mod.shading_line(report))
+        for path in written:
+            out_console.print(f"wrote {path}")
+    if report.disagreeing:
+        console.print(
+            f"nmcompare: {', '.join(report.disagreeing)} disagree(s) with the raster reference "
+            f"(p99 angle over {args.tolerance}°).",
+            markup=False,
+        )
+    return report.exit_code
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="nmcompare",
@@ -107,20 +148,36 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--spp", type=int, help="samples per pixel (overrides the YAML)")
     p.add_argument("--modes", help=f"comma-separated subset of: {', '.join(MODES)}")
     p.set_defaults(run=cmd_render)
+    p = sub.add_parser(
+        "validate",
+        help="check tangent-space modes against the OpenGL raster reference",
+        description="Per-pixel angle between each tangent-space mode's shading normal and the "
+        "raster reference's. Exit 0: every mode agrees; 1: some mode disagrees; 2: bad input.",
+    )
+    p.add_argument("config", type=Path, help="scene YAML file")
+    p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default: out)")
+    p.add_argument(
+        "--tolerance",
+        type=float,
+        default=DEFAULT_TOLERANCE,
+        help=f"degrees allowed on the 99th percentile (default: {DEFAULT_TOLERANCE})",
+    )
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.set_defaults(run=cmd_validate)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        args.run(args)
+        code = args.run(args)
     except UserError as err:
         console.print(f"nmcompare: error: {err}", markup=False, soft_wrap=True)
         return err.exit_code
     except KeyboardInterrupt:
         console.print("nmcompare: interrupted; earlier outputs are untouched.", markup=False)
         return 130
-    return 0
+    return code or 0
 
 
 if __name__ == "__main__":

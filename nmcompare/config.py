@@ -68,7 +68,10 @@ class MitsubaNormalmap(Strict):
 
 
 class Transform(Strict):
-    """Applied to the mesh before anything else: scale, then rotate (X, Y, Z), then translate."""
+    """Applied to the mesh before anything else: scale, then rotate (X, Y, Z), then translate.
+
+    A negative scale factor mirrors the mesh, which mirrors its UV layout too: the
+    tangent handedness w becomes -1 (winding is kept outward)."""
 
     translate: Vec3 = (0.0, 0.0, 0.0)
     rotate: Vec3 = (0.0, 0.0, 0.0)
@@ -77,9 +80,9 @@ class Transform(Strict):
 
     @field_validator("scale")
     @classmethod
-    def _positive_scale(cls, value):
-        if isinstance(value, tuple) and min(value) <= 0:
-            raise ValueError("every scale factor must be greater than 0")
+    def _nonzero_scale(cls, value):
+        if isinstance(value, tuple) and min(abs(v) for v in value) == 0:
+            raise ValueError("scale factors must not be 0 (negative ones mirror)")
         return value
 
 

@@ -18,7 +18,7 @@ import numpy as np
 from .backend import load_mitsuba
 from .config import SceneConfig
 from .conventions import uv_to_mitsuba
-from .scene import PreparedObject, build_scene, plan_max_depth, prepare_objects
+from .scene import PreparedObject, build_scene, plan_max_depth, prepare_objects, shading_for
 
 
 @dataclass
@@ -89,6 +89,47 @@ def _image(values: np.ndarray, valid: np.ndarray, h: int, w: int) -> np.ndarray:
     return values.reshape(h, w, -1).astype(np.float32)
 
 
+def first_hit(mi, scene, parts) -> tuple[FirstHit, Callable]:
+    """Trace one ray per pixel centre; return the mode-independent layers and a function
+    giving the world-space shading normals of a mode's `parts` at those same hits."""
+    import drjit as dr
+
+    rays, (h, w) = pixel_centre_rays(mi, scene.sensors()[0])
+    si = scene.ray_intersect(rays)
+    masks = _shape_masks(mi, si, [shape for shape, _ in parts])
+    hit = _first_hit_layers(si, masks, h, w)
+
+    def normals(mode_parts, which: str = "normal") -> np.ndarray:
+        total = mi.Vector3f(0.0)
+        for mask, (_, shading) in zip(masks, mode_parts, strict=True):
+            total = dr.select(mask, getattr(shading, which)(si, mask), total)
+        return _image(np.array(total).T, hit.valid.ravel(), h, w)
+
+    return hit, normals
+
+
+def mode_normals(
+    config: SceneConfig, objects: list[PreparedObject], modes: list[str]
+) -> tuple[FirstHit, dict[str, dict[str, np.ndarray]]]:
+    """First-hit normals of several modes without rendering radiance, as
+    {mode: {"normal": ..., "mapped_normal": ...}} (see `scene.Shading`). All modes share
+    one scene's hits; each mode's BSDFs are evaluated at them.
+    """
+    mi = load_mitsuba(config.scene.render.variant)
+    scene, parts = build_scene(mi, config, objects, "flat")
+    hit, normals = first_hit(mi, scene, parts)
+    out = {}
+    for mode in modes:
+        mode_parts = []
+        for (shape, _), obj in zip(parts, objects, strict=True):
+            shading = shading_for(mi, config, obj, mode)
+            if hasattr(shading.bsdf, "bind"):
+                shading.bsdf.bind(shape)
+            mode_parts.append((shape, shading))
+        out[mode] = {key: normals(mode_parts, key) for key in ("normal", "mapped_normal")}
+    return hit, out
+
+
 def render(
     config: SceneConfig,
     modes: list[str] | None = None,
@@ -120,20 +161,8 @@ def render(
         dr.sync_thread()
         radiance = np.array(radiance, dtype=np.float32)
         seconds = time.perf_counter() - start
-        rays, (h, w) = pixel_centre_rays(mi, scene.sensors()[0])
-        si = scene.ray_intersect(rays)
-        masks = _shape_masks(mi, si, [shape for shape, _ in parts])
-        if hit is None:
-            hit = _first_hit_layers(si, masks, h, w)
-        normal = mi.Vector3f(0.0)
-        for mask, (_, shading) in zip(masks, parts, strict=True):
-            normal = dr.select(mask, shading.normal(si, mask), normal)
-        image = ModeImage(
-            mode,
-            np.ascontiguousarray(radiance[..., :3]),
-            _image(np.array(normal).T, hit.valid.ravel(), h, w),
-            seconds,
-        )
+        hit, normals = first_hit(mi, scene, parts)
+        image = ModeImage(mode, np.ascontiguousarray(radiance[..., :3]), normals(parts), seconds)
         images[mode] = image
         if on_mode_done:
             on_mode_done(image)

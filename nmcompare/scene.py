@@ -148,10 +148,20 @@ def texture_dict(mi, texels: np.ndarray, filter_type: str) -> dict:
 
 @dataclass
 class Shading:
-    """An object's BSDF in one mode and the world-space shading normal that BSDF uses."""
+    """An object's BSDF in one mode and its world-space normals at a hit.
+
+    `normal` is the normal the BSDF shades with; `mapped_normal` is the normal map's
+    normal through the mode's tangent frame *before* the below-surface policy (our bend
+    toward a grazing viewer, Mitsuba's flip), which is what tangent validation compares.
+    """
 
     bsdf: object
     normal: object  # callable(si, active) -> mi.Vector3f
+    mapped_normal: object = None  # same signature; None: equal to `normal`
+
+    def __post_init__(self):
+        if self.mapped_normal is None:
+            self.mapped_normal = self.normal
 
 
 def shading_for(mi, config: SceneConfig, obj: PreparedObject, mode: str) -> Shading:
@@ -178,14 +188,21 @@ def shading_for(mi, config: SceneConfig, obj: PreparedObject, mode: str) -> Shad
         def normal(si, active=True):
             return classes.mitsuba_normal(texture, si, options.flip_invalid_normals, active)
 
-        return Shading(bsdf, normal)
+        def mapped(si, active=True):
+            return classes.mitsuba_normal(texture, si, False, active)
+
+        return Shading(bsdf, normal, mapped)
     if mode == "tbn":
         bsdf = classes.TangentSpaceBSDF(nested, texture)
     elif mode == "no_tangent":
         bsdf = classes.WorldSpaceBSDF(nested, texture)
     else:
         raise ValueError(f"unknown mode {mode!r}")
-    return Shading(bsdf, lambda si, active=True: bsdf.shading_frame(si, active).n)
+    return Shading(
+        bsdf,
+        lambda si, active=True: bsdf.shading_frame(si, active).n,
+        lambda si, active=True: bsdf.world_normal(si, active)[0],
+    )
 
 
 def mitsuba_mesh(mi, obj: PreparedObject, bsdf):

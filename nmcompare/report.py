@@ -1,0 +1,124 @@
+"""Reports a person reads: validation tables on the terminal, heatmaps and EXR layers.
+
+Kept apart from `validate` so the numbers can be computed (and tested) without drawing.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from rich.table import Table
+
+from . import exr
+from .outputs import atomic_write
+from .validate import ValidationReport
+
+HEATMAP_MAX_DEG = 10.0  # colour scale of the angle heatmaps, clipped above
+
+
+def stats_row(name, s, tolerance) -> list[str]:
+    return [
+        name,
+        str(s.pixels),
+        f"{s.mean:.3f}",
+        f"{s.p95:.3f}",
+        f"{s.p99:.3f}",
+        f"{s.max:.2f}",
+        f"{100 * s.over:.2f}%",
+    ]
+
+
+def validation_tables(report: ValidationReport) -> list[Table]:
+    head = ["", "pixels", "mean°", "p95°", "p99°", "max°", f"> {report.tolerance}°"]
+    summary = Table(
+        title=f"{report.scene}: shading normal vs raster reference "
+        f"(agrees when p99 <= {report.tolerance}°)"
+    )
+    for column in [*head, "policy px", "verdict"]:
+        summary.add_column(column, justify="left" if column in ("", "verdict") else "right")
+    for mode, r in report.modes.items():
+        verdict = "[green]agrees[/green]" if r.agrees else "[red]DISAGREES[/red]"
+        summary.add_row(
+            *stats_row(mode, r.overall, report.tolerance), f"{100 * r.policy_share:.2f}%", verdict
+        )
+    tables = [summary]
+    for mode, r in report.modes.items():
+        detail = Table(title=f"{mode}: per object and UV island")
+        for column in head:
+            detail.add_column(column, justify="left" if column == "" else "right")
+        for name, s in {**r.per_object, **r.per_island}.items():
+            detail.add_row(*stats_row(name, s, report.tolerance))
+        tables.append(detail)
+    return tables
+
+
+def shading_line(report: ValidationReport) -> str:
+    s = report.shading
+    if s is None:
+        return "shading check: skipped (needs tbn and a point or directional light)"
+    return (
+        f"shading check (tbn direct light vs raster Lambert, {s.lights}; error of n.l): "
+        f"max {s.max_relative:.2e}, p99 {s.p99_relative:.2e} over {s.pixels} interior pixels"
+    )
+
+
+def to_json(report: ValidationReport) -> str:
+    return json.dumps(report.to_json(), indent=2)
+
+
+def write_validation_exr(path: Path, report: ValidationReport) -> Path:
+    channels = {}
+    for mode, angle in report.angle_images.items():
+        channels[f"{mode}.angle_error"] = angle
+    for name, normal in report.normal_images.items():
+        for i, c in enumerate("XYZ"):
+            channels[f"{name}.normal.{c}"] = normal[..., i]
+    channels["compared"] = report.compared.astype(np.float32)
+    meta = {
+        "tolerance_deg": float(report.tolerance),
+        "report": json.dumps(report.to_json()),
+        "angles": "degrees between each mode's mapped normal (before the below-surface "
+        "policy) and the raster reference; 0 where not compared",
+    }
+    return exr.write_layers(path, channels, meta)
+
+
+def write_heatmap(path: Path, report: ValidationReport, mode: str) -> Path:
+    """Raster normal | path-traced normal | angle heatmap with a colour bar, one PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .preview import normals_to_rgb
+
+    r = report.modes[mode]
+    h, w = report.compared.shape
+    fig, axes = plt.subplots(1, 3, figsize=(12, 4.4 * h / w + 0.6), dpi=100)
+    panels = [
+        ("raster reference normal", normals_to_rgb(report.normal_images["raster"])),
+        (f"{mode} normal (path traced)", normals_to_rgb(report.normal_images[mode])),
+    ]
+    for ax, (title, image) in zip(axes, panels, strict=False):
+        ax.imshow(image)
+        ax.set_title(title, fontsize=10)
+    angle = np.where(report.compared, report.angle_images[mode], np.nan)
+    cmap = matplotlib.colormaps["magma"].copy()
+    cmap.set_bad("#808080")  # background: not compared
+    im = axes[2].imshow(angle, cmap=cmap, vmin=0.0, vmax=HEATMAP_MAX_DEG)
+    axes[2].set_title(
+        f"angle error: p99 {r.overall.p99:.3f}°, max {r.overall.max:.3f}°", fontsize=10
+    )
+    for ax in axes:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    bar = fig.colorbar(im, ax=axes[2], fraction=0.046, pad=0.04)
+    bar.set_label(f"degrees (clipped at {HEATMAP_MAX_DEG:g})")
+    verdict = "agrees" if r.agrees else "DISAGREES"
+    fig.suptitle(f"{report.scene} / {mode}: {verdict} (tolerance {report.tolerance}° on p99)")
+    fig.tight_layout()
+    atomic_write(path, lambda temp: fig.savefig(temp, format="png"))
+    plt.close(fig)
+    return path

@@ -1,0 +1,283 @@
+"""Tangent validation: the path tracer's shading normals against the OpenGL reference.
+
+For each mode that has a tangent space, the angle between Mitsuba's first-hit shading
+normal and the rasterizer's (the lab's own TBN pipeline), per pixel. Both sample pixel
+centres, so pixel (i, j) is the same surface point in both; only pixels where both see
+the same object and triangle are compared.
+
+A mode *agrees* when its 99th-percentile angle is within the tolerance: a handful of
+pixels may legitimately differ (Mitsuba's `flip_invalid_normals`, our own bend toward a
+grazing viewer), a wrong tangent frame moves far more than 1% of them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from .config import SceneConfig
+from .scene import PreparedObject
+
+TANGENT_MODES = ("mitsuba", "tbn")
+"""Modes whose normal goes through a tangent frame (and so can be validated)."""
+DEFAULT_TOLERANCE = 0.5  # degrees, on the 99th percentile
+
+
+@dataclass
+class AngleStats:
+    pixels: int
+    mean: float
+    p95: float
+    p99: float
+    max: float
+    over: float  # share of pixels over the tolerance
+
+    @classmethod
+    def of(cls, angles: np.ndarray, tolerance: float) -> AngleStats:
+        if angles.size == 0:
+            return cls(0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        return cls(
+            int(angles.size),
+            float(angles.mean()),
+            float(np.percentile(angles, 95)),
+            float(np.percentile(angles, 99)),
+            float(angles.max()),
+            float((angles > tolerance).mean()),
+        )
+
+
+@dataclass
+class ModeReport:
+    mode: str
+    overall: AngleStats
+    per_object: dict[str, AngleStats]
+    per_island: dict[str, AngleStats]  # "object 0 / island 3" (a cube face is an island)
+    agrees: bool
+    policy_share: float = 0.0
+    """Share of compared pixels whose shading normal the below-surface policy changed
+    (viewer behind the mapped normal: `tbn` bends it, Mitsuba flips it). The angle is
+    measured before the policy, so these pixels still validate the tangent frame."""
+
+
+@dataclass
+class ShadingCheck:
+    """Raster Lambert vs the path tracer's direct light for `tbn` (deterministic set-up).
+
+    Relative errors are |traced - raster| / (albedo / pi * sum of irradiance), the error
+    of the n.l factor, per interior pixel.
+    """
+
+    pixels: int
+    max_relative: float
+    p99_relative: float
+    lights: str
+
+
+@dataclass
+class ValidationReport:
+    scene: str
+    tolerance: float
+    modes: dict[str, ModeReport]
+    shading: ShadingCheck | None = None
+    angle_images: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    normal_images: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    policy_masks: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    compared: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def disagreeing(self) -> list[str]:
+        return [m for m, r in self.modes.items() if not r.agrees]
+
+    @property
+    def exit_code(self) -> int:
+        return 1 if self.disagreeing else 0
+
+    def to_json(self) -> dict:
+        return {
+            "scene": self.scene,
+            "tolerance_deg": self.tolerance,
+            "criterion": "p99 angle <= tolerance",
+            "modes": {m: asdict(r) for m, r in self.modes.items()},
+            "shading_check": asdict(self.shading) if self.shading else None,
+            "disagreeing": self.disagreeing,
+        }
+
+
+def raster_inputs(config: SceneConfig, objects: list[PreparedObject]):
+    """The rasterizer's camera, objects and lights for the same scene."""
+    from . import raster
+
+    cam = config.scene.camera
+    camera = raster.RasterCamera(cam.origin, cam.target, cam.up, cam.fov, cam.width, cam.height)
+    flat = np.array([[[0.5, 0.5, 1.0]]], np.float32)
+    robjects = [
+        raster.RasterObject(
+            positions=o.mesh.positions,
+            normals=o.mesh.normals,
+            uvs=o.mesh.uvs,
+            tangents=o.tangents,
+            faces=o.mesh.faces,
+            albedo=o.albedo,
+            normal_map=o.normal_map if o.normal_map is not None else flat,
+            filter=o.filter,
+        )
+        for o in objects
+    ]
+    lights = []
+    for light in config.scene.lights:
+        if light.type == "point":
+            lights.append(raster.PointLight(light.position, light.intensity))
+        elif light.type == "directional":
+            lights.append(raster.DirectionalLight(light.direction, light.irradiance))
+    return camera, robjects, lights
+
+
+def uv_islands(positions, normals, uvs, faces) -> np.ndarray:
+    """Island index per face: faces joined through corners with equal position, normal
+    and UV (so a cube's faces, or the two sides of a UV seam, are separate islands)."""
+    keys = np.concatenate([positions, normals, uvs], axis=1)
+    _, welded = np.unique(keys, axis=0, return_inverse=True)
+    corners = welded.reshape(-1)[faces.reshape(-1)].reshape(faces.shape)
+    label = np.arange(len(faces))
+    vertex_label = np.full(welded.max() + 1, len(faces))
+    while True:
+        np.minimum.at(vertex_label, corners.ravel(), np.repeat(label, 3))
+        new = vertex_label[corners].min(axis=1)
+        if np.array_equal(new, label):
+            break
+        label = new
+    return np.unique(label, return_inverse=True)[1]
+
+
+def angles_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle between unit vectors, stable for small angles (atan2 of |a x b| and a . b)."""
+    cross = np.linalg.norm(np.cross(a, b), axis=-1)
+    return np.degrees(np.arctan2(cross, np.sum(a * b, axis=-1)))
+
+
+def validate(
+    config: SceneConfig,
+    objects: list[PreparedObject],
+    modes: list[str] | None = None,
+    tolerance: float = DEFAULT_TOLERANCE,
+    reference_objects: list[PreparedObject] | None = None,
+    shading_check: bool = True,
+) -> ValidationReport:
+    """Compare each tangent-space mode's normals with the raster reference.
+
+    `reference_objects` (default: `objects`) feed the rasterizer; passing deliberately
+    broken `objects` shows what a wrong tangent looks like.
+    """
+    from .raster import rasterize
+    from .render import mode_normals
+
+    modes = [m for m in (modes or config.scene.modes) if m in TANGENT_MODES] or list(TANGENT_MODES)
+    reference_objects = reference_objects or objects
+    ras = rasterize(*raster_inputs(config, reference_objects))
+    hit, normals = mode_normals(config, objects, modes)
+    compared = (
+        hit.valid & ras.mask & (hit.object_id == ras.object_id) & (hit.prim_id == ras.prim_id)
+    )
+    islands = [
+        uv_islands(o.mesh.positions, o.mesh.normals, o.mesh.uvs, o.mesh.faces)
+        for o in reference_objects
+    ]
+    island_of_pixel = np.full(hit.valid.shape, -1)
+    for k, island in enumerate(islands):
+        here = compared & (hit.object_id == k)
+        island_of_pixel[here] = island[hit.prim_id[here]]
+    report = ValidationReport(config.scene.name, tolerance, {}, compared=compared)
+    report.normal_images["raster"] = ras.normal
+    for mode in modes:
+        mapped = normals[mode]["mapped_normal"]
+        angle = np.where(compared, angles_deg(mapped, ras.normal), 0.0).astype(np.float32)
+        policy = compared & (angles_deg(normals[mode]["normal"], mapped) > 1e-3)
+        report.angle_images[mode] = angle
+        report.normal_images[mode] = mapped
+        report.policy_masks[mode] = policy
+        per_object, per_island = {}, {}
+        for k in range(len(reference_objects)):
+            in_object = compared & (hit.object_id == k)
+            per_object[f"object {k}"] = AngleStats.of(angle[in_object], tolerance)
+            for i in np.unique(island_of_pixel[in_object]):
+                mask = in_object & (island_of_pixel == i)
+                per_island[f"object {k} / island {i}"] = AngleStats.of(angle[mask], tolerance)
+        overall = AngleStats.of(angle[compared], tolerance)
+        report.modes[mode] = ModeReport(
+            mode,
+            overall,
+            per_object,
+            per_island,
+            agrees=overall.p99 <= tolerance,
+            policy_share=float(policy[compared].mean()) if compared.any() else 0.0,
+        )
+    if shading_check and "tbn" in modes:
+        report.shading = check_shading(config, objects, ras, compared & ~report.policy_masks["tbn"])
+    return report
+
+
+def check_shading(config, objects, ras, compared) -> ShadingCheck | None:
+    """`tbn` under the scene's point and directional lights, one sample at each pixel
+    centre (stratified, no jitter) and one emitter sample per light (a render per light),
+    against the raster's Lambert.
+
+    Deterministic, so the two must agree per pixel up to float rounding. Pixels where
+    the below-surface policy bent the normal are left out by the caller (the lab's
+    shader has no such policy). Returns None when the scene has no point or directional
+    light; constant lights are left out.
+    """
+    from .backend import load_mitsuba
+    from .scene import build_scene
+
+    lights = [light for light in config.scene.lights if light.type != "constant"]
+    if not lights:
+        return None
+    mi = load_mitsuba(config.scene.render.variant)
+    traced = 0.0
+    for light in lights:  # one light per render: light selection would add noise
+        one = SceneConfig(config.scene.model_copy(update={"lights": [light]}), config.path, "")
+        scene, _ = build_scene(
+            mi,
+            one,
+            objects,
+            "tbn",
+            integrator={"type": "direct", "emitter_samples": 1, "bsdf_samples": 0},
+            sampler={"type": "stratified", "sample_count": 1, "jitter": False},
+        )
+        traced = traced + np.array(mi.render(scene, spp=1))[..., :3]
+    inner = compared & _interior(compared)
+    ref = ras.direct[inner]
+    # Relative to the pixel's head-on value albedo / pi * sum(E): the error of the cosine
+    # factor n.l. Relative to the pixel itself is ill-conditioned at the terminator
+    # (n.l -> 0), where float32 normals 1e-5 rad apart already differ by a percent.
+    head_on = ras.albedo[inner] / np.pi * _irradiance(lights, ras.position[inner])
+    rel = (np.abs(traced[inner] - ref) / np.maximum(head_on, 1e-12)).max(axis=-1)
+    if rel.size == 0:
+        return ShadingCheck(0, 0.0, 0.0, ", ".join(light.type for light in lights))
+    return ShadingCheck(
+        int(rel.size),
+        float(rel.max()),
+        float(np.percentile(rel, 99)),
+        ", ".join(light.type for light in lights),
+    )
+
+
+def _irradiance(lights, points: np.ndarray) -> np.ndarray:
+    """Sum of the lights' irradiance at `points` on a surface facing each light."""
+    total = np.zeros_like(points)
+    for light in lights:
+        if light.type == "point":
+            d2 = np.sum((np.asarray(light.position) - points) ** 2, axis=-1, keepdims=True)
+            total += np.asarray(light.intensity) / d2
+        else:
+            total += np.asarray(light.irradiance)
+    return total
+
+
+def _interior(mask: np.ndarray) -> np.ndarray:
+    inner = mask.copy()
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            inner &= np.roll(np.roll(mask, dy, 0), dx, 1)
+    return inner
