@@ -261,6 +261,40 @@ def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return parent
 
 
+_ADOPT_LAYERS = 32
+
+
+def _adopt_orientation(orient: np.ndarray, fa: np.ndarray, fb: np.ndarray) -> None:
+    """Give faces with orient 0 the orientation of their edge-neighbours, in place.
+
+    MikkTSpace: a face without a usable tangent takes the orientation of the first group
+    that reaches it. Here, order-independently: breadth first from the faces that have one,
+    each face takes the majority of its already-oriented neighbours (+1 on ties). After
+    `_ADOPT_LAYERS` layers (only huge zero-UV regions get there) every remaining connected
+    region takes the majority of the oriented faces around it, in one step.
+    """
+    nf = len(orient)
+    adj_a, adj_b = np.concatenate([fa, fb]), np.concatenate([fb, fa])
+    for _ in range(_ADOPT_LAYERS):
+        keep = orient[adj_a] == 0
+        adj_a, adj_b = adj_a[keep], adj_b[keep]
+        m = orient[adj_b] != 0
+        if not m.any():
+            return
+        s = np.bincount(adj_a[m], orient[adj_b[m]], minlength=nf)
+        reached = np.bincount(adj_a[m], minlength=nf) > 0
+        orient[reached] = np.where(s[reached] >= 0, 1, -1)
+    keep = orient[adj_a] == 0
+    adj_a, adj_b = adj_a[keep], adj_b[keep]
+    inner = orient[adj_b] == 0
+    region = _components(nf, adj_a[inner], adj_b[inner])
+    m = ~inner
+    s = np.bincount(region[adj_a[m]], orient[adj_b[m]], minlength=nf)
+    reached = np.bincount(region[adj_a[m]], minlength=nf) > 0
+    todo = (orient == 0) & reached[region]
+    orient[todo] = np.where(s[region[todo]] >= 0, 1, -1)
+
+
 def _tangents_mikktspace(p_orig, n_orig, uv_orig, p, n, uv, faces):
     """MikkTSpace's result, vectorised (see `compute_tangents` for what differs)."""
     nf = len(faces)
@@ -285,16 +319,7 @@ def _tangents_mikktspace(p_orig, n_orig, uv_orig, p, n, uv, faces):
     h1, h2 = _pair_half_edges(ha, hb)
     fa, fb = hf[h1], hf[h2]
 
-    # Faces with no usable tangent adopt the orientation of their neighbours, layer by layer
-    # outward from the good faces (MikkTSpace: of the first group that reaches them).
-    adj_a, adj_b = np.concatenate([fa, fb]), np.concatenate([fb, fa])
-    while True:
-        m = (orient[adj_a] == 0) & (orient[adj_b] != 0)
-        if not m.any():
-            break
-        s = np.bincount(adj_a[m], orient[adj_b[m]], minlength=nf)
-        reached = np.bincount(adj_a[m], minlength=nf) > 0
-        pass
+    _adopt_orientation(orient, fa, fb)
 
     # Corners around one welded vertex are grouped when their faces share an edge at that
     # vertex and have the same orientation: connected components over corners.
@@ -391,7 +416,13 @@ def compute_tangents(positions, normals, uvs, faces, method: str = "mikktspace")
         the group projects to zero) get the fallback frame with w = +1. (3) Subgroups by
         the angular threshold are not formed: at 180 degrees MikkTSpace only splits
         tangents that are exactly opposite after projection, inside one orientation group.
-        (4) Zero tests are relative (1e-9) where MikkTSpace compares with FLT_MIN.
+        (4) Zero tests are relative (1e-9) where MikkTSpace compares with FLT_MIN, and
+        the arithmetic is float64, so near-degenerate slivers whose float32 tangent is
+        rounding noise can differ. (5) MikkTSpace's BuildNeighborsFast never sub-sorts the
+        last run of edges (those with the largest first welded index), so it can miss an
+        adjacency there and split a vertex into two groups; every edge is paired here.
+        Checked against mikktspace.c compiled with that fix: equal to float32 rounding
+        (1.2e-7) on meshes without zero-UV-area faces.
         Non-manifold edges are paired like MikkTSpace (k-th with k-th in face order), so
         there, as in MikkTSpace, face order matters.
     """

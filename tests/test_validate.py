@@ -96,7 +96,8 @@ def test_cli_reports_mitsuba_on_a_mirrored_cube(tmp_path):
     """A mirror transform flips UV handedness: Mitsuba's frame reads green upside down."""
     path = mirrored_cube_config(tmp_path)
     proc = subprocess.run(
-        [sys.executable, "-m", "nmcompare.cli", "validate", path, "--out", tmp_path / "v", "--json"],
+        [sys.executable, "-m", "nmcompare.cli", "validate", path, "--out", tmp_path / "v",
+         "--json"],
         capture_output=True, text=True,
     )  # fmt: skip
     assert proc.returncode == 1, proc.stderr
