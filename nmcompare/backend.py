@@ -35,17 +35,16 @@ def load_mitsuba(variant: str = DEFAULT_VARIANT):
     if mi.variant() != variant:
         if variant not in mi.variants():
             raise UserError(f"This Mitsuba build has no '{variant}' variant.")
-        try:
-            mi.set_variant(variant)
-        except (ImportError, RuntimeError) as err:
-            hint = " (it needs an NVIDIA GPU and driver)" if variant.startswith("cuda") else ""
-            raise UserError(f"Mitsuba variant '{variant}' cannot start here{hint}: {err}") from None
         if variant.startswith("cuda"):
             import drjit as dr
 
             if not dr.has_backend(dr.JitBackend.CUDA):
                 raise UserError(
-                    f"Variant '{variant}' needs an NVIDIA GPU with a CUDA driver, and none was "
+                    f"Variant '{variant}' needs an NVIDIA GPU with a CUDA driver and none was "
                     "found; use render.variant: llvm_ad_rgb."
                 )
+        try:
+            mi.set_variant(variant)
+        except (ImportError, RuntimeError) as err:
+            raise UserError(f"Mitsuba variant '{variant}' cannot start here: {err}") from None
     return mi

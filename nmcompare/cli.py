@@ -37,13 +37,22 @@ def parse_modes(text: str | None, config_path: Path) -> list[str] | None:
     return list(dict.fromkeys(modes))
 
 
+def start_backend(cfg) -> None:
+    """Import Mitsuba with the scene's variant; a missing GPU or LLVM names the scene file."""
+    from .backend import load_mitsuba
+
+    try:
+        load_mitsuba(cfg.scene.render.variant)
+    except UserError as err:
+        raise UserError(f"{cfg.path}: render.variant {cfg.scene.render.variant}: {err}") from None
+
+
 def cmd_render(args: argparse.Namespace) -> None:
     """Render every shading mode; write OUT/<name>.exr (all layers) and OUT/<name>.png."""
     from . import exr, outputs, preview
     from .render import render as render_modes
 
     config, out, spp = args.config, args.out, args.spp
-    from .backend import load_mitsuba
     from .scene import prepare_objects
 
     cfg = load_config(config)
@@ -51,7 +60,7 @@ def cmd_render(args: argparse.Namespace) -> None:
     if spp is not None and spp <= 0:
         raise UserError(f"--spp {spp} is not valid; use a positive number of samples per pixel.")
     objects = prepare_objects(cfg)  # reads and checks every mesh and texture first
-    load_mitsuba(cfg.scene.render.variant)  # a missing LLVM or GPU is reported before any output
+    start_backend(cfg)  # a missing LLVM or GPU is reported before any output
     out_dir = outputs.ensure_output_dir(out)
     name = cfg.scene.name
     status = console.status("")
@@ -94,7 +103,6 @@ def cmd_render(args: argparse.Namespace) -> None:
 def cmd_validate(args: argparse.Namespace) -> int:
     """Check each tangent-space mode's normals against the OpenGL reference."""
     from . import report as report_mod
-    from .backend import load_mitsuba
     from .outputs import ensure_output_dir
     from .scene import prepare_objects
     from .validate import validate
@@ -105,7 +113,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         )
     cfg = load_config(args.config)
     objects = prepare_objects(cfg)
-    load_mitsuba(cfg.scene.render.variant)
+    start_backend(cfg)
     out_dir = ensure_output_dir(args.out)
     report = validate(cfg, objects, tolerance=args.tolerance)
     name = cfg.scene.name

@@ -206,3 +206,20 @@ def test_bad_input_is_one_sentence_and_touches_nothing(case, tmp_path):
 def test_help_runs_from_the_repository():
     proc = run_cli("--help", cwd=REPO)
     assert proc.returncode == 0 and "render" in proc.stdout
+
+
+def test_cuda_variant_without_gpu_is_a_clear_error(write_scene, tmp_path):
+    import drjit as dr
+
+    from nmcompare.backend import load_mitsuba
+
+    load_mitsuba()
+    if dr.has_backend(dr.JitBackend.CUDA):
+        pytest.skip("a CUDA GPU is present")
+    scene = scene_dict()
+    scene["render"]["variant"] = "cuda_ad_rgb"
+    proc = run_cli("render", write_scene(scene), "--out", tmp_path / "out")
+    assert proc.returncode == 2
+    assert "scene.yaml" in proc.stderr and "NVIDIA GPU" in proc.stderr
+    assert "llvm_ad_rgb" in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "out").exists()
