@@ -28,7 +28,8 @@ from .errors import UserError
 MODES = ("flat", "no_tangent", "mitsuba", "tbn")
 """Shading modes, in the order they are shown: see `nmcompare.shaders`."""
 
-TANGENT_METHODS = ("face", "vertex", "mikktspace")
+TANGENT_METHODS = ("face", "vertex", "mikktspace", "supplied")
+"""`supplied`: the tangents a mesh file carries (glTF TANGENT); the rest are computed."""
 BUILTIN_MESHES = ("cube",)
 
 Vec3 = tuple[float, float, float]

@@ -94,6 +94,21 @@ def transformed(mesh: Mesh, matrix: np.ndarray) -> Mesh:
     return Mesh(positions, normals, mesh.uvs.copy(), faces)
 
 
+def transformed_tangents(tangents: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """Per-vertex (V, 4) tangents moved like directions by an affine matrix.
+
+    T maps with the linear part (it lies along dp/du). A mirroring matrix flips the
+    orientation of the surface relative to its UVs, so w changes sign as well.
+    """
+    linear = matrix[:3, :3]
+    out = np.array(tangents, dtype=np.float64, copy=True)
+    t = out[:, :3] @ linear.T
+    out[:, :3] = t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-300)
+    if np.linalg.det(linear) < 0:
+        out[:, 3] = -out[:, 3]
+    return out
+
+
 def is_convex(mesh: Mesh, rel_tol: float = 1e-6) -> bool:
     """True when every vertex lies on or behind every face's plane (a closed convex shell)."""
     p = mesh.corner_positions

@@ -42,25 +42,56 @@ class PreparedObject:
         return self.config.filter
 
 
-def load_object_mesh(config: SceneConfig, index: int) -> Mesh:
+def load_object_mesh(config: SceneConfig, index: int) -> tuple[Mesh, np.ndarray | None]:
+    """The object's mesh in world space and, for `tangents: supplied`, the file's
+    per-vertex tangents (V, 4) moved by the same transform."""
     obj = config.scene.objects[index]
+    where = f"{config.path}: objects[{index}].mesh"
+    supplied = None
     if obj.mesh == "cube":
+        if obj.tangents == "supplied":
+            raise UserError(
+                f"{where}: the built-in cube carries no tangents to supply; "
+                "use tangents: mikktspace (or face, vertex)."
+            )
         mesh = meshes_mod.cube()
     else:
-        raise UserError(
-            f"{config.path}: objects[{index}].mesh: '{obj.mesh}': mesh files are not supported "
-            "yet; use mesh: cube."
+        from .mesh_files import load_mesh_file
+
+        needs_uvs = obj.normal_map is not None or isinstance(obj.albedo, str)
+        loaded = load_mesh_file(
+            config.resolve(obj.mesh),
+            where,
+            need_uvs=needs_uvs,
+            need_tangents=obj.tangents == "supplied",
         )
+        mesh, supplied = loaded.mesh, loaded.tangents
     t = obj.transform
-    return meshes_mod.transformed(mesh, meshes_mod.transform_matrix(t.translate, t.rotate, t.scale))
+    matrix = meshes_mod.transform_matrix(t.translate, t.rotate, t.scale)
+    if supplied is not None:
+        supplied = meshes_mod.transformed_tangents(supplied, matrix)
+    return meshes_mod.transformed(mesh, matrix), supplied
+
+
+def corner_tangents(mesh: Mesh, method: str, supplied: np.ndarray | None) -> np.ndarray:
+    """(F, 3, 4) tangents per face corner, by `method` or from the file's vertices."""
+    if method == "supplied":
+        corner = supplied[mesh.faces].astype(np.float32)
+        t = corner[..., :3] - mesh.normals[mesh.faces] * np.sum(
+            corner[..., :3] * mesh.normals[mesh.faces], axis=-1, keepdims=True
+        )
+        corner[..., :3] = t / np.maximum(np.linalg.norm(t, axis=-1, keepdims=True), 1e-12)
+        corner[..., 3] = np.where(corner[..., 3] < 0, -1.0, 1.0)
+        return corner
+    return compute_tangents(mesh.positions, mesh.normals, mesh.uvs, mesh.faces, method)
 
 
 def prepare_objects(config: SceneConfig) -> list[PreparedObject]:
     prepared = []
     for i, obj in enumerate(config.scene.objects):
         where = f"{config.path}: objects[{i}]"
-        mesh = load_object_mesh(config, i)
-        corner = compute_tangents(mesh.positions, mesh.normals, mesh.uvs, mesh.faces, obj.tangents)
+        mesh, supplied = load_object_mesh(config, i)
+        corner = corner_tangents(mesh, obj.tangents, supplied)
         positions, normals, uvs, tangents, faces = split_by_corner_tangents(
             mesh.positions, mesh.normals, mesh.uvs, mesh.faces, corner
         )
