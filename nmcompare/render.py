@@ -80,7 +80,7 @@ def pixel_centre_rays(mi, sensor):
 
 
 def _shape_masks(mi, si, shapes):
-
+    """Per shape, the lanes whose first hit is on that shape."""
     return [(si.shape == mi.ShapePtr(shape)) & si.is_valid() for shape in shapes]
 
 
@@ -123,8 +123,7 @@ def mode_normals(
         mode_parts = []
         for (shape, _), obj in zip(parts, objects, strict=True):
             shading = shading_for(mi, config, obj, mode)
-            if hasattr(shading.bsdf, "bind"):
-                shading.bsdf.bind(shape)
+            shading.bind(shape)
             mode_parts.append((shape, shading))
         out[mode] = {key: normals(mode_parts, key) for key in ("normal", "mapped_normal")}
     return hit, out

@@ -194,6 +194,11 @@ class Shading:
         if self.mapped_normal is None:
             self.mapped_normal = self.normal
 
+    def bind(self, shape) -> None:
+        """Give a BSDF that reads mesh attributes (the TBN shader) its mesh's buffers."""
+        if hasattr(self.bsdf, "bind"):
+            self.bsdf.bind(shape)
+
 
 def shading_for(mi, config: SceneConfig, obj: PreparedObject, mode: str) -> Shading:
     """The BSDF an object gets in a shading mode, with its first-hit normal function."""
@@ -280,8 +285,7 @@ def build_scene(
     for obj in objects:
         shading = shading_for(mi, config, obj, mode)
         shape = mitsuba_mesh(mi, obj, shading.bsdf)
-        if hasattr(shading.bsdf, "bind"):
-            shading.bsdf.bind(shape)
+        shading.bind(shape)
         scene[f"object_{obj.index}"] = shape
         parts.append((shape, shading))
     return mi.load_dict(scene, optimize=False), parts
