@@ -1,0 +1,853 @@
+"""Mesh files (.obj, .ply, .gltf, .glb) read into a `Mesh`, plus the tangents a glTF supplies.
+
+The readers are small and written here, not trimesh's, because trimesh 5.2 loses what
+normal mapping needs: `trimesh.load(..., force="mesh")` silently replaces the file's
+vertex normals with computed ones (`Scene.dump` copies the meshes without the cache that
+holds them), `maintain_order=True` keeps one UV per OBJ position (UV seams lost), glTF
+TEXCOORD_0 is only read on primitives that have a material, glTF TANGENT is dropped, and
+PLY quads are split in a different face order from OBJ quads. The tests hold these
+readers to trimesh where trimesh is right (positions, UVs, the glTF V flip).
+
+Rules shared by every format:
+
+Vertices
+    Nothing is welded or merged. OBJ: one vertex per distinct `v/vt/vn` index triple, in
+    order of first use by a face (unused `v` lines are dropped). PLY: the file's vertices,
+    in order (split only when per-corner `texcoord` lists give one vertex several UVs).
+    glTF: each primitive's vertices in accessor order, primitives concatenated in the
+    order of a pre-order walk of the scene's node tree (roots in `scenes[scene].nodes`
+    order, children in `children` order, a mesh's primitives in order); each primitive
+    brings its whole accessors, so primitives sharing one vertex buffer each get a copy.
+    Point and line primitives are skipped.
+Triangulation
+    A polygon with corners (c0, c1, ..., ck) becomes the fan (c0, c1, c2), (c0, c2, c3),
+    ..., (c0, ck-1, ck), in file order; a quad (a, b, c, d) gives (a, b, c), (a, c, d),
+    split along a-c. glTF strips and fans follow the glTF spec's orders.
+UVs
+    Always returned in the OpenGL convention (origin bottom-left, v up). OBJ and PLY
+    already use it and are kept as they are; glTF's top-left UVs become (u, 1 - v). PLY
+    UV properties are found under `u`/`v`, `s`/`t`, `texture_u`/`texture_v` or
+    `texture_s`/`texture_t` (first pair present), or per-corner `texcoord` face lists.
+    glTF uses the TEXCOORD set the material's normalTexture names (`texCoord`, default 0);
+    KHR_texture_transform is not applied.
+Normals
+    The file's vertex normals where it has them, normalised. A vertex without one gets the
+    angle-weighted sum (corner angle times unit face normal, Thürmer and Wüthrich 1998) of
+    the triangles that use its position index in the file (an OBJ `v` line, a PLY vertex,
+    a glTF vertex), normalised. Angle weights make the result independent of how a planar
+    polygon is triangulated; grouping by position index means a UV seam over one `v` does
+    not crease the shading, while nothing is welded by position: a flat-shaded OBJ whose
+    faces have their own `v` lines stays faceted. Zero-area triangles add nothing. A
+    zero-length normal, read or computed, becomes the unit normal of the first
+    non-degenerate triangle (lowest face index) using that position index, else (0, 0, 1).
+glTF node transforms
+    Positions by the node's world matrix, normals by its inverse transpose (renormalised),
+    tangents by its linear part (renormalised) with w times sign(det); a mirroring matrix
+    also reverses winding, as `nmcompare.meshes.transformed` does.
+Supplied tangents (glTF TANGENT) and the V flip
+    glTF's normalTexture has "+X right, +Y up" in the *image*, and its bitangent
+    `B = w * cross(N, T)` is the world direction that +Y maps to: image up. glTF's v grows
+    image-down, so image up is -v_gltf = +v_opengl (v_opengl = 1 - v_gltf), which is
+    exactly what B means in `nmcompare.conventions`. T (the +u direction) and N do not
+    change with the flip either, so w is kept as it is, NOT negated. This is what Blender's
+    glTF exporter does (it writes MikkTSpace's bitangent_sign, computed on bottom-left
+    UVs, unchanged while writing u, 1 - v); negating w would be right only for a file whose
+    B pointed toward +v_gltf, which the spec rules out. Tangents are normalised, w becomes
+    its sign; they are not re-orthogonalised against N. Only vertices that faces use must
+    have a valid tangent (finite, non-zero, w != 0); unused ones become (1, 0, 0, 1).
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import re
+import struct
+import urllib.parse
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from nmcompare.errors import UserError
+from nmcompare.meshes import Mesh
+
+__all__ = ["FORMATS", "LoadedMesh", "load_mesh_file"]
+
+FORMATS = (".obj", ".ply", ".gltf", ".glb")
+
+
+@dataclass(frozen=True)
+class LoadedMesh:
+    mesh: Mesh
+    tangents: np.ndarray | None  # (V, 4) float64 from the file (glTF TANGENT), else None
+
+
+class _Bad(Exception):
+    """A parse problem, described as a phrase; turned into a UserError with the file's name."""
+
+
+@dataclass
+class _Raw:
+    """What a reader found, before normals are completed and everything is validated."""
+
+    positions: np.ndarray  # (V, 3)
+    normals: np.ndarray  # (V, 3), rows where has_normal is False are ignored
+    has_normal: np.ndarray  # (V,) bool
+    uvs: np.ndarray | None  # (V, 2) OpenGL convention, None when the file has none
+    has_uv: np.ndarray | None  # (V,) bool, where uvs is not None
+    faces: np.ndarray  # (F, 3) int64
+    tangents: np.ndarray | None  # (V, 4)
+    tangent_gap: str | None  # why tangents is None for a glTF (which primitive lacks them)
+    group: np.ndarray  # (V,) int: the file's position index (OBJ v, PLY vertex) of each vertex
+    describe: Callable[[int], str]  # vertex index -> where it comes from in the file
+
+
+def load_mesh_file(
+    path: Path, where: str, *, need_uvs: bool = True, need_tangents: bool = False
+) -> LoadedMesh:
+    """Read a mesh file into a `Mesh` (see the module docstring for every rule).
+
+    `where` prefixes every error (e.g. "scenes/x.yaml: objects[0].mesh"). `need_uvs`:
+    a mesh without UVs is an error, else it gets zero UVs. `need_tangents`: the file must
+    supply tangents (glTF TANGENT on every primitive). `tangents` in the result is the
+    file's tangents whenever it has usable ones, whatever `need_tangents` says.
+    Every problem raises `UserError`, one sentence naming the file and the fix.
+    """
+    path = Path(path)
+    name = f"mesh file '{path}'"
+    ext = path.suffix.lower()
+    if ext not in FORMATS:
+        raise UserError(
+            f"{where}: {name} has an unsupported extension '{path.suffix}'; "
+            f"use one of {', '.join(FORMATS)}."
+        )
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise UserError(
+            f"{where}: cannot read {name} ({exc.strerror or exc}); check the path and "
+            f"its permissions."
+        ) from None
+    kind = {".obj": "OBJ", ".ply": "PLY", ".gltf": "glTF", ".glb": "GLB"}[ext]
+    try:
+        if ext == ".obj":
+            raw = _read_obj(data)
+        elif ext == ".ply":
+            raw = _read_ply(data)
+        else:
+            raw = _read_gltf(data, path, binary=ext == ".glb")
+    except _Bad as exc:
+        raise UserError(
+            f"{where}: {name} is not a valid {kind} file ({exc}); re-export it."
+        ) from None
+    return _finish(raw, where, name, need_uvs, need_tangents)
+
+
+# ------------------------------------------------------------------------ shared finish
+
+
+def _first_bad(a: np.ndarray) -> int | None:
+    bad = ~np.isfinite(a).reshape(len(a), -1).all(axis=1)
+    return int(np.flatnonzero(bad)[0]) if bad.any() else None
+
+
+def _face_normals(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    p = positions[faces]
+    return np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+
+
+def _unit(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows scaled to unit length (max-abs prescale avoids under/overflow); (rows, nonzero)."""
+    m = np.max(np.abs(a), axis=1, keepdims=True)
+    s = a / np.where(m > 0, m, 1.0)
+    length = np.linalg.norm(s, axis=1, keepdims=True)
+    ok = length[:, 0] > 0
+    return np.where(ok[:, None], s / np.where(length > 0, length, 1.0), 0.0), ok
+
+
+def _finish(raw: _Raw, where: str, name: str, need_uvs: bool, need_tangents: bool):
+    nv = len(raw.positions)
+    faces = raw.faces
+    if len(faces) == 0:
+        raise UserError(
+            f"{where}: {name} has no faces (triangles or polygons); export the mesh with "
+            f"its faces, not as points or lines."
+        )
+    for label, arr, mask in (
+        ("position", raw.positions, None),
+        ("normal", raw.normals, raw.has_normal),
+        ("texture coordinate", raw.uvs, raw.has_uv),
+    ):
+        if arr is None:
+            continue
+        check = arr if mask is None else np.where(mask[:, None], arr, 0.0)
+        bad = _first_bad(check)
+        if bad is not None:
+            raise UserError(
+                f"{where}: {name} has a NaN or infinite {label} at vertex {bad} "
+                f"({raw.describe(bad)}); fix or re-export the mesh."
+            )
+
+    if raw.uvs is None or not raw.has_uv.all():
+        if need_uvs:
+            detail = (
+                "no texture coordinates"
+                if raw.uvs is None or not raw.has_uv.any()
+                else f"no texture coordinates at vertex "
+                f"{int(np.flatnonzero(~raw.has_uv)[0])} "
+                f"({raw.describe(int(np.flatnonzero(~raw.has_uv)[0]))})"
+            )
+            raise UserError(
+                f"{where}: {name} has {detail}, and normal mapping needs UVs; re-export "
+                f"the mesh with UVs (texture coordinates) on every vertex."
+            )
+        uvs = np.zeros((nv, 2)) if raw.uvs is None else np.where(raw.has_uv[:, None], raw.uvs, 0)
+    else:
+        uvs = raw.uvs
+
+    positions = np.ascontiguousarray(raw.positions, dtype=np.float64)
+    fn = _face_normals(positions, faces)
+    normals = np.where(raw.has_normal[:, None], raw.normals, 0.0)
+    missing = ~raw.has_normal
+    _, group = np.unique(raw.group, return_inverse=True)
+    group = group.ravel()
+    ng = int(group.max()) + 1 if nv else 0
+    gf = group[faces]
+    fn_unit, fn_ok = _unit(fn)
+    if missing.any():
+        acc = np.zeros((ng, 3))
+        corners = positions[faces]
+        for k in range(3):
+            a = corners[:, (k + 1) % 3] - corners[:, k]
+            b = corners[:, (k + 2) % 3] - corners[:, k]
+            angle = np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.einsum("ij,ij->i", a, b))
+            np.add.at(acc, gf[:, k], angle[:, None] * fn_unit)
+        normals = np.where(missing[:, None], acc[group], normals)
+    normals, ok = _unit(normals)
+    if not ok.all():
+        first = np.full(ng, len(faces), dtype=np.int64)
+        good = np.flatnonzero(fn_ok)
+        for k in range(3):
+            np.minimum.at(first, gf[good, k], good)
+        first = first[group]
+        has = first < len(faces)
+        fallback = np.where(
+            has[:, None], fn_unit[np.minimum(first, len(faces) - 1)], np.array([0.0, 0.0, 1.0])
+        )
+        normals = np.where(ok[:, None], normals, fallback)
+
+    tangents = raw.tangents
+    gap = raw.tangent_gap
+    if tangents is not None:
+        # Only the tangents of vertices that faces use must be valid; others become +x.
+        used = np.zeros(nv, dtype=bool)
+        used[faces.ravel()] = True
+        tangents = np.where(used[:, None], tangents, np.array([1.0, 0.0, 0.0, 1.0]))
+        bad = _first_bad(tangents)
+        xyz, t_ok = _unit(np.nan_to_num(tangents[:, :3]) if bad is not None else tangents[:, :3])
+        zero_w = tangents[:, 3] == 0
+        if bad is not None:
+            gap = f"a NaN or infinite TANGENT at vertex {bad} ({raw.describe(bad)})"
+        elif not t_ok.all() or zero_w.any():
+            i = int(np.flatnonzero(~t_ok | zero_w)[0])
+            gap = f"a zero TANGENT or w = 0 at vertex {i} ({raw.describe(i)})"
+        if gap is not None:
+            tangents = None
+        else:
+            tangents = np.concatenate([xyz, np.where(tangents[:, 3:] < 0, -1.0, 1.0)], axis=1)
+    if need_tangents and tangents is None:
+        why = gap or "no glTF TANGENT attribute (only .gltf and .glb files can supply them)"
+        raise UserError(
+            f"{where}: `tangents: supplied` needs tangents from the file, but {name} has "
+            f"{why}; use `tangents: mikktspace` (what glTF viewers compute) instead."
+        )
+    mesh = Mesh(
+        positions,
+        np.ascontiguousarray(normals, dtype=np.float64),
+        np.ascontiguousarray(uvs, dtype=np.float64),
+        np.ascontiguousarray(faces, dtype=np.int64),
+    )
+    return LoadedMesh(mesh, None if tangents is None else tangents.astype(np.float64))
+
+
+def _fan(corners: list[int]) -> list[tuple[int, int, int]]:
+    """Polygon (c0, c1, ..., ck) -> triangles (c0, ci, ci+1), i = 1..k-1."""
+    return [(corners[0], corners[i], corners[i + 1]) for i in range(1, len(corners) - 1)]
+
+
+# ---------------------------------------------------------------------------------- OBJ
+
+
+def _obj_index(token: str, count: int, kind: str, lineno: int) -> int:
+    try:
+        i = int(token)
+    except ValueError:
+        raise _Bad(f"line {lineno}: '{token}' is not a {kind} index") from None
+    j = i - 1 if i > 0 else count + i
+    if i == 0 or not 0 <= j < count:
+        raise _Bad(f"line {lineno}: {kind} index {i} is out of range (1..{count})")
+    return j
+
+
+def _read_obj(data: bytes) -> _Raw:
+    text = data.decode("utf-8", errors="replace").replace("\\\r\n", " ").replace("\\\n", " ")
+    v, vt, vn = [], [], []
+    keys: dict[tuple[int, int, int], int] = {}
+    tris: list[tuple[int, int, int]] = []
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        parts = line.split("#", 1)[0].split()
+        if not parts:
+            continue
+        tag = parts[0]
+        try:
+            if tag == "v":
+                v.append([float(x) for x in parts[1:4]])
+                if len(v[-1]) != 3:
+                    raise ValueError
+            elif tag == "vt":
+                uv = [float(x) for x in parts[1:3]]
+                if not uv:
+                    raise ValueError
+                vt.append(uv if len(uv) == 2 else [uv[0], 0.0])
+            elif tag == "vn":
+                vn.append([float(x) for x in parts[1:4]])
+                if len(vn[-1]) != 3:
+                    raise ValueError
+        except ValueError:
+            raise _Bad(f"line {lineno}: '{line.strip()}' is not a valid '{tag}' line") from None
+        if tag != "f":
+            continue
+        if len(parts) < 4:
+            raise _Bad(f"line {lineno}: a face needs at least 3 corners")
+        corners = []
+        for tok in parts[1:]:
+            fields = tok.split("/")
+            if len(fields) > 3 or not fields[0]:
+                raise _Bad(f"line {lineno}: '{tok}' is not a face corner")
+            vi = _obj_index(fields[0], len(v), "vertex", lineno)
+            ti = (
+                _obj_index(fields[1], len(vt), "texture", lineno)
+                if len(fields) > 1 and fields[1]
+                else -1
+            )
+            ni = (
+                _obj_index(fields[2], len(vn), "normal", lineno)
+                if len(fields) > 2 and fields[2]
+                else -1
+            )
+            key = (vi, ti, ni)
+            if key not in keys:
+                keys[key] = len(keys)
+            corners.append(keys[key])
+        tris += _fan(corners)
+    k = np.array(list(keys), dtype=np.int64).reshape(-1, 3)
+    pos = np.asarray(v, dtype=np.float64).reshape(-1, 3)
+    tex = np.asarray(vt, dtype=np.float64).reshape(-1, 2)
+    nrm = np.asarray(vn, dtype=np.float64).reshape(-1, 3)
+    has_uv = k[:, 1] >= 0
+    has_n = k[:, 2] >= 0
+
+    def describe(i: int) -> str:
+        vi, ti, ni = (int(x) for x in k[i])
+        out = f"v {vi + 1}"
+        out += f", vt {ti + 1}" if ti >= 0 else ""
+        out += f", vn {ni + 1}" if ni >= 0 else ""
+        return out + " in the file's 1-based numbering"
+
+    return _Raw(
+        positions=pos[k[:, 0]],
+        normals=nrm[np.maximum(k[:, 2], 0)] if len(nrm) else np.zeros((len(k), 3)),
+        has_normal=has_n,
+        uvs=tex[np.maximum(k[:, 1], 0)] if has_uv.any() else None,
+        has_uv=has_uv if has_uv.any() else None,
+        faces=np.asarray(tris, dtype=np.int64).reshape(-1, 3),
+        tangents=None,
+        tangent_gap=None,
+        group=k[:, 0],
+        describe=describe,
+    )
+
+
+# ---------------------------------------------------------------------------------- PLY
+
+_PLY_TYPES = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
+    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
+    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+}  # fmt: skip
+_PLY_UV_NAMES = (("u", "v"), ("s", "t"), ("texture_u", "texture_v"), ("texture_s", "texture_t"))
+
+
+def _ply_type(name: str) -> str:
+    if name not in _PLY_TYPES:
+        raise _Bad(f"unknown property type '{name}'")
+    return _PLY_TYPES[name]
+
+
+def _ply_header(data: bytes):
+    end = re.search(rb"end_header[ \t]*\r?\n", data)
+    if not data.startswith(b"ply") or end is None:
+        raise _Bad("no 'ply ... end_header' header")
+    lines = data[: end.start()].decode("ascii", errors="replace").splitlines()
+    fmt, elements = None, []
+    for line in lines[1:]:
+        p = line.split()
+        if not p or p[0] in ("comment", "obj_info"):
+            continue
+        if p[0] == "format" and len(p) >= 2:
+            fmt = p[1]
+        elif p[0] == "element" and len(p) == 3:
+            elements.append((p[1], int(p[2]), []))
+        elif p[0] == "property" and elements:
+            if p[1] == "list" and len(p) == 5:
+                elements[-1][2].append((p[4], _ply_type(p[3]), _ply_type(p[2])))
+            elif len(p) == 3:
+                elements[-1][2].append((p[2], _ply_type(p[1]), None))
+            else:
+                raise _Bad(f"bad header line '{line}'")
+        else:
+            raise _Bad(f"bad header line '{line}'")
+    if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
+        raise _Bad(f"unknown format '{fmt}'")
+    return fmt, elements, end.end()
+
+
+def _ply_elements(data: bytes) -> dict[str, dict[str, object]]:
+    """Every element's properties: scalars as arrays, lists as lists of arrays."""
+    fmt, elements, start = _ply_header(data)
+    out: dict[str, dict[str, object]] = {}
+    if fmt == "ascii":
+        tokens = data[start:].split()
+        pos = 0
+        for name, count, props in elements:
+            cols: dict[str, list] = {p[0]: [] for p in props}
+            if all(p[2] is None for p in props):
+                n = count * len(props)
+                if pos + n > len(tokens):
+                    raise _Bad(f"element '{name}' is cut short")
+                block = np.array(tokens[pos : pos + n], dtype=np.float64).reshape(count, -1)
+                pos += n
+                out[name] = {p[0]: block[:, j] for j, p in enumerate(props)}
+                continue
+            for _ in range(count):
+                for pname, _t, ctype in props:
+                    if ctype is None:
+                        cols[pname].append(float(tokens[pos]))
+                        pos += 1
+                    else:
+                        c = int(tokens[pos])
+                        cols[pname].append(np.array(tokens[pos + 1 : pos + 1 + c], np.float64))
+                        pos += 1 + c
+            if pos > len(tokens):
+                raise _Bad(f"element '{name}' is cut short")
+            out[name] = {
+                p[0]: (np.array(cols[p[0]]) if p[2] is None else cols[p[0]]) for p in props
+            }
+        return out
+    bo = "<" if fmt == "binary_little_endian" else ">"
+    pos = start
+    for name, count, props in elements:
+        if all(p[2] is None for p in props):
+            dt = np.dtype([(p[0], bo + p[1]) for p in props])
+            if pos + dt.itemsize * count > len(data):
+                raise _Bad(f"element '{name}' is cut short")
+            rec = np.frombuffer(data, dtype=dt, count=count, offset=pos)
+            pos += dt.itemsize * count
+            out[name] = {p[0]: rec[p[0]].astype(np.float64) for p in props}
+            continue
+        fast = _ply_uniform_rows(data, pos, count, props, bo)
+        if fast is not None:
+            out[name], pos = fast
+            continue
+        cols = {p[0]: [] for p in props}
+        for _ in range(count):
+            for pname, t, ctype in props:
+                if ctype is None:
+                    sz = np.dtype(t).itemsize
+                    cols[pname].append(float(np.frombuffer(data, bo + t, 1, pos)[0]))
+                    pos += sz
+                else:
+                    csz, isz = np.dtype(ctype).itemsize, np.dtype(t).itemsize
+                    c = int(np.frombuffer(data, bo + ctype, 1, pos)[0])
+                    cols[pname].append(np.frombuffer(data, bo + t, c, pos + csz).astype(float))
+                    pos += csz + c * isz
+        out[name] = {p[0]: (np.array(cols[p[0]]) if p[2] is None else cols[p[0]]) for p in props}
+    return out
+
+
+def _ply_uniform_rows(data: bytes, pos: int, count: int, props, bo: str):
+    """Binary rows whose lists all have the first row's lengths (all triangles, say), read
+    in one go: ({name: array}, end offset), or None when the rows differ."""
+    fields, p = [], pos
+    for pname, t, ctype in props:
+        if ctype is None:
+            fields.append((pname, bo + t))
+            p += np.dtype(t).itemsize
+        else:
+            if p + np.dtype(ctype).itemsize > len(data):
+                return None
+            c = int(np.frombuffer(data, bo + ctype, 1, p)[0])
+            fields += [(pname + "\0count", bo + ctype), (pname, bo + t, (c,))]
+            p += np.dtype(ctype).itemsize + c * np.dtype(t).itemsize
+    dt = np.dtype(fields)
+    if count == 0 or pos + dt.itemsize * count > len(data):
+        return None
+    rec = np.frombuffer(data, dtype=dt, count=count, offset=pos)
+    for pname, _t, ctype in props:
+        if ctype is not None and (rec[pname + "\0count"] != rec.dtype[pname].shape[0]).any():
+            return None
+    cols = {pname: rec[pname].astype(np.float64) for pname, _t, _c in props}
+    return cols, pos + dt.itemsize * count
+
+
+def _read_ply(data: bytes) -> _Raw:
+    try:
+        el = _ply_elements(data)
+    except (ValueError, IndexError, struct.error) as exc:
+        if isinstance(exc, _Bad):
+            raise
+        raise _Bad(f"the data does not match the header ({exc})") from None
+    vert = el.get("vertex")
+    if vert is None or not all(c in vert for c in "xyz"):
+        raise _Bad("no 'vertex' element with x, y and z")
+    pos = np.stack([vert[c] for c in "xyz"], axis=1)
+    nv = len(pos)
+    has_n = all(c in vert for c in ("nx", "ny", "nz"))
+    nrm = np.stack([vert[c] for c in ("nx", "ny", "nz")], axis=1) if has_n else np.zeros((nv, 3))
+    uv = None
+    for a, b in _PLY_UV_NAMES:
+        if a in vert and b in vert:
+            uv = np.stack([vert[a], vert[b]], axis=1)
+            break
+    face = el.get("face", {})
+    lists = face.get("vertex_indices", face.get("vertex_index", []))
+    corner_uv = face.get("texcoord") if uv is None else None
+    src: list[int] = []  # per output vertex: the PLY vertex it copies
+    keys: dict[tuple, int] = {}
+    tris: list[tuple[int, int, int]] = []
+    uvs_out: list = []
+    for fi, poly in enumerate(lists):
+        idx = [int(x) for x in poly]
+        if len(idx) < 3:
+            raise _Bad(f"face {fi} has fewer than 3 corners")
+        if min(idx) < 0 or max(idx) >= nv:
+            raise _Bad(f"face {fi} indexes outside the {nv} vertices")
+        if corner_uv is not None:
+            tc = np.asarray(corner_uv[fi], dtype=np.float64)
+            if tc.shape != (2 * len(idx),):
+                raise _Bad(f"face {fi} has {len(tc)} texcoord values for {len(idx)} corners")
+            corners = []
+            for j, vi in enumerate(idx):
+                key = (vi, tc[2 * j], tc[2 * j + 1])
+                if key not in keys:
+                    keys[key] = len(src)
+                    src.append(vi)
+                    uvs_out.append((tc[2 * j], tc[2 * j + 1]))
+                corners.append(keys[key])
+            idx = corners
+        tris += _fan(idx)
+    faces = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+    if corner_uv is not None:
+        s = np.asarray(src, dtype=np.int64)
+        pos, nrm, uv = pos[s], nrm[s], np.asarray(uvs_out, dtype=np.float64).reshape(-1, 2)
+    else:
+        s = np.arange(nv)
+
+    def describe(i: int) -> str:
+        return f"PLY vertex {int(s[i])}, 0-based"
+
+    return _Raw(
+        positions=pos,
+        normals=nrm,
+        has_normal=np.full(len(pos), has_n),
+        uvs=uv,
+        has_uv=None if uv is None else np.ones(len(pos), bool),
+        faces=faces,
+        tangents=None,
+        tangent_gap=None,
+        group=s,
+        describe=describe,
+    )
+
+
+# --------------------------------------------------------------------------------- glTF
+
+_GLTF_COMPONENTS = {5120: "i1", 5121: "u1", 5122: "i2", 5123: "u2", 5125: "u4", 5126: "f4"}
+_GLTF_WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
+_SUPPORTED_REQUIRED = {"KHR_mesh_quantization"}
+
+
+def _glb_chunks(data: bytes) -> tuple[dict, bytes | None]:
+    if data[:4] != b"glTF":
+        raise _Bad("no 'glTF' magic at the start")
+    if len(data) < 20:
+        raise _Bad("the file is too short")
+    version, length = struct.unpack_from("<II", data, 4)
+    if version != 2:
+        raise _Bad(f"GLB version {version}, only version 2 is supported")
+    pos, js, binary = 12, None, None
+    while pos + 8 <= min(length, len(data)):
+        clen, ctype = struct.unpack_from("<II", data, pos)
+        chunk = data[pos + 8 : pos + 8 + clen]
+        if len(chunk) != clen:
+            raise _Bad("a chunk is cut short")
+        if ctype == 0x4E4F534A and js is None:
+            js = chunk
+        elif ctype == 0x004E4942 and binary is None:
+            binary = chunk
+        pos += 8 + clen
+    if js is None:
+        raise _Bad("no JSON chunk")
+    return _json(js), binary
+
+
+def _json(raw: bytes) -> dict:
+    try:
+        doc = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise _Bad(f"bad JSON: {exc}") from None
+    if not isinstance(doc, dict):
+        raise _Bad("the JSON is not an object")
+    return doc
+
+
+def _buffers(doc: dict, path: Path, glb_bin: bytes | None) -> list[bytes]:
+    out = []
+    for i, buf in enumerate(doc.get("buffers", [])):
+        uri = buf.get("uri")
+        if uri is None:
+            if i != 0 or glb_bin is None:
+                raise _Bad(f"buffers[{i}] has no uri and there is no GLB BIN chunk")
+            blob = glb_bin
+        elif uri.startswith("data:"):
+            head, _, payload = uri.partition(",")
+            if not head.endswith(";base64"):
+                raise _Bad(f"buffers[{i}] has a data: URI that is not base64")
+            try:
+                blob = base64.b64decode(payload, validate=True)
+            except ValueError:
+                raise _Bad(f"buffers[{i}] has a bad base64 data: URI") from None
+        else:
+            target = path.parent / urllib.parse.unquote(uri)
+            try:
+                blob = target.read_bytes()
+            except OSError as exc:
+                raise _Bad(f"cannot read buffers[{i}] '{target}' ({exc.strerror})") from None
+        if len(blob) < int(buf.get("byteLength", 0)):
+            raise _Bad(f"buffers[{i}] is shorter than its byteLength")
+        out.append(blob)
+    return out
+
+
+def _accessor(doc: dict, buffers: list[bytes], index: int) -> np.ndarray:
+    """Accessor `index` as a (count, width) float64 array (normalised ints scaled)."""
+    try:
+        acc = doc["accessors"][index]
+        ctype = _GLTF_COMPONENTS[acc["componentType"]]
+        width = _GLTF_WIDTH[acc["type"]]
+        count = int(acc["count"])
+        out = np.zeros((count, width), dtype=np.float64)
+        raw = None
+        if "bufferView" in acc:
+            raw = _view_elements(doc, buffers, acc["bufferView"], acc, ctype, width, count)
+            out = raw.astype(np.float64)
+        if "sparse" in acc:
+            sp = acc["sparse"]
+            n = int(sp["count"])
+            idt = _GLTF_COMPONENTS[sp["indices"]["componentType"]]
+            ids = _view_elements(
+                doc, buffers, sp["indices"]["bufferView"], sp["indices"], idt, 1, n
+            )
+            vals = _view_elements(
+                doc, buffers, sp["values"]["bufferView"], sp["values"], ctype, width, n
+            )
+            out[ids[:, 0].astype(np.int64)] = vals
+        if acc.get("normalized") and ctype != "f4":
+            info = np.iinfo(np.dtype(ctype))
+            out = np.maximum(out / info.max, -1.0)
+        return out
+    except (KeyError, IndexError, TypeError, ValueError) as exc:
+        raise _Bad(f"accessors[{index}] cannot be read ({exc.__class__.__name__}: {exc})") from None
+
+
+def _view_elements(doc, buffers, view_index, holder, ctype, width, count) -> np.ndarray:
+    view = doc["bufferViews"][view_index]
+    blob = buffers[view["buffer"]]
+    base = int(view.get("byteOffset", 0)) + int(holder.get("byteOffset", 0))
+    item = np.dtype("<" + ctype).itemsize
+    elem = item * width
+    stride = int(view.get("byteStride", elem)) or elem
+    end = int(view.get("byteOffset", 0)) + int(view["byteLength"])
+    if count and base + stride * (count - 1) + elem > min(end, len(blob)):
+        raise ValueError("the data runs past its bufferView")
+    if count == 0:
+        return np.zeros((0, width))
+    # Column padding of matrices (MAT2/MAT3 of 1- and 2-byte types) is not handled.
+    rows = np.lib.stride_tricks.as_strided(
+        np.frombuffer(blob, dtype=np.uint8, count=stride * (count - 1) + elem, offset=base),
+        shape=(count, elem),
+        strides=(stride, 1),
+    )
+    return np.ascontiguousarray(rows).view("<" + ctype).reshape(count, width)
+
+
+def _node_matrix(node: dict) -> np.ndarray:
+    if "matrix" in node:
+        return np.array(node["matrix"], dtype=np.float64).reshape(4, 4).T  # column-major
+    t = np.eye(4)
+    t[:3, 3] = node.get("translation", (0.0, 0.0, 0.0))
+    x, y, z, w = node.get("rotation", (0.0, 0.0, 0.0, 1.0))
+    r = np.eye(4)
+    r[:3, :3] = [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ]
+    s = np.diag([*node.get("scale", (1.0, 1.0, 1.0)), 1.0])
+    return t @ r @ s
+
+
+def _mesh_instances(doc: dict) -> list[tuple[int, np.ndarray]]:
+    """(mesh index, world matrix) in pre-order over the default scene's node tree."""
+    nodes = doc.get("nodes", [])
+    scenes = doc.get("scenes")
+    if not scenes:  # no scene: every mesh once, untransformed
+        return [(i, np.eye(4)) for i in range(len(doc.get("meshes", [])))]
+    roots = scenes[int(doc.get("scene", 0))].get("nodes", [])
+    out: list[tuple[int, np.ndarray]] = []
+    stack = [(int(r), np.eye(4), ()) for r in reversed(roots)]
+    while stack:
+        ni, parent, seen = stack.pop()
+        if ni in seen:
+            raise _Bad(f"nodes[{ni}] is its own ancestor")
+        node = nodes[ni]
+        world = parent @ _node_matrix(node)
+        if "mesh" in node:
+            out.append((int(node["mesh"]), world))
+        for c in reversed(node.get("children", [])):
+            stack.append((int(c), world, (*seen, ni)))
+    return out
+
+
+def _prim_faces(prim: dict, doc, buffers, nverts: int, label: str) -> np.ndarray | None:
+    mode = prim.get("mode", 4)
+    if mode not in (4, 5, 6):
+        return None  # points and lines carry no surface
+    if "indices" in prim:
+        idx = _accessor(doc, buffers, prim["indices"])[:, 0].astype(np.int64)
+    else:
+        idx = np.arange(nverts, dtype=np.int64)
+    if len(idx) and (idx.min() < 0 or idx.max() >= nverts):
+        raise _Bad(f"{label} has indices outside its {nverts} vertices")
+    if mode == 4:
+        return idx[: len(idx) // 3 * 3].reshape(-1, 3)
+    n = max(len(idx) - 2, 0)
+    i = np.arange(n)
+    if mode == 5:  # strip: (i, i+1+i%2, i+2-i%2)
+        return np.stack([idx[i], idx[i + 1 + i % 2], idx[i + 2 - i % 2]], axis=1)
+    return np.stack([idx[i + 1], idx[i + 2], np.full(n, idx[0])], axis=1)  # fan
+
+
+def _read_gltf(data: bytes, path: Path, binary: bool) -> _Raw:
+    doc, glb_bin = _glb_chunks(data) if binary else (_json(data), None)
+    if not str(doc.get("asset", {}).get("version", "")).startswith("2"):
+        raise _Bad("asset.version is not 2.x; only glTF 2.0 is supported")
+    unsupported = sorted(set(doc.get("extensionsRequired", [])) - _SUPPORTED_REQUIRED)
+    if unsupported:
+        raise _Bad(f"it requires the unsupported extension(s) {', '.join(unsupported)}")
+    buffers = _buffers(doc, path, glb_bin)
+    try:
+        instances = _mesh_instances(doc)
+        meshes = doc.get("meshes", [])
+        parts = []
+        for mi, world in instances:
+            for pi, prim in enumerate(meshes[mi]["primitives"]):
+                parts.append((mi, pi, prim, world))
+    except (KeyError, IndexError, TypeError, ValueError) as exc:
+        raise _Bad(f"bad scene, node or mesh ({exc.__class__.__name__}: {exc})") from None
+
+    pos, nrm, hasn, uvs, hasuv, tan, faces, origin = [], [], [], [], [], [], [], []
+    gap = None
+    offset = 0
+    for mi, pi, prim, world in parts:
+        label = f"meshes[{mi}].primitives[{pi}]"
+        attrs = prim.get("attributes", {})
+        if "POSITION" not in attrs:
+            raise _Bad(f"{label} has no POSITION")
+        p = _accessor(doc, buffers, attrs["POSITION"])[:, :3]
+        f = _prim_faces(prim, doc, buffers, len(p), label)
+        if f is None:
+            continue
+        nv = len(p)
+        lin = world[:3, :3]
+        det = np.linalg.det(lin)
+        pos.append(p @ lin.T + world[:3, 3])
+        if "NORMAL" in attrs:
+            inv_t = np.linalg.inv(lin).T if det != 0 else lin
+            nrm.append(_accessor(doc, buffers, attrs["NORMAL"])[:, :3] @ inv_t.T)
+            hasn.append(np.ones(nv, bool))
+        else:
+            nrm.append(np.zeros((nv, 3)))
+            hasn.append(np.zeros(nv, bool))
+        tex_set = 0
+        mat = prim.get("material")
+        if mat is not None:
+            try:
+                tex_set = int(doc["materials"][mat].get("normalTexture", {}).get("texCoord", 0))
+            except (KeyError, IndexError, TypeError, ValueError):
+                raise _Bad(f"{label} names a missing material {mat}") from None
+        key = f"TEXCOORD_{tex_set}"
+        if key in attrs:
+            uv = _accessor(doc, buffers, attrs[key])[:, :2].copy()
+            uv[:, 1] = 1.0 - uv[:, 1]  # glTF top-left origin -> OpenGL bottom-left
+            uvs.append(uv)
+            hasuv.append(np.ones(nv, bool))
+        else:
+            uvs.append(np.zeros((nv, 2)))
+            hasuv.append(np.zeros(nv, bool))
+        if "TANGENT" in attrs:
+            t = _accessor(doc, buffers, attrs["TANGENT"])
+            if t.shape[1] != 4:
+                raise _Bad(f"{label} has a TANGENT that is not VEC4")
+            t = t.copy()
+            t[:, :3] = t[:, :3] @ lin.T
+            t[:, 3] *= -1.0 if det < 0 else 1.0
+            tan.append(t)
+        else:
+            tan.append(None)
+            gap = gap or f"no TANGENT attribute on {label}"
+        faces.append((f[:, ::-1] if det < 0 else f) + offset)
+        origin.append((offset, nv, label))
+        offset += nv
+
+    def describe(i: int) -> str:
+        for start, n, label in origin:
+            if start <= i < start + n:
+                return f"vertex {i - start} of {label}"
+        return "?"
+
+    if not pos:
+        empty = np.zeros((0, 3))
+        return _Raw(
+            empty, empty, np.zeros(0, bool), None, None, np.zeros((0, 3), np.int64), None,
+            "no TANGENT", np.zeros(0, np.int64), describe,
+        )  # fmt: skip
+    has_uv = np.concatenate(hasuv)
+    tangents = None if gap else np.concatenate(tan)
+    if gap is None and not tan:
+        gap = "no TANGENT attribute"
+    return _Raw(
+        positions=np.concatenate(pos),
+        normals=np.concatenate(nrm),
+        has_normal=np.concatenate(hasn),
+        uvs=np.concatenate(uvs) if has_uv.any() else None,
+        has_uv=has_uv if has_uv.any() else None,
+        faces=np.concatenate(faces).astype(np.int64),
+        tangents=tangents,
+        tangent_gap=gap,
+        group=np.arange(offset),
+        describe=describe,
+    )
