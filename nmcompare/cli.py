@@ -7,6 +7,7 @@ stderr with exit status 2, and it is raised before any output file is touched.
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
 from pathlib import Path
 
@@ -19,7 +20,8 @@ from .errors import UserError
 from .validate import DEFAULT_TOLERANCE
 
 console = Console(stderr=True, highlight=False)
-out_console = Console(highlight=False)
+# Tables are read in logs too: never narrower than they need, even when not on a terminal.
+out_console = Console(highlight=False, width=max(120, shutil.get_terminal_size().columns))
 
 
 def parse_modes(text: str | None, config_path: Path) -> list[str] | None:
@@ -73,6 +75,11 @@ def cmd_render(args: argparse.Namespace) -> None:
         status.stop()
         bad = int((~np.isfinite(image.radiance)).any(-1).sum())
         flag = f"  [red]{bad} NaN/Inf pixels[/red]" if bad else ""
+        if image.nonfinite_normals:
+            flag += (
+                f"  [yellow]{image.nonfinite_normals} px with an undefined shading normal "
+                "(NaN frame), written as 0[/yellow]"
+            )
         console.print(f"  [green]done[/green] {image.mode:<11} {image.seconds:6.2f} s{flag}")
 
     console.print(f"[bold]{name}[/bold]: {config}")

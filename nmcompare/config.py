@@ -53,6 +53,19 @@ class Camera(Strict):
     width: PositiveInt = 512
     height: PositiveInt = 512
 
+    @field_validator("target")
+    @classmethod
+    def _not_at_origin(cls, value, info):
+        if tuple(value) == tuple(info.data.get("origin", ())):
+            raise ValueError("the target must differ from the origin")
+        return value
+
+    def clip_planes(self) -> tuple[float, float]:
+        """(near, far) for both renderers, relative to the viewing distance, so a scene
+        scaled by 1e-4 or 1e4 frames the same way (Mitsuba's fixed 0.01 would not)."""
+        distance = sum((a - b) ** 2 for a, b in zip(self.origin, self.target, strict=True)) ** 0.5
+        return 1e-3 * distance, 1e3 * distance
+
 
 class Render(Strict):
     spp: PositiveInt = 64
@@ -97,7 +110,7 @@ class Object(Strict):
     normal_convention: Literal[NORMAL_CONVENTIONS] = "opengl"  # type: ignore[valid-type]
     normal_scale: Annotated[float, Field(ge=0)] = 1.0
     """Multiplies the decoded x and y, as glTF's normalTexture.scale."""
-    tangents: Literal[TANGENT_METHODS] = "vertex"  # type: ignore[valid-type]
+    tangents: Literal[TANGENT_METHODS] = "mikktspace"  # type: ignore[valid-type]
     filter: Literal["bilinear", "nearest"] = "bilinear"
     """Texture filter for albedo and normal map (wrap mode: repeat)."""
     transform: Transform = Transform()

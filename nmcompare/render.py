@@ -39,6 +39,21 @@ class ModeImage:
     radiance: np.ndarray  # (H, W, 3) float32, linear
     normal: np.ndarray  # (H, W, 3) float32, world-space shading normal (0 on a miss)
     seconds: float  # wall time of the radiance render, kernel compilation included
+    nonfinite_normals: int = 0  # pixels whose normal was NaN/Inf, written as 0
+
+
+def finite_normals(normals: np.ndarray) -> tuple[np.ndarray, int]:
+    """Normals with non-finite pixels set to 0, and how many there were.
+
+    Mitsuba's own `normalmap` frame is NaN where dp/du is parallel to the normal
+    (`s = normalize(0)`); images stay NaN-free and the count is reported instead.
+    """
+    bad = ~np.isfinite(normals).all(axis=-1)
+    if not bad.any():
+        return normals, 0
+    out = normals.copy()
+    out[bad] = 0.0
+    return out, int(bad.sum())
 
 
 @dataclass
@@ -161,7 +176,8 @@ def render(
         radiance = np.array(radiance, dtype=np.float32)
         seconds = time.perf_counter() - start
         hit, normals = first_hit(mi, scene, parts)
-        image = ModeImage(mode, np.ascontiguousarray(radiance[..., :3]), normals(parts), seconds)
+        normal, bad = finite_normals(normals(parts))
+        image = ModeImage(mode, np.ascontiguousarray(radiance[..., :3]), normal, seconds, bad)
         images[mode] = image
         if on_mode_done:
             on_mode_done(image)

@@ -45,6 +45,12 @@ def validation_tables(report: ValidationReport) -> list[Table]:
         )
     tables = [summary]
     for mode, r in report.modes.items():
+        if r.undefined_normals:
+            summary.caption = (summary.caption or "") + (
+                f"{mode}: {r.undefined_normals} px with an undefined (NaN) normal, "
+                "counted as 180°. "
+            )
+    for mode, r in report.modes.items():
         detail = Table(title=f"{mode}: per object and UV island")
         for column in head:
             detail.add_column(column, justify="left" if column == "" else "right")
@@ -57,7 +63,10 @@ def validation_tables(report: ValidationReport) -> list[Table]:
 def shading_line(report: ValidationReport) -> str:
     s = report.shading
     if s is None:
-        return "shading check: skipped (needs tbn and a point or directional light)"
+        return (
+            "shading check: skipped (needs tbn, a single convex object, since the raster "
+            "casts no shadows, and a point or directional light)"
+        )
     return (
         f"shading check (tbn direct light vs raster Lambert, {s.lights}; error of n.l): "
         f"max {s.max_relative:.2e}, p99 {s.p99_relative:.2e} over {s.pixels} interior pixels"

@@ -129,12 +129,13 @@ def look_at_dict(camera) -> dict:
 
 def sensor_dict(mi, config: SceneConfig, sampler: dict | None = None) -> dict:
     cam = config.scene.camera
+    near, far = cam.clip_planes()
     return {
         "type": "perspective",
         "fov": cam.fov,
         "fov_axis": "x",
-        "near_clip": 0.01,
-        "far_clip": 1e4,
+        "near_clip": near,
+        "far_clip": far,
         "to_world": mi.ScalarTransform4f().look_at(**look_at_dict(cam)),
         "film": {
             "type": "hdrfilm",

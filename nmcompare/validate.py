@@ -58,6 +58,9 @@ class ModeReport:
     """Share of compared pixels whose shading normal the below-surface policy changed
     (viewer behind the mapped normal: `tbn` bends it, Mitsuba flips it). The angle is
     measured before the policy, so these pixels still validate the tangent frame."""
+    undefined_normals: int = 0
+    """Pixels where the mode's normal is NaN (Mitsuba's frame where dp/du is parallel to
+    n); they count as 180 degrees."""
 
 
 @dataclass
@@ -109,7 +112,10 @@ def raster_inputs(config: SceneConfig, objects: list[PreparedObject]):
     from . import raster
 
     cam = config.scene.camera
-    camera = raster.RasterCamera(cam.origin, cam.target, cam.up, cam.fov, cam.width, cam.height)
+    near, far = cam.clip_planes()
+    camera = raster.RasterCamera(
+        cam.origin, cam.target, cam.up, cam.fov, cam.width, cam.height, near, far
+    )
     flat = np.array([[[0.5, 0.5, 1.0]]], np.float32)
     robjects = [
         raster.RasterObject(
@@ -133,21 +139,31 @@ def raster_inputs(config: SceneConfig, objects: list[PreparedObject]):
     return camera, robjects, lights
 
 
-def uv_islands(positions, normals, uvs, faces) -> np.ndarray:
-    """Island index per face: faces joined through corners with equal position, normal
-    and UV (so a cube's faces, or the two sides of a UV seam, are separate islands)."""
+def uv_islands(positions, normals, uvs, faces) -> tuple[np.ndarray, np.ndarray]:
+    """(island index per face, UV orientation per island: +1, or -1 where mirrored).
+
+    Faces join through corners with equal position, normal and UV *and* the same UV
+    orientation, so a cube's faces are separate islands, and so are the two halves of a
+    mirrored layout even where they share the seam's vertices.
+    """
+    from .conventions import uv_area_sign
+
     keys = np.concatenate([positions, normals, uvs], axis=1)
     _, welded = np.unique(keys, axis=0, return_inverse=True)
-    corners = welded.reshape(-1)[faces.reshape(-1)].reshape(faces.shape)
+    tri = uvs[faces]
+    orientation = np.where(uv_area_sign(tri[:, 0], tri[:, 1], tri[:, 2]) < 0, -1, 1)
+    corners = welded.reshape(-1)[faces.reshape(-1)].reshape(faces.shape) * 2
+    corners += (orientation < 0)[:, None]  # one node per (vertex, orientation)
     label = np.arange(len(faces))
-    vertex_label = np.full(welded.max() + 1, len(faces))
+    vertex_label = np.full(corners.max() + 1, len(faces))
     while True:
         np.minimum.at(vertex_label, corners.ravel(), np.repeat(label, 3))
         new = vertex_label[corners].min(axis=1)
         if np.array_equal(new, label):
             break
         label = new
-    return np.unique(label, return_inverse=True)[1]
+    _, first, island = np.unique(label, return_index=True, return_inverse=True)
+    return island, orientation[first]
 
 
 def angles_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -170,7 +186,7 @@ def validate(
     broken `objects` shows what a wrong tangent looks like.
     """
     from .raster import rasterize
-    from .render import mode_normals
+    from .render import finite_normals, mode_normals
 
     modes = [m for m in (modes or config.scene.modes) if m in TANGENT_MODES] or list(TANGENT_MODES)
     reference_objects = reference_objects or objects
@@ -179,10 +195,13 @@ def validate(
     compared = (
         hit.valid & ras.mask & (hit.object_id == ras.object_id) & (hit.prim_id == ras.prim_id)
     )
-    islands = [
-        uv_islands(o.mesh.positions, o.mesh.normals, o.mesh.uvs, o.mesh.faces)
-        for o in reference_objects
-    ]
+    islands, orientations = zip(
+        *[
+            uv_islands(o.mesh.positions, o.mesh.normals, o.mesh.uvs, o.mesh.faces)
+            for o in reference_objects
+        ],
+        strict=True,
+    )
     island_of_pixel = np.full(hit.valid.shape, -1)
     for k, island in enumerate(islands):
         here = compared & (hit.object_id == k)
@@ -190,9 +209,11 @@ def validate(
     report = ValidationReport(config.scene.name, tolerance, {}, compared=compared)
     report.normal_images["raster"] = ras.normal
     for mode in modes:
-        mapped = normals[mode]["mapped_normal"]
+        mapped, undefined = finite_normals(normals[mode]["mapped_normal"])
+        used, _ = finite_normals(normals[mode]["normal"])
         angle = np.where(compared, angles_deg(mapped, ras.normal), 0.0).astype(np.float32)
-        policy = compared & (angles_deg(normals[mode]["normal"], mapped) > 1e-3)
+        angle[compared & ~mapped.any(axis=-1)] = 180.0  # an undefined normal: worst case
+        policy = compared & (angles_deg(used, mapped) > 1e-3)
         report.angle_images[mode] = angle
         report.normal_images[mode] = mapped
         report.policy_masks[mode] = policy
@@ -202,7 +223,9 @@ def validate(
             per_object[f"object {k}"] = AngleStats.of(angle[in_object], tolerance)
             for i in np.unique(island_of_pixel[in_object]):
                 mask = in_object & (island_of_pixel == i)
-                per_island[f"object {k} / island {i}"] = AngleStats.of(angle[mask], tolerance)
+                mirrored = " (mirrored)" if orientations[k][i] < 0 else ""
+                name = f"object {k} / island {i}{mirrored}"
+                per_island[name] = AngleStats.of(angle[mask], tolerance)
         overall = AngleStats.of(angle[compared], tolerance)
         report.modes[mode] = ModeReport(
             mode,
@@ -211,8 +234,10 @@ def validate(
             per_island,
             agrees=overall.p99 <= tolerance,
             policy_share=float(policy[compared].mean()) if compared.any() else 0.0,
+            undefined_normals=undefined,
         )
-    if shading_check and "tbn" in modes:
+    convex = len(objects) == 1 and objects[0].convex  # the raster casts no shadows
+    if shading_check and "tbn" in modes and convex:
         report.shading = check_shading(config, objects, ras, compared & ~report.policy_masks["tbn"])
     return report
 

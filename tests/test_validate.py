@@ -143,5 +143,23 @@ def test_angles_are_accurate_for_tiny_and_large_angles():
 def test_uv_islands_of_the_cube_are_its_faces():
     config = parse_config("objects: [{mesh: cube}]")
     obj = prepare_objects(config)[0]
-    islands = uv_islands(obj.mesh.positions, obj.mesh.normals, obj.mesh.uvs, obj.mesh.faces)
+    islands, orientation = uv_islands(
+        obj.mesh.positions, obj.mesh.normals, obj.mesh.uvs, obj.mesh.faces
+    )
     np.testing.assert_array_equal(islands, np.repeat(np.arange(6), 2))
+    np.testing.assert_array_equal(orientation, np.ones(6))
+
+
+def test_mirrored_scene_shows_the_finding():
+    """scenes/mirrored.yaml: Mitsuba 3.9.1 inverts green on the mirrored half only; tbn
+    with MikkTSpace tangents agrees with the raster everywhere."""
+    config = load_config(REPO / "scenes" / "mirrored.yaml")
+    report = validate(config, prepare_objects(config), shading_check=False)
+    assert report.disagreeing == ["mitsuba"] and report.exit_code == 1
+    islands = report.modes["mitsuba"].per_island
+    mirrored = [s for name, s in islands.items() if name.endswith("(mirrored)")]
+    plain = [s for name, s in islands.items() if not name.endswith("(mirrored)")]
+    assert len(mirrored) == 1 and len(plain) == 1
+    assert mirrored[0].p99 >= 45.0 and mirrored[0].over > 0.5
+    assert plain[0].p99 <= 0.5
+    assert all(s.p99 <= 0.5 for s in report.modes["tbn"].per_island.values())
