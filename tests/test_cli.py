@@ -142,6 +142,19 @@ def bad_case(name, tmp_path):
         return text, ["--out", tmp_path / "blocker" / "out"]
     if name == "missing_scene":
         return None, []
+    if name in ("mesh_without_uvs", "nan_vertex_mesh", "supplied_without_tangents"):
+        quad = "v -1 -1 0\nv 1 -1 0\nv 1 1 0\nv -1 1 0\n"
+        if name == "mesh_without_uvs":
+            body = quad + "f 1 2 3 4\n"
+        else:
+            body = quad.replace("v 1 1 0", "v 1 nan 0" if name == "nan_vertex_mesh" else "v 1 1 0")
+            body += "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nf 1/1 2/2 3/3 4/4\n"
+        (tmp_path / "quad.obj").write_text(body)
+        scene = scene_dict()
+        scene["objects"][0]["mesh"] = "quad.obj"
+        if name == "supplied_without_tangents":
+            scene["objects"][0]["tangents"] = "supplied"
+        return yaml.safe_dump(scene, sort_keys=False), []
     raise AssertionError(name)
 
 
@@ -159,6 +172,9 @@ BAD = [
     "nan_texels",
     "output_not_writable",
     "missing_scene",
+    "mesh_without_uvs",
+    "nan_vertex_mesh",
+    "supplied_without_tangents",
 ]
 
 EXPECTED_WORDS = {
@@ -175,6 +191,9 @@ EXPECTED_WORDS = {
     "nan_texels": ["scene.yaml", "nan.exr", "NaN", "row 2, column 1"],
     "output_not_writable": ["blocker", "cannot be created"],
     "missing_scene": ["scene.yaml", "no such scene file"],
+    "mesh_without_uvs": ["scene.yaml", "quad.obj", "UV"],
+    "nan_vertex_mesh": ["scene.yaml", "quad.obj", "vertex"],
+    "supplied_without_tangents": ["scene.yaml", "quad.obj", "tangents: mikktspace"],
 }
 
 
