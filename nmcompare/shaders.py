@@ -13,6 +13,9 @@ Four modes, one idea each (names as in the YAML `modes` list):
 
 Below-surface policy (our two Python BSDFs, a deliberate choice):
 
+0. *Viewer behind the geometric surface* (`ng . wi <= 0`, the back of an open mesh): no
+   perturbation; the nested BSDF decides (Mitsuba's `diffuse` is one-sided: black), so
+   `tbn` and `flat` agree on which side of a surface is lit.
 1. *Viewer below the perturbed surface* (`n_p . wi < BEND_EPSILON`): n_p is bent toward
    wi, `n_p + (BEND_EPSILON - n_p . wi) wi`, renormalised, just enough to face the viewer.
    The bend is continuous (zero at the threshold) and leaves every other pixel untouched,
@@ -78,9 +81,11 @@ def shader_classes(variant: str) -> SimpleNamespace:
             raise NotImplementedError
 
         def shading_frame(self, si, active=True):
-            """The world-space frame the nested BSDF is evaluated in (policy 1 applied)."""
+            """The world-space frame the nested BSDF is evaluated in (policies 0 and 1)."""
             n, s_hint = self.world_normal(si, active)
-            return frame_from(bend_toward(n, si.to_world(si.wi)), s_hint)
+            wi = si.to_world(si.wi)
+            n = dr.select(dr.dot(si.n, wi) > 0, bend_toward(n, wi), si.sh_frame.n)
+            return frame_from(n, s_hint)
 
         def _perturbed(self, si, active):
             frame = self.shading_frame(si, active)
@@ -89,6 +94,13 @@ def shader_classes(variant: str) -> SimpleNamespace:
             psi.sh_frame = frame
             psi.wi = frame.to_local(wi)
             return frame, psi, dr.dot(si.n, wi)
+
+        def _toward(self, si, wo, active):
+            """(perturbed interaction, wo in its frame, policy-2 mask) for a local wo."""
+            frame, psi, cos_i = self._perturbed(si, active)
+            wo_world = si.to_world(wo)
+            valid = active & (cos_i * dr.dot(si.n, wo_world) > 0)
+            return psi, frame.to_local(wo_world), valid
 
         def sample(self, ctx, si, sample1, sample2, active=True):
             frame, psi, cos_i = self._perturbed(si, active)
@@ -100,23 +112,16 @@ def shader_classes(variant: str) -> SimpleNamespace:
             return bs, dr.select(valid, weight, 0.0)
 
         def eval(self, ctx, si, wo, active=True):
-            frame, psi, cos_i = self._perturbed(si, active)
-            wo_world = si.to_world(wo)
-            valid = active & (cos_i * dr.dot(si.n, wo_world) > 0)
-            value = self.nested.eval(ctx, psi, frame.to_local(wo_world), valid)
-            return dr.select(valid, value, 0.0)
+            psi, wo_p, valid = self._toward(si, wo, active)
+            return dr.select(valid, self.nested.eval(ctx, psi, wo_p, valid), 0.0)
 
         def pdf(self, ctx, si, wo, active=True):
-            frame, psi, cos_i = self._perturbed(si, active)
-            wo_world = si.to_world(wo)
-            valid = active & (cos_i * dr.dot(si.n, wo_world) > 0)
-            return dr.select(valid, self.nested.pdf(ctx, psi, frame.to_local(wo_world), valid), 0.0)
+            psi, wo_p, valid = self._toward(si, wo, active)
+            return dr.select(valid, self.nested.pdf(ctx, psi, wo_p, valid), 0.0)
 
         def eval_pdf(self, ctx, si, wo, active=True):
-            frame, psi, cos_i = self._perturbed(si, active)
-            wo_world = si.to_world(wo)
-            valid = active & (cos_i * dr.dot(si.n, wo_world) > 0)
-            value, pdf = self.nested.eval_pdf(ctx, psi, frame.to_local(wo_world), valid)
+            psi, wo_p, valid = self._toward(si, wo, active)
+            value, pdf = self.nested.eval_pdf(ctx, psi, wo_p, valid)
             return dr.select(valid, value, 0.0), dr.select(valid, pdf, 0.0)
 
         def eval_diffuse_reflectance(self, si, active=True):

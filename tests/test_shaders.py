@@ -190,3 +190,13 @@ def test_mitsuba_normal_matches_aov_sh_normal():
     angle = np.degrees(np.arccos(np.clip(np.sum(ours * theirs, -1), -1, 1)))
     assert valid.sum() > 500
     assert np.percentile(angle, 99.5) < 0.05 and angle.max() < 1.0
+
+
+def test_viewer_behind_the_surface_sees_the_nested_bsdf_unperturbed():
+    """Policy 0: from behind an open surface, no perturbation and a one-sided diffuse: black."""
+    tilt = unit([0.5, 0.0, 0.8])
+    bsdf, si = tbn_interaction(encode_normals(tilt).tolist(), [0.3, 0.0, -0.9], 1)
+    np.testing.assert_allclose(np.array(bsdf.shading_frame(si).n).ravel(), [0, 0, 1], atol=1e-6)
+    ctx = mi.BSDFContext()
+    for wo in ([0.0, 0.0, -1.0], [0.2, 0.1, -0.7], [0.0, 0.0, 1.0]):
+        assert np.all(np.array(bsdf.eval(ctx, si, vec(unit(wo)))) == 0)
