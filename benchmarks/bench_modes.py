@@ -2,9 +2,11 @@
 
 Prints the median of N warm renders for `flat`, `mitsuba` and `tbn` (and `no_tangent`),
 and the ratios tbn/mitsuba and mitsuba/flat. The first render of each mode, which
-compiles its kernels, is timed separately and left out of the median.
+compiles its kernels (or loads them from Dr.Jit's cache), is timed separately and left
+out. Warm renders go round robin over the modes, so a machine whose speed drifts
+affects every mode alike.
 
-    .venv/bin/python benchmarks/bench_modes.py [scenes/cube.yaml] [--spp 64] [--repeats 7]
+    .venv/bin/python benchmarks/bench_modes.py [scenes/cube.yaml] [--spp 64] [--repeats 9]
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ from nmcompare.scene import build_scene, prepare_objects  # noqa: E402
 FLOORS = {"tbn/mitsuba": 1.10, "mitsuba/flat": 1.15}
 
 
-def time_mode(mi, config, objects, mode, spp, repeats):
+def make_timer(mi, config, objects, mode, spp):
+    """A function that renders `mode` once and returns the seconds it took."""
     import drjit as dr
 
     scene, _ = build_scene(mi, config, objects, mode)
@@ -40,15 +43,14 @@ def time_mode(mi, config, objects, mode, spp, repeats):
         dr.sync_thread()
         return time.perf_counter() - start
 
-    first = once()
-    return first, [once() for _ in range(repeats)]
+    return once
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("config", nargs="?", default=str(REPO / "scenes" / "cube.yaml"))
     parser.add_argument("--spp", type=int, default=None)
-    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--repeats", type=int, default=9)
     parser.add_argument("--modes", default="flat,no_tangent,mitsuba,tbn")
     args = parser.parse_args(argv)
     config = load_config(args.config)
@@ -63,12 +65,21 @@ def main(argv=None):
         f"per mode; {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"{dr.thread_count()} Dr.Jit threads, mitsuba {mi.__version__}"
     )
-    medians = {}
+    modes = args.modes.split(",")
+    timers = {mode: make_timer(mi, config, objects, mode, spp) for mode in modes}
+    first = {mode: timer() for mode, timer in timers.items()}  # compiles (or loads) kernels
+    warm = {mode: [] for mode in modes}
+    for _ in range(args.repeats):  # round robin, so drift on a shared machine hits all modes
+        for mode, timer in timers.items():
+            warm[mode].append(timer())
+    medians = {mode: statistics.median(times) for mode, times in warm.items()}
     print(f"{'mode':<11} {'first (s)':>10} {'median (s)':>11} {'min (s)':>8} {'max (s)':>8}")
-    for mode in args.modes.split(","):
-        first, warm = time_mode(mi, config, objects, mode, spp, args.repeats)
-        medians[mode] = statistics.median(warm)
-        print(f"{mode:<11} {first:10.3f} {medians[mode]:11.3f} {min(warm):8.3f} {max(warm):8.3f}")
+    for mode in modes:
+        times = warm[mode]
+        print(
+            f"{mode:<11} {first[mode]:10.3f} {medians[mode]:11.3f} {min(times):8.3f} "
+            f"{max(times):8.3f}"
+        )
     failed = False
     for ratio, floor in FLOORS.items():
         a, b = ratio.split("/")
