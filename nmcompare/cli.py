@@ -140,7 +140,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if report.disagreeing:
         console.print(
             f"nmcompare: {', '.join(report.disagreeing)} disagree(s) with the raster reference "
-            f"(p99 angle over {args.tolerance}°).",
+            f"(p99 angle over {args.tolerance}°, no pixel compared, or a failed shading check).",
             markup=False,
         )
     return report.exit_code

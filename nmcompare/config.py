@@ -28,6 +28,7 @@ from .errors import UserError
 MODES = ("flat", "no_tangent", "mitsuba", "tbn")
 """Shading modes, in the order they are shown: see `nmcompare.shaders`."""
 
+MAX_IMAGE_SIZE = 16384  # OpenGL's renderbuffer limit on llvmpipe (the raster reference)
 TANGENT_METHODS = ("face", "vertex", "mikktspace", "supplied")
 """`supplied`: the tangents a mesh file carries (glTF TANGENT); the rest are computed."""
 BUILTIN_MESHES = ("cube",)
@@ -41,7 +42,7 @@ NonNegVec3 = tuple[
 class Strict(BaseModel):
     """Base model: unknown keys are errors, and values are checked on assignment too."""
 
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, allow_inf_nan=False)
 
 
 class Camera(Strict):
@@ -50,14 +51,31 @@ class Camera(Strict):
     up: Vec3 = (0.0, 1.0, 0.0)
     fov: Annotated[float, Field(gt=0, lt=180)] = 40.0
     """Field of view in degrees, along the image's horizontal axis."""
-    width: PositiveInt = 512
-    height: PositiveInt = 512
+    width: Annotated[int, Field(gt=0, le=MAX_IMAGE_SIZE)] = 512
+    height: Annotated[int, Field(gt=0, le=MAX_IMAGE_SIZE)] = 512
 
     @field_validator("target")
     @classmethod
     def _not_at_origin(cls, value, info):
         if tuple(value) == tuple(info.data.get("origin", ())):
             raise ValueError("the target must differ from the origin")
+        return value
+
+    @field_validator("up")
+    @classmethod
+    def _up_not_along_view(cls, value, info):
+        origin, target = info.data.get("origin"), info.data.get("target")
+        if origin is None or target is None:
+            return value
+        view = [t - o for t, o in zip(target, origin, strict=True)]
+        cross = (
+            view[1] * value[2] - view[2] * value[1],
+            view[2] * value[0] - view[0] * value[2],
+            view[0] * value[1] - view[1] * value[0],
+        )
+        scale = sum(v * v for v in view) ** 0.5 * sum(u * u for u in value) ** 0.5
+        if scale == 0 or sum(c * c for c in cross) ** 0.5 < 1e-6 * scale:
+            raise ValueError("'up' must be non-zero and not parallel to target - origin")
         return value
 
     def clip_planes(self) -> tuple[float, float]:
@@ -90,12 +108,14 @@ class Transform(Strict):
     translate: Vec3 = (0.0, 0.0, 0.0)
     rotate: Vec3 = (0.0, 0.0, 0.0)
     """Euler angles in degrees, applied about X, then Y, then Z."""
-    scale: Annotated[float, Field(gt=0)] | tuple[float, float, float] = 1.0
+    scale: float | tuple[float, float, float] = 1.0
+    """A number or [x, y, z]; an odd number of negative factors mirrors."""
 
     @field_validator("scale")
     @classmethod
     def _nonzero_scale(cls, value):
-        if isinstance(value, tuple) and min(abs(v) for v in value) == 0:
+        factors = value if isinstance(value, tuple) else (value,)
+        if min(abs(v) for v in factors) == 0:
             raise ValueError("scale factors must not be 0 (negative ones mirror)")
         return value
 
@@ -196,13 +216,13 @@ def load_config(path: str | Path) -> SceneConfig:
 def parse_config(text: str, path: str | Path = "<string>") -> SceneConfig:
     path = Path(path)
     try:
-        data = yaml.safe_load(text)
-        root = yaml.compose(text)
+        data = yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader subclass
+        root = yaml.compose(text, Loader=yaml.SafeLoader)
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f":{mark.line + 1}" if mark is not None else ""
         problem = getattr(err, "problem", None) or str(err).splitlines()[0]
-        raise UserError(f"{path}{where}: YAML syntax error: {problem}; fix the YAML.") from None
+        raise UserError(f"{path}{where}: YAML error: {problem}; fix the YAML.") from None
     if not isinstance(data, dict):
         raise UserError(f"{path}: a scene file must be a mapping of keys such as 'objects:'.")
     try:
@@ -212,6 +232,21 @@ def parse_config(text: str, path: str | Path = "<string>") -> SceneConfig:
     config = SceneConfig(scene, path.resolve() if path.name != "<string>" else path, text)
     _check_files(config, root)
     return config
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """yaml.safe_load that refuses a key given twice in one mapping (PyYAML keeps the last)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"key '{key}' appears twice", key_node.start_mark
+                )
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
 
 
 def _check_files(config: SceneConfig, root) -> None:
@@ -232,8 +267,8 @@ def _check_files(config: SceneConfig, root) -> None:
 
 
 def _describe(err: ValidationError, path: Path, root) -> str:
-    """The first validation error as one sentence."""
-    first = err.errors()[0]
+    """The most useful validation error as one sentence."""
+    first = _most_useful(err.errors())
     raw_loc = first["loc"]
     loc = tuple(part for part in raw_loc if not _is_union_tag(part))
     where = _dotted(loc)
@@ -253,6 +288,9 @@ def _describe(err: ValidationError, path: Path, root) -> str:
     if kind == "missing":
         return f"{path}{line}: '{where}' is required; add it (see the README's scene keys)."
     value = first.get("input")
+    if kind == "union_tag_not_found":
+        tags = "|".join(_LIGHT_TYPES)
+        return f"{path}{line}: {where} has no 'type'; add type: {tags}."
     if kind == "union_tag_invalid":
         tags = ", ".join(f"'{t}'" for t in _LIGHT_TYPES)
         return (
@@ -260,12 +298,26 @@ def _describe(err: ValidationError, path: Path, root) -> str:
         )
     if any(_is_union_tag(part) for part in raw_loc) and loc[-1:] == ("max_depth",):
         return f"{path}{line}: {where} = {value!r} is not valid; use 'auto' or an integer >= 1."
-    message = first["msg"]
+    message = first["msg"].removeprefix("Value error, ")
     if kind == "literal_error":
         message = message.replace("Input should be", "use")
     else:
         message = message.replace("Input should be", "it must be")
     return f"{path}{line}: {where} = {value!r} is not valid; {message[0].lower()}{message[1:]}."
+
+
+def _most_useful(errors: list[dict]) -> dict:
+    """An unknown key beats the 'missing' error it causes (a misspelt required key); for a
+    value that may be a path or a vector, the branch matching what was written wins."""
+    for error in errors:
+        if error["type"] == "extra_forbidden":
+            return error
+    first = errors[0]
+    if isinstance(first.get("input"), list):
+        for error in errors:
+            if any(isinstance(p, str) and p.startswith("tuple[") for p in error["loc"]):
+                return error
+    return first
 
 
 def _is_vector(loc) -> bool:
@@ -280,7 +332,7 @@ def _is_union_tag(part) -> bool:
     return isinstance(part, str) and (
         part in _LIGHT_TYPES
         or part in ("int", "str", "float", "tuple[float, float, float]")
-        or part.startswith(("literal[", "function-", "constrained-", "nullable["))
+        or part.startswith(("literal[", "function-", "constrained-", "nullable[", "tuple["))
     )
 
 

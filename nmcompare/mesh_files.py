@@ -71,7 +71,7 @@ from pathlib import Path
 import numpy as np
 
 from nmcompare.errors import UserError
-from nmcompare.meshes import Mesh
+from nmcompare.meshes import Mesh, transformed_tangents
 
 __all__ = ["FORMATS", "LoadedMesh", "load_mesh_file"]
 
@@ -784,10 +784,11 @@ def _read_gltf(data: bytes, path: Path, binary: bool) -> _Raw:
         nv = len(p)
         lin = world[:3, :3]
         det = np.linalg.det(lin)
+        if not abs(det) > 0:
+            raise _Bad(f"the node transform of {label} is singular (a zero scale)")
         pos.append(p @ lin.T + world[:3, 3])
         if "NORMAL" in attrs:
-            inv_t = np.linalg.inv(lin).T if det != 0 else lin
-            nrm.append(_accessor(doc, buffers, attrs["NORMAL"])[:, :3] @ inv_t.T)
+            nrm.append(_accessor(doc, buffers, attrs["NORMAL"])[:, :3] @ np.linalg.inv(lin))
             hasn.append(np.ones(nv, bool))
         else:
             nrm.append(np.zeros((nv, 3)))
@@ -812,10 +813,7 @@ def _read_gltf(data: bytes, path: Path, binary: bool) -> _Raw:
             t = _accessor(doc, buffers, attrs["TANGENT"])
             if t.shape[1] != 4:
                 raise _Bad(f"{label} has a TANGENT that is not VEC4")
-            t = t.copy()
-            t[:, :3] = t[:, :3] @ lin.T
-            t[:, 3] *= -1.0 if det < 0 else 1.0
-            tan.append(t)
+            tan.append(transformed_tangents(t, world))
         else:
             tan.append(None)
             gap = gap or f"no TANGENT attribute on {label}"

@@ -13,7 +13,7 @@ from rich.table import Table
 
 from . import exr
 from .outputs import atomic_write
-from .validate import ValidationReport
+from .validate import SHADING_TOLERANCE, ValidationReport
 
 HEATMAP_MAX_DEG = 10.0  # colour scale of the angle heatmaps, clipped above
 
@@ -67,9 +67,11 @@ def shading_line(report: ValidationReport) -> str:
             "shading check: skipped (needs tbn, a single convex object, since the raster "
             "casts no shadows, and a point or directional light)"
         )
+    verdict = "agrees" if s.agrees else "DISAGREES"
     return (
         f"shading check (tbn direct light vs raster Lambert, {s.lights}; error of n.l): "
-        f"max {s.max_relative:.2e}, p99 {s.p99_relative:.2e} over {s.pixels} interior pixels"
+        f"max {s.max_relative:.2e}, p99 {s.p99_relative:.2e} over {s.pixels} interior pixels: "
+        f"{verdict} (tolerance {SHADING_TOLERANCE:g} on the max)"
     )
 
 

@@ -18,7 +18,7 @@ from .conventions import uv_to_mitsuba
 from .errors import UserError
 from .meshes import Mesh
 from .shaders import SIGN_ATTRIBUTE, TANGENT_ATTRIBUTE, shader_classes
-from .tangents import compute_tangents, split_by_corner_tangents
+from .tangents import compute_tangents, orthonormalize, split_by_corner_tangents
 from .textures import load_albedo, load_normal_map
 
 DIRECT_ONLY_DEPTH = 2  # camera ray + one bounce to the lights
@@ -76,13 +76,8 @@ def load_object_mesh(config: SceneConfig, index: int) -> tuple[Mesh, np.ndarray 
 def corner_tangents(mesh: Mesh, method: str, supplied: np.ndarray | None) -> np.ndarray:
     """(F, 3, 4) tangents per face corner, by `method` or from the file's vertices."""
     if method == "supplied":
-        corner = supplied[mesh.faces].astype(np.float32)
-        t = corner[..., :3] - mesh.normals[mesh.faces] * np.sum(
-            corner[..., :3] * mesh.normals[mesh.faces], axis=-1, keepdims=True
-        )
-        corner[..., :3] = t / np.maximum(np.linalg.norm(t, axis=-1, keepdims=True), 1e-12)
-        corner[..., 3] = np.where(corner[..., 3] < 0, -1.0, 1.0)
-        return corner
+        frames = orthonormalize(mesh.normals[mesh.faces].reshape(-1, 3), supplied[mesh.faces])
+        return frames.reshape(len(mesh.faces), 3, 4)
     return compute_tangents(mesh.positions, mesh.normals, mesh.uvs, mesh.faces, method)
 
 

@@ -141,6 +141,19 @@ def _finalize(t: np.ndarray, n: np.ndarray, w: np.ndarray, valid: np.ndarray) ->
     return out.astype(np.float32)
 
 
+def orthonormalize(normals: np.ndarray, tangents: np.ndarray) -> np.ndarray:
+    """Given (m, 4) tangents (a file's, say), the frames nmcompare uses: T Gram-Schmidt
+    against N and unit, the deterministic fallback where T is parallel to N or zero, and
+    w exactly +1 or -1 (from its sign; a zero w counts as +1)."""
+    n = np.asarray(normals, np.float64).reshape(-1, 3)
+    t = np.asarray(tangents, np.float64).reshape(-1, 4)
+    n = n / np.where(_norm(n) > 0, _norm(n), 1.0)[:, None]
+    valid = np.isfinite(t).all(axis=1)
+    t = np.where(valid[:, None], t, 0.0)
+    w = np.where(t[:, 3] < 0, -1.0, 1.0)
+    return _finalize(t[:, :3], n, w, valid)
+
+
 def _face_terms(p: np.ndarray, uv: np.ndarray, faces: np.ndarray):
     """Per-face UV derivative terms shared by the methods.
 

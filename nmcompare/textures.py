@@ -26,6 +26,8 @@ def read_image(path: Path, where: str) -> tuple[np.ndarray, bool]:
     """
     if path.suffix.lower() in EXR_SUFFIXES:
         return _read_exr(path, where), True
+    if _is_16_bit_colour_png(path):
+        return _read_png_16(path, where), False
     from PIL import Image, UnidentifiedImageError
 
     try:
@@ -44,12 +46,40 @@ def read_image(path: Path, where: str) -> tuple[np.ndarray, bool]:
             f"{where}: cannot read image '{path}' (not a recognised image format); re-save it "
             "as PNG or EXR."
         ) from None
+    except Image.DecompressionBombError:
+        raise UserError(
+            f"{where}: image '{path}' is too large to load safely (over "
+            f"{Image.MAX_IMAGE_PIXELS} pixels); downscale it."
+        ) from None
     except (OSError, SyntaxError) as err:
         reason = getattr(err, "strerror", None) or str(err)
         raise UserError(f"{where}: cannot read image '{path}' ({reason}); re-save it.") from None
     if pixels.ndim == 2:
         pixels = pixels[..., None]
     return pixels, False
+
+
+def _is_16_bit_colour_png(path: Path) -> bool:
+    """True for 16-bit grey+alpha, RGB or RGBA PNGs, which Pillow reduces to 8 bits."""
+    try:
+        with open(path, "rb") as file:
+            head = file.read(26)
+    except OSError:
+        return False
+    is_png = head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR"
+    return is_png and head[24] == 16 and head[25] in (2, 4, 6)
+
+
+def _read_png_16(path: Path, where: str) -> np.ndarray:
+    import png  # pypng: keeps all 16 bits
+
+    try:
+        width, height, rows, info = png.Reader(filename=str(path)).asDirect()
+        pixels = np.vstack([np.asarray(row, np.uint16) for row in rows])
+    except (png.Error, OSError) as err:
+        raise UserError(f"{where}: cannot read image '{path}' ({err}); re-save it.") from None
+    planes = info["planes"]
+    return pixels.reshape(height, width, planes).astype(np.float32) / 65535.0
 
 
 def _read_exr(path: Path, where: str) -> np.ndarray:
@@ -117,11 +147,13 @@ def load_normal_map(
                 "3 (RGB); export it as an RGB image."
             )
         pixels = pixels[..., :3]
-    decoded = pixels * 2.0 - 1.0
-    if np.any(np.linalg.norm(decoded, axis=-1) < 1e-6):
-        row, col = np.argwhere(np.linalg.norm(decoded, axis=-1) < 1e-6)[0]
+    adjusted = adjust_encoded_normals(pixels, convention, scale)
+    length = np.linalg.norm(adjusted * 2.0 - 1.0, axis=-1)  # after normal_scale, which may
+    if np.any(length < 1e-6):  # cancel x and y
+        row, col = np.argwhere(length < 1e-6)[0]
         raise UserError(
-            f"{where}: texel at row {row}, column {col} decodes to a zero vector, which has "
-            "no direction; a normal map's texels must encode non-zero normals."
+            f"{where}: texel at row {row}, column {col} decodes to a zero vector (with "
+            f"normal_scale {scale}), which has no direction; a normal map's texels must "
+            "encode non-zero normals."
         )
-    return np.ascontiguousarray(adjust_encoded_normals(pixels, convention, scale))
+    return np.ascontiguousarray(adjusted)

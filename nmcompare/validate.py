@@ -22,6 +22,7 @@ from .scene import PreparedObject
 TANGENT_MODES = ("mitsuba", "tbn")
 """Modes whose normal goes through a tangent frame (and so can be validated)."""
 DEFAULT_TOLERANCE = 0.5  # degrees, on the 99th percentile
+SHADING_TOLERANCE = 1e-3  # shading check: largest error of the n.l factor per pixel
 
 
 @dataclass
@@ -76,6 +77,10 @@ class ShadingCheck:
     p99_relative: float
     lights: str
 
+    @property
+    def agrees(self) -> bool:
+        return self.pixels > 0 and self.max_relative <= SHADING_TOLERANCE
+
 
 @dataclass
 class ValidationReport:
@@ -90,7 +95,11 @@ class ValidationReport:
 
     @property
     def disagreeing(self) -> list[str]:
-        return [m for m, r in self.modes.items() if not r.agrees]
+        """Modes whose normals disagree, plus 'shading check' when that fails."""
+        out = [m for m, r in self.modes.items() if not r.agrees]
+        if self.shading is not None and not self.shading.agrees:
+            out.append("shading check")
+        return out
 
     @property
     def exit_code(self) -> int:
@@ -102,7 +111,9 @@ class ValidationReport:
             "tolerance_deg": self.tolerance,
             "criterion": "p99 angle <= tolerance",
             "modes": {m: asdict(r) for m, r in self.modes.items()},
-            "shading_check": asdict(self.shading) if self.shading else None,
+            "shading_check": (
+                {**asdict(self.shading), "agrees": self.shading.agrees} if self.shading else None
+            ),
             "disagreeing": self.disagreeing,
         }
 
@@ -209,7 +220,8 @@ def validate(
     report = ValidationReport(config.scene.name, tolerance, {}, compared=compared)
     report.normal_images["raster"] = ras.normal
     for mode in modes:
-        mapped, undefined = finite_normals(normals[mode]["mapped_normal"])
+        mapped, _ = finite_normals(normals[mode]["mapped_normal"])
+        undefined = int((compared & ~np.isfinite(normals[mode]["mapped_normal"]).all(-1)).sum())
         used, _ = finite_normals(normals[mode]["normal"])
         angle = np.where(compared, angles_deg(mapped, ras.normal), 0.0).astype(np.float32)
         angle[compared & ~mapped.any(axis=-1)] = 180.0  # an undefined normal: worst case
@@ -232,7 +244,7 @@ def validate(
             overall,
             per_object,
             per_island,
-            agrees=overall.p99 <= tolerance,
+            agrees=overall.pixels > 0 and overall.p99 <= tolerance,  # nothing seen: no verdict
             policy_share=float(policy[compared].mean()) if compared.any() else 0.0,
             undefined_normals=undefined,
         )
@@ -301,8 +313,11 @@ def _irradiance(lights, points: np.ndarray) -> np.ndarray:
 
 
 def _interior(mask: np.ndarray) -> np.ndarray:
+    """Pixels whose 3x3 neighbourhood is all in `mask` (the image border is outside)."""
+    padded = np.pad(mask, 1, constant_values=False)
+    h, w = mask.shape
     inner = mask.copy()
-    for dy in (-1, 0, 1):
-        for dx in (-1, 0, 1):
-            inner &= np.roll(np.roll(mask, dy, 0), dx, 1)
+    for dy in (0, 1, 2):
+        for dx in (0, 1, 2):
+            inner &= padded[dy : dy + h, dx : dx + w]
     return inner

@@ -155,6 +155,24 @@ def bad_case(name, tmp_path):
         if name == "supplied_without_tangents":
             scene["objects"][0]["tangents"] = "supplied"
         return yaml.safe_dump(scene, sort_keys=False), []
+    if name == "misspelt_required_key":
+        return text.replace("objects:", "objcts:"), []
+    if name == "albedo_two_numbers":
+        scene = scene_dict()
+        scene["objects"][0]["albedo"] = [1.0, 2.0]
+        return yaml.safe_dump(scene, sort_keys=False), []
+    if name == "infinite_origin":
+        return text.replace("- 3.0\n", "- .inf\n", 1), []
+    if name == "up_along_view":
+        scene = scene_dict()
+        scene["camera"]["up"] = [3.0, 2.5, 4.0]
+        return yaml.safe_dump(scene, sort_keys=False), []
+    if name == "duplicate_key":
+        return text + "modes: [tbn]\n", []
+    if name == "normal_scale_cancels":
+        scene = scene_dict()
+        scene["objects"][0].update(normal_map=[1.0, 0.5, 0.5], normal_scale=0.0)
+        return yaml.safe_dump(scene, sort_keys=False), []
     raise AssertionError(name)
 
 
@@ -175,10 +193,16 @@ BAD = [
     "mesh_without_uvs",
     "nan_vertex_mesh",
     "supplied_without_tangents",
+    "misspelt_required_key",
+    "albedo_two_numbers",
+    "infinite_origin",
+    "up_along_view",
+    "duplicate_key",
+    "normal_scale_cancels",
 ]
 
 EXPECTED_WORDS = {
-    "yaml_syntax": ["scene.yaml:", "YAML syntax error"],
+    "yaml_syntax": ["scene.yaml:", "YAML error"],
     "unknown_key": ["scene.yaml:", "'albdo'", "did you mean 'albedo'"],
     "wrong_type": ["scene.yaml:", "camera.fov", "'wide'"],
     "zero_spp": ["scene.yaml:", "render.spp", "greater than 0"],
@@ -194,6 +218,12 @@ EXPECTED_WORDS = {
     "mesh_without_uvs": ["scene.yaml", "quad.obj", "UV"],
     "nan_vertex_mesh": ["scene.yaml", "quad.obj", "vertex"],
     "supplied_without_tangents": ["scene.yaml", "quad.obj", "tangents: mikktspace"],
+    "misspelt_required_key": ["scene.yaml:", "'objcts'", "did you mean 'objects'"],
+    "albedo_two_numbers": ["scene.yaml:", "objects[0].albedo", "3 numbers"],
+    "infinite_origin": ["scene.yaml:", "camera.origin[0]", "finite"],
+    "up_along_view": ["scene.yaml:", "camera.up", "parallel"],
+    "duplicate_key": ["scene.yaml:", "'modes' appears twice"],
+    "normal_scale_cancels": ["scene.yaml", "normal_map", "zero vector", "normal_scale 0"],
 }
 
 

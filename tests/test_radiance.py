@@ -30,13 +30,15 @@ def unit(v):
 def face_interiors(result, shrink: int = 2):
     """{cube face index: (H, W) mask of pixels at least `shrink` px inside that face}."""
     face = np.where(result.first_hit.prim_id >= 0, result.first_hit.prim_id // 2, -1)
+    h, w = face.shape
     masks = {}
     for k in np.unique(face[face >= 0]):
         mask = face == k
+        padded = np.pad(mask, shrink, constant_values=False)  # outside the image: not inside
         inner = mask.copy()
-        for dy in range(-shrink, shrink + 1):
-            for dx in range(-shrink, shrink + 1):
-                inner &= np.roll(np.roll(mask, dy, 0), dx, 1)
+        for dy in range(2 * shrink + 1):
+            for dx in range(2 * shrink + 1):
+                inner &= padded[dy : dy + h, dx : dx + w]
         if inner.sum() >= 20:
             masks[int(k)] = inner
     return masks

@@ -81,3 +81,17 @@ def test_directx_scene_renders_the_same_normals(tmp_path):
         normals.append(out["tbn"]["normal"])
     np.testing.assert_allclose(normals[0], normals[1], atol=1e-6)
     assert np.abs(normals[0]).sum() > 100
+
+
+def test_16_bit_png_keeps_16_bits(tmp_path):
+    import png
+
+    from nmcompare.textures import read_image
+
+    rng = np.random.default_rng(0)
+    values = rng.integers(0, 65536, size=(6, 5, 3), dtype=np.uint16)
+    path = tmp_path / "n16.png"
+    png.from_array(values.reshape(6, 15), "RGB;16").save(str(path))
+    pixels, linear = read_image(path, "x")
+    assert not linear and pixels.shape == (6, 5, 3)
+    np.testing.assert_allclose(pixels, values / 65535.0, atol=1e-7)

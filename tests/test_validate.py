@@ -163,3 +163,15 @@ def test_mirrored_scene_shows_the_finding():
     assert mirrored[0].p99 >= 45.0 and mirrored[0].over > 0.5
     assert plain[0].p99 <= 0.5
     assert all(s.p99 <= 0.5 for s in report.modes["tbn"].per_island.values())
+
+
+def test_nothing_compared_is_not_agreement(write_scene, tmp_path):
+    """A camera that sees no object must not pass validation by default."""
+    from conftest import scene_dict
+
+    scene = scene_dict()
+    scene["camera"].update(origin=[0.0, 0.0, 20.0], target=[0.0, 30.0, 20.0], up=[0, 0, 1])
+    config = load_config(write_scene(scene))
+    report = validate(config, prepare_objects(config))
+    assert report.modes["tbn"].overall.pixels == 0
+    assert not report.modes["tbn"].agrees and report.exit_code == 1
