@@ -38,14 +38,13 @@ from __future__ import annotations
 import argparse
 import base64
 import json
-import os
 import struct
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from nmcompare.meshes import CUBE_FACES
+from nmcompare.outputs import atomic_write
 from nmcompare.tangents import compute_tangents, split_by_corner_tangents
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "meshes"
@@ -388,16 +387,8 @@ def files() -> dict[str, bytes]:
 
 
 def _write(data: bytes, path: Path) -> None:
-    """Write atomically: a temporary file in the same folder, then os.replace."""
-    fd, tmp = tempfile.mkstemp(suffix=path.suffix, dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write atomically (a temporary file in the same folder, then a rename)."""
+    atomic_write(path, lambda temp: Path(temp).write_bytes(data))
 
 
 def main(argv: list[str] | None = None) -> None:

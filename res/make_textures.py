@@ -17,12 +17,12 @@ Usage: python res/make_textures.py [--out DIR]   (default: res/texture next to t
 from __future__ import annotations
 
 import argparse
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
+
+from nmcompare.outputs import atomic_write
 
 SIZE = 512  # texels per side; the texture tiles
 ROWS = 8  # brick courses
@@ -125,16 +125,10 @@ def textures() -> tuple[np.ndarray, np.ndarray]:
 
 
 def _write_png(array: np.ndarray, path: Path) -> None:
-    """Write atomically: a temporary file in the same folder, then os.replace."""
-    fd, tmp = tempfile.mkstemp(suffix=".png", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            Image.fromarray(array, "RGB").save(f, format="PNG", compress_level=9)
-        os.chmod(tmp, 0o644)  # mkstemp makes it private
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write atomically (a temporary file in the same folder, then a rename)."""
+    atomic_write(
+        path, lambda temp: Image.fromarray(array, "RGB").save(temp, format="PNG", compress_level=9)
+    )
 
 
 def main(argv: list[str] | None = None) -> None:
