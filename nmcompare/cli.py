@@ -134,6 +134,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
     else:
         for table in report_mod.validation_tables(report):
             out_console.print(table)
+        lines = report_mod.diagnosis_lines(report)
+        if lines:
+            out_console.print("likely cause, per disagreeing island:")
+            for line in lines:
+                out_console.print(f"  {line}", markup=False, soft_wrap=True)
         out_console.print(report_mod.shading_line(report))
         for path in written:
             out_console.print(f"wrote {path}")

@@ -60,6 +60,15 @@ def validation_tables(report: ValidationReport) -> list[Table]:
     return tables
 
 
+def diagnosis_lines(report: ValidationReport) -> list[str]:
+    """One line per disagreeing island: the mistake that, undone, makes it agree."""
+    return [
+        f"{mode} / {island}: {cause}"
+        for mode, r in report.modes.items()
+        for island, cause in r.diagnosis.items()
+    ]
+
+
 def shading_line(report: ValidationReport) -> str:
     s = report.shading
     if s is None:

@@ -62,6 +62,8 @@ class ModeReport:
     undefined_normals: int = 0
     """Pixels where the mode's normal is NaN (Mitsuba's frame where dp/du is parallel to
     n); they count as 180 degrees."""
+    diagnosis: dict[str, str] = field(default_factory=dict)
+    """For each disagreeing island: the classic mistake that explains it (see `diagnose`)."""
 
 
 @dataclass
@@ -177,6 +179,40 @@ def uv_islands(positions, normals, uvs, faces) -> tuple[np.ndarray, np.ndarray]:
     return island, orientation[first]
 
 
+# Classic tangent-space mistakes, as what they do to a normal's tangent-space (x, y, z).
+MISTAKES = (
+    ("green flipped: a lost handedness sign (mirrored UVs) or a DirectX map read as "
+     "OpenGL", lambda x, y, z: (x, -y, z)),
+    ("red flipped: U mirrored in the tangent (or a map with flipped red)",
+     lambda x, y, z: (-x, y, z)),
+    ("tangent and bitangent swapped", lambda x, y, z: (y, x, z)),
+    ("frame rotated by 90 degrees", lambda x, y, z: (-y, x, z)),
+    ("frame rotated by -90 degrees", lambda x, y, z: (y, -x, z)),
+    ("frame rotated by 180 degrees (both red and green flipped)", lambda x, y, z: (-x, -y, z)),
+)  # fmt: skip
+
+
+def diagnose(normals: np.ndarray, ras, mask: np.ndarray, tolerance: float) -> str:
+    """Which classic mistake, undone, makes `normals` match the raster's on `mask`.
+
+    The path tracer's normal is written in the raster's own tangent frame (T, B, N per
+    pixel); each entry of MISTAKES is tried on those components, and the first whose p99
+    angle falls within `tolerance` names the likely cause.
+    """
+    n = ras.vertex_normal[mask].astype(np.float64)
+    t = ras.tangent[mask][:, :3].astype(np.float64)
+    b = ras.tangent[mask][:, 3:] * np.cross(n, t)
+    p = normals[mask].astype(np.float64)
+    local = (np.sum(p * t, -1), np.sum(p * b, -1), np.sum(p * n, -1))
+    reference = ras.normal[mask]
+    for name, undo in MISTAKES:
+        x, y, z = undo(*local)
+        fixed = x[:, None] * t + y[:, None] * b + z[:, None] * n
+        if np.percentile(angles_deg(fixed, reference), 99) <= tolerance:
+            return name
+    return "no simple remap of the frame explains it: check UVs, the texel lookup or the map"
+
+
 def angles_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Angle between unit vectors, stable for small angles (atan2 of |a x b| and a . b)."""
     cross = np.linalg.norm(np.cross(a, b), axis=-1)
@@ -229,7 +265,7 @@ def validate(
         report.angle_images[mode] = angle
         report.normal_images[mode] = mapped
         report.policy_masks[mode] = policy
-        per_object, per_island = {}, {}
+        per_object, per_island, diagnosis = {}, {}, {}
         for k in range(len(reference_objects)):
             in_object = compared & (hit.object_id == k)
             per_object[f"object {k}"] = AngleStats.of(angle[in_object], tolerance)
@@ -238,6 +274,15 @@ def validate(
                 mirrored = " (mirrored)" if orientations[k][i] < 0 else ""
                 name = f"object {k} / island {i}{mirrored}"
                 per_island[name] = AngleStats.of(angle[mask], tolerance)
+                if per_island[name].p99 > tolerance and per_island[name].pixels:
+                    nan = mask & ~np.isfinite(normals[mode]["mapped_normal"]).all(-1)
+                    if nan.sum() > 0.01 * mask.sum():
+                        diagnosis[name] = (
+                            f"the frame is undefined (NaN) on {100 * nan.sum() / mask.sum():.0f}%"
+                            " of its pixels: dp/du is parallel to the normal or zero there"
+                        )
+                    else:
+                        diagnosis[name] = diagnose(mapped, ras, mask & ~nan, tolerance)
         overall = AngleStats.of(angle[compared], tolerance)
         report.modes[mode] = ModeReport(
             mode,
@@ -247,6 +292,7 @@ def validate(
             agrees=overall.pixels > 0 and overall.p99 <= tolerance,  # nothing seen: no verdict
             policy_share=float(policy[compared].mean()) if compared.any() else 0.0,
             undefined_normals=undefined,
+            diagnosis=diagnosis,
         )
     convex = len(objects) == 1 and objects[0].convex  # the raster casts no shadows
     if shading_check and "tbn" in modes and convex:

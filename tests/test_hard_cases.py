@@ -65,3 +65,7 @@ def test_hard_scene_renders_finite_and_tbn_agrees(path):
     else:
         assert mitsuba.undefined_normals > 0
         assert result.modes["mitsuba"].nonfinite_normals > 0
+        assert any("undefined (NaN)" in cause for cause in mitsuba.diagnosis.values())
+    if path.stem in ("mirrored_seam_cube", "supplied_gltf"):
+        mirrored = {k: v for k, v in mitsuba.diagnosis.items() if k.endswith("(mirrored)")}
+        assert mirrored and all(v.startswith("green flipped") for v in mirrored.values())

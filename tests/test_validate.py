@@ -64,6 +64,14 @@ def directx_read_as_opengl(obj):
     obj.normal_map[..., 1] = 1.0 - obj.normal_map[..., 1]
 
 
+CAUSES = {
+    "break_sign": "green flipped",
+    "swap_t_and_b": "tangent and bitangent swapped",
+    "flip_v_lookup": "no simple remap",
+    "directx_read_as_opengl": "green flipped",
+}
+
+
 @pytest.mark.parametrize(
     "breakage", [break_sign, swap_t_and_b, flip_v_lookup, directx_read_as_opengl]
 )
@@ -77,6 +85,10 @@ def test_wrong_tangents_are_reported(cube, breakage):
     assert report.modes["tbn"].overall.p99 >= 10.0, report.modes["tbn"].overall
     assert not report.modes["tbn"].agrees
     assert report.exit_code == 1
+    # Each visible face is an island; each names the mistake that explains it.
+    causes = report.modes["tbn"].diagnosis
+    assert len(causes) == 3
+    assert all(cause.startswith(CAUSES[breakage.__name__]) for cause in causes.values()), causes
 
 
 def mirrored_cube_config(tmp_path):
@@ -162,6 +174,8 @@ def test_mirrored_scene_shows_the_finding():
     assert len(mirrored) == 1 and len(plain) == 1
     assert mirrored[0].p99 >= 45.0 and mirrored[0].over > 0.5
     assert plain[0].p99 <= 0.5
+    (cause,) = report.modes["mitsuba"].diagnosis.values()
+    assert cause.startswith("green flipped")
     assert all(s.p99 <= 0.5 for s in report.modes["tbn"].per_island.values())
 
 
