@@ -131,6 +131,8 @@ def load_mesh_file(
             f"its permissions."
         ) from None
     kind = {".obj": "OBJ", ".ply": "PLY", ".gltf": "glTF", ".glb": "GLB"}[ext]
+    if ext != ".glb" and data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]  # a UTF-8 byte-order mark would hide the first line or key
     try:
         if ext == ".obj":
             raw = _read_obj(data)
@@ -141,6 +143,12 @@ def load_mesh_file(
     except _Bad as exc:
         raise UserError(
             f"{where}: {name} is not a valid {kind} file ({exc}); re-export it."
+        ) from None
+    except (AttributeError, KeyError, IndexError, TypeError, ValueError, MemoryError) as exc:
+        # Structure the readers did not expect (a number where a list belongs, say).
+        raise UserError(
+            f"{where}: {name} is not a valid {kind} file ({type(exc).__name__}: {exc}); "
+            "re-export it."
         ) from None
     return _finish(raw, where, name, need_uvs, need_tangents)
 
@@ -580,6 +588,10 @@ _GLTF_WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 
 _SUPPORTED_REQUIRED = {"KHR_mesh_quantization"}
 
 
+_MAX_ACCESSOR_COUNT = 1 << 28  # a quarter billion elements: beyond any mesh we can render
+_ATTRIBUTE_WIDTH = {"POSITION": 3, "NORMAL": 3, "TANGENT": 4, "TEXCOORD": 2}
+
+
 def _glb_chunks(data: bytes) -> tuple[dict, bytes | None]:
     if data[:4] != b"glTF":
         raise _Bad("no 'glTF' magic at the start")
@@ -606,7 +618,7 @@ def _glb_chunks(data: bytes) -> tuple[dict, bytes | None]:
 
 def _json(raw: bytes) -> dict:
     try:
-        doc = json.loads(raw.decode("utf-8"))
+        doc = json.loads(raw.rstrip(b"\0 ").decode("utf-8"))  # some writers pad with NUL
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise _Bad(f"bad JSON: {exc}") from None
     if not isinstance(doc, dict):
@@ -648,7 +660,9 @@ def _accessor(doc: dict, buffers: list[bytes], index: int) -> np.ndarray:
         acc = doc["accessors"][index]
         ctype = _GLTF_COMPONENTS[acc["componentType"]]
         width = _GLTF_WIDTH[acc["type"]]
-        count = int(acc["count"])
+        count = acc["count"]
+        if not isinstance(count, int) or not 0 <= count <= _MAX_ACCESSOR_COUNT:
+            raise ValueError(f"count {count!r} is not an integer in 0..{_MAX_ACCESSOR_COUNT}")
         out = np.zeros((count, width), dtype=np.float64)
         raw = None
         if "bufferView" in acc:
@@ -680,6 +694,8 @@ def _view_elements(doc, buffers, view_index, holder, ctype, width, count) -> np.
     item = np.dtype("<" + ctype).itemsize
     elem = item * width
     stride = int(view.get("byteStride", elem)) or elem
+    if "byteStride" in view and not (elem <= stride <= 252 and stride % 4 == 0):
+        raise ValueError(f"byteStride {stride} is not a multiple of 4 in {elem}..252")
     end = int(view.get("byteOffset", 0)) + int(view["byteLength"])
     if count and base + stride * (count - 1) + elem > min(end, len(blob)):
         raise ValueError("the data runs past its bufferView")
@@ -755,9 +771,17 @@ def _read_gltf(data: bytes, path: Path, binary: bool) -> _Raw:
     doc, glb_bin = _glb_chunks(data) if binary else (_json(data), None)
     if not str(doc.get("asset", {}).get("version", "")).startswith("2"):
         raise _Bad("asset.version is not 2.x; only glTF 2.0 is supported")
-    unsupported = sorted(set(doc.get("extensionsRequired", [])) - _SUPPORTED_REQUIRED)
+    required = doc.get("extensionsRequired", [])
+    if not isinstance(required, list):
+        raise _Bad("extensionsRequired is not a list")
+    unsupported = sorted(set(required) - _SUPPORTED_REQUIRED)
     if unsupported:
         raise _Bad(f"it requires the unsupported extension(s) {', '.join(unsupported)}")
+    if "KHR_texture_transform" in doc.get("extensionsUsed", []):
+        raise _Bad(
+            "it uses KHR_texture_transform, which nmcompare does not apply (its UVs would be "
+            "wrong); bake the transform into the UVs"
+        )
     buffers = _buffers(doc, path, glb_bin)
     try:
         instances = _mesh_instances(doc)
@@ -777,7 +801,18 @@ def _read_gltf(data: bytes, path: Path, binary: bool) -> _Raw:
         attrs = prim.get("attributes", {})
         if "POSITION" not in attrs:
             raise _Bad(f"{label} has no POSITION")
-        p = _accessor(doc, buffers, attrs["POSITION"])[:, :3]
+        p = _accessor(doc, buffers, attrs["POSITION"])
+        for key in attrs:
+            want = _ATTRIBUTE_WIDTH.get(key.split("_")[0] if key.startswith("TEXCOORD") else key)
+            if want is None:
+                continue
+            acc = doc["accessors"][attrs[key]]
+            if _GLTF_WIDTH.get(acc.get("type")) != want or acc.get("count") != len(p):
+                raise _Bad(
+                    f"{label} attribute {key} is {acc.get('count')} x {acc.get('type')}, but "
+                    f"POSITION has {len(p)} vertices and {key} must be VEC{want}"
+                )
+        p = p[:, :3]
         f = _prim_faces(prim, doc, buffers, len(p), label)
         if f is None:
             continue

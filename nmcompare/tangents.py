@@ -28,7 +28,7 @@ import numpy as np
 
 from nmcompare.conventions import uv_area_sign
 
-__all__ = ["METHODS", "compute_tangents", "split_by_corner_tangents"]
+__all__ = ["METHODS", "compute_tangents", "orthonormalize", "split_by_corner_tangents"]
 
 METHODS = ("face", "vertex", "mikktspace")
 
@@ -147,7 +147,10 @@ def orthonormalize(normals: np.ndarray, tangents: np.ndarray) -> np.ndarray:
     w exactly +1 or -1 (from its sign; a zero w counts as +1)."""
     n = np.asarray(normals, np.float64).reshape(-1, 3)
     t = np.asarray(tangents, np.float64).reshape(-1, 4)
-    n = n / np.where(_norm(n) > 0, _norm(n), 1.0)[:, None]
+    if len(n) != len(t):
+        raise ValueError(f"{len(n)} normals but {len(t)} tangents")
+    _check_finite("normals", n)
+    n = _unit_rows(n)
     valid = np.isfinite(t).all(axis=1)
     t = np.where(valid[:, None], t, 0.0)
     w = np.where(t[:, 3] < 0, -1.0, 1.0)
@@ -207,7 +210,11 @@ def _tangents_vertex(p, n, uv, faces):
     # Relative to the summed magnitudes so that opposite tangents cancelling (a welded
     # mirror seam) is seen as "no tangent", not as a noise direction.
     valid = (_norm(tp) > _REL_EPS * mag) & (mag > 0)
-    w = np.where(_dot(np.cross(n, tp), b_acc) < 0, -1.0, 1.0)
+    # The handedness test is relative too: on a welded mirror seam the summed bitangent
+    # can cancel to rounding noise, whose sign would depend on face order and scale.
+    b_mag = accumulate(_norm(bf)[:, None])[:, 0]
+    side = _dot(np.cross(n, tp), b_acc)
+    w = np.where(side < -_REL_EPS * _norm(tp) * b_mag, -1.0, 1.0)
     frames = _finalize(t_acc, n, w, valid)
     return frames[faces]
 

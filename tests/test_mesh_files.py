@@ -477,3 +477,45 @@ def test_hard_case_meshes_contain_their_hard_cases():
         dp_du = d2[1] * e1 - d1[1] * e2  # times the UV area
         normal = par.normals[par.faces[k, 0]]
         assert np.linalg.norm(np.cross(dp_du, normal)) < 1e-12 * np.linalg.norm(dp_du)
+
+
+# Regressions from review: each of these once loaded wrongly or crashed.
+
+
+def _panel_gltf(tmp_path, edit):
+    doc = json.loads((RES / "meshes" / "tangent_panel.gltf").read_text())
+    edit(doc)
+    path = tmp_path / "edited.gltf"
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def test_utf8_bom_does_not_hide_the_first_obj_line(tmp_path):
+    body = "v 5 5 5\nv 0 0 0\nv 1 0 0\nvt 0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3\n"
+    path = tmp_path / "bom.obj"
+    path.write_bytes(b"\xef\xbb\xbf" + body.encode())
+    mesh = load_mesh_file(path, "x").mesh
+    np.testing.assert_array_equal(mesh.positions[0], [5, 5, 5])
+
+
+def test_khr_texture_transform_is_refused(tmp_path):
+    path = _panel_gltf(tmp_path, lambda d: d.setdefault("extensionsUsed", []).append(
+        "KHR_texture_transform"
+    ))  # fmt: skip
+    with pytest.raises(UserError, match="KHR_texture_transform"):
+        load_mesh_file(path, "x")
+
+
+def test_attribute_count_mismatch_is_a_user_error(tmp_path):
+    def shorten(doc):
+        uv = doc["meshes"][0]["primitives"][0]["attributes"]["TEXCOORD_0"]
+        doc["accessors"][uv]["count"] -= 1
+
+    with pytest.raises(UserError, match="TEXCOORD_0"):
+        load_mesh_file(_panel_gltf(tmp_path, shorten), "x")
+
+
+def test_malformed_gltf_structure_is_a_user_error(tmp_path):
+    path = _panel_gltf(tmp_path, lambda d: d["meshes"][0].__setitem__("primitives", [5]))
+    with pytest.raises(UserError, match="not a valid glTF file"):
+        load_mesh_file(path, "x")

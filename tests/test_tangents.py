@@ -476,3 +476,19 @@ def test_high_valence_fan_of_zero_uv_faces():
     np.testing.assert_allclose(t[:, 0], np.broadcast_to(apex, (k, 4)), atol=1e-6)
     # Ring vertices 3..k-1 touch no good face: fallback, w = +1.
     assert (t[2:-1, 1:, 3] == 1).all()
+
+
+def test_vertex_method_handedness_does_not_depend_on_face_order_at_a_welded_seam():
+    """Review regression: on a welded mirror seam the summed bitangent cancels to rounding
+    noise; its sign must not decide w (nor depend on face order)."""
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(3)
+    p = np.asarray(sphere.vertices, float)
+    n = p / np.linalg.norm(p, axis=1, keepdims=True)
+    f = np.asarray(sphere.faces)
+    uv = np.stack([np.abs(p[:, 0]) * 0.5 + 0.5 * (p[:, 1] > 0), p[:, 2] * 0.5 + 0.5], 1)
+    order = np.random.default_rng(7).permutation(len(f))
+    a = compute_tangents(p, n, uv, f, "vertex")
+    b = compute_tangents(p, n, uv, f[order], "vertex")[np.argsort(order)]
+    assert np.abs(a - b).max() <= 1e-5
