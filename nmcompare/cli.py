@@ -157,25 +157,31 @@ def build_parser() -> argparse.ArgumentParser:
         description="Path-traced normal mapping with and without tangent space, side by side.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    p = sub.add_parser(
+
+    def command(name, run, help, description):
+        """A subcommand taking a scene file and an output folder, as every one does."""
+        p = sub.add_parser(name, help=help, description=description)
+        p.add_argument("config", type=Path, help="scene YAML file")
+        p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default: out)")
+        p.set_defaults(run=run)
+        return p
+
+    p = command(
         "render",
-        help="render every shading mode of a scene",
-        description="Render every shading mode; write OUT/<name>.exr (all layers) and "
-        "OUT/<name>.png (modes side by side).",
+        cmd_render,
+        "render every shading mode of a scene",
+        "Render every shading mode; write OUT/<name>.exr (all layers) and OUT/<name>.png "
+        "(modes side by side).",
     )
-    p.add_argument("config", type=Path, help="scene YAML file")
-    p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default: out)")
     p.add_argument("--spp", type=int, help="samples per pixel (overrides the YAML)")
     p.add_argument("--modes", help=f"comma-separated subset of: {', '.join(MODES)}")
-    p.set_defaults(run=cmd_render)
-    p = sub.add_parser(
+    p = command(
         "validate",
-        help="check tangent-space modes against the OpenGL raster reference",
-        description="Per-pixel angle between each tangent-space mode's shading normal and the "
-        "raster reference's. Exit 0: every mode agrees; 1: some mode disagrees; 2: bad input.",
+        cmd_validate,
+        "check tangent-space modes against the OpenGL raster reference",
+        "Per-pixel angle between each tangent-space mode's shading normal and the raster "
+        "reference's. Exit 0: every mode agrees; 1: some mode disagrees; 2: bad input.",
     )
-    p.add_argument("config", type=Path, help="scene YAML file")
-    p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default: out)")
     p.add_argument(
         "--tolerance",
         type=float,
@@ -183,7 +189,6 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"degrees allowed on the 99th percentile (default: {DEFAULT_TOLERANCE})",
     )
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
-    p.set_defaults(run=cmd_validate)
     return parser
 
 
