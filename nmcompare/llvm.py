@@ -19,7 +19,6 @@ every answer is cached per process, keyed by the resolved path, size and mtime.
 
 from __future__ import annotations
 
-import glob
 import os
 import re
 import struct
@@ -215,24 +214,30 @@ def _inspect(real: Path) -> Library:
     return probe_version(real)
 
 
+_NAMES = ("libLLVM.so*", "libLLVM-*.so*", "libLLVM.dylib", "libLLVM.*.dylib", "libLLVM-*.dylib")
+
+
+def _libraries(folder: Path) -> list[Path]:
+    """Shared libLLVM files in `folder` (not the static `libLLVMCore.a` and kin beside them)."""
+    return [path for name in _NAMES for path in sorted(folder.glob(name)) if path.is_file()]
+
+
 def _search(prefixes: list[str], system_dirs) -> Iterator[Library]:
     """Every libLLVM file that might work, once each, in search order, inspected lazily."""
     seen: set[Path] = set()
+
+    def new(path: Path) -> bool:
+        real = path.resolve()
+        fresh = real not in seen
+        seen.add(real)
+        return fresh
+
     for prefix in prefixes:
-        lib = Path(prefix) / "lib"
-        names = sorted(lib.glob("libLLVM.so.*")) + sorted(lib.glob("libLLVM-*.so*"))
-        for path in names + sorted(lib.glob("libLLVM*.dylib")):
-            if path.is_file() and path.resolve() not in seen:
-                seen.add(path.resolve())
-                yield inspect(path)
+        yield from (inspect(path) for path in _libraries(Path(prefix) / "lib") if new(path))
     system = []
-    for folder in system_dirs:
-        paths = glob.glob(os.path.join(folder, "libLLVM*.so*"))
-        paths += glob.glob(os.path.join(folder, "llvm-*", "lib", "libLLVM*"))
-        for path in map(Path, paths):
-            if path.is_file() and path.resolve() not in seen:
-                seen.add(path.resolve())
-                system.append(inspect(path))
+    for folder in map(Path, system_dirs):
+        for lib_dir in [folder, *sorted(folder.glob("llvm-*/lib"))]:
+            system += [inspect(path) for path in _libraries(lib_dir) if new(path)]
     yield from sorted(system, key=lambda lib: lib.version or 0, reverse=True)
 
 
