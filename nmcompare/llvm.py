@@ -22,10 +22,8 @@ from __future__ import annotations
 import os
 import re
 import struct
-import subprocess
 import sys
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import UserError
@@ -48,13 +46,19 @@ _SYSTEM_DIRS = (
 )
 
 
-@dataclass(frozen=True)
 class Library:
-    """What a libLLVM file is, read from the file itself."""
+    """What a libLLVM file is, read from the file itself. (Plain classes here, not
+    dataclasses: importing `dataclasses` would be most of the cost of `import nmcompare`.)"""
 
-    path: Path  # links resolved
-    version: int | None  # major version; None when the file does not tell
-    evidence: str  # how the version was found, or why there is none, for messages
+    __slots__ = ("evidence", "path", "version")
+
+    def __init__(self, path: Path, version: int | None, evidence: str):
+        self.path = path  # links resolved
+        self.version = version  # major version; None when the file does not tell
+        self.evidence = evidence  # how the version was found, or why there is none
+
+    def __repr__(self) -> str:
+        return f"Library({str(self.path)!r}, {self.version}, {self.evidence!r})"
 
     @property
     def usable(self) -> bool:
@@ -160,6 +164,8 @@ print("version", major.value)
 
 def probe_version(path: str | os.PathLike) -> Library:
     """Ask the library in a subprocess (never this process): load it and call LLVMGetVersion."""
+    import subprocess  # here, not at the top: `import nmcompare` runs this module
+
     path = Path(os.path.realpath(path))
     try:
         proc = subprocess.run(
@@ -284,13 +290,15 @@ def ensure_libllvm() -> Path:
     return path
 
 
-@dataclass(frozen=True)
 class ImportState:
     """What `prepare` saw when nmcompare was imported."""
 
-    drjit_first: bool  # drjit (or mitsuba) was already imported, so its libLLVM was chosen
-    environ_path: str | None  # DRJIT_LIBLLVM_PATH as it was then (the user's, or ours)
-    chosen_by_us: bool  # nmcompare set DRJIT_LIBLLVM_PATH
+    __slots__ = ("chosen_by_us", "drjit_first", "environ_path")
+
+    def __init__(self, drjit_first: bool, environ_path: str | None, chosen_by_us: bool):
+        self.drjit_first = drjit_first  # drjit (or mitsuba) came first: its libLLVM is chosen
+        self.environ_path = environ_path  # DRJIT_LIBLLVM_PATH then (the user's, or ours)
+        self.chosen_by_us = chosen_by_us  # nmcompare set DRJIT_LIBLLVM_PATH
 
 
 STATE = ImportState(drjit_first=False, environ_path=None, chosen_by_us=False)
