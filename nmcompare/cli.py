@@ -2,12 +2,17 @@
 
 Bad input never shows a traceback: every `UserError` is printed as one sentence on
 stderr with exit status 2, and it is raised before any output file is touched.
+SIGINT, SIGTERM and SIGHUP end a run alike: exit status 128 + the signal's number and one
+sentence that says whether the output folder was left as it was or already updated (the
+outputs are committed as a set, see `nmcompare.outputs`).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import shutil
+import signal
 import sys
 from pathlib import Path
 
@@ -36,7 +41,10 @@ def parse_modes(text: str | None, config_path: Path) -> list[str] | None:
             )
     if not modes:
         raise UserError(f"--modes is empty; use a comma-separated list of {', '.join(MODES)}.")
-    return list(dict.fromkeys(modes))
+    for mode in modes:
+        if modes.count(mode) > 1:  # the same rule as the YAML's `modes`
+            raise UserError(f"--modes lists '{mode}' twice; each mode may be listed once.")
+    return modes
 
 
 def start_backend(cfg) -> None:
@@ -49,22 +57,35 @@ def start_backend(cfg) -> None:
         raise UserError(f"{cfg.path}: render.variant {cfg.scene.render.variant}: {err}") from None
 
 
+class Interrupted(BaseException):
+    """SIGINT, SIGTERM or SIGHUP: raised in the main thread by `on_signal`."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def on_signal(signum, frame) -> None:
+    raise Interrupted(signum)
+
+
 def cmd_render(args: argparse.Namespace) -> None:
     """Render every shading mode; write OUT/<name>.exr (all layers) and OUT/<name>.png."""
     from . import exr, outputs, preview
     from .render import render as render_modes
-
-    config, out, spp = args.config, args.out, args.spp
     from .scene import prepare_objects
 
+    config, spp = args.config, args.spp
     cfg = load_config(config)
     mode_list = parse_modes(args.modes, config)
     if spp is not None and spp <= 0:
         raise UserError(f"--spp {spp} is not valid; use a positive number of samples per pixel.")
     objects = prepare_objects(cfg)  # reads and checks every mesh and texture first
     start_backend(cfg)  # a missing LLVM or GPU is reported before any output
-    out_dir = outputs.ensure_output_dir(out)
+    out_dir = outputs.ensure_output_dir(args.out)
     name = cfg.scene.name
+    files = [f"{name}.exr", f"{name}.png"]
+    outputs.check_targets(out_dir, files)  # a folder in the way, before minutes of work
     status = console.status("")
 
     def started(mode: str) -> None:
@@ -83,15 +104,18 @@ def cmd_render(args: argparse.Namespace) -> None:
         console.print(f"  [green]done[/green] {image.mode:<11} {image.seconds:6.2f} s{flag}")
 
     console.print(f"[bold]{name}[/bold]: {config}")
-    result = render_modes(
-        cfg, mode_list, spp, on_mode_start=started, on_mode_done=done, objects=objects
-    )
-    exr_path = exr.write_layers(
-        out_dir / f"{name}.exr", exr.render_channels(result), exr.render_metadata(result)
-    )
-    png_path = outputs.atomic_write(
-        out_dir / f"{name}.png", lambda temp: preview.modes_preview(result).save(temp, "PNG")
-    )
+    with outputs.output_lock(out_dir), outputs.OutputSet(out_dir) as outs:
+        args.outputs = outs  # main() tells from it whether a signal came after the commit
+        try:
+            result = render_modes(
+                cfg, mode_list, spp, on_mode_start=started, on_mode_done=done, objects=objects
+            )
+        finally:
+            status.stop()
+        channels, meta = exr.render_channels(result), exr.render_metadata(result, out_dir)
+        outs.stage(files[0], lambda temp: exr.save(temp, channels, meta))
+        outs.stage(files[1], lambda temp: preview.modes_preview(result).save(temp, "PNG"))
+        written = outs.commit()
     table = Table(title=f"{name}: {result.spp} spp, max_depth {result.max_depth}")
     for column in ("mode", "seconds", "mean radiance", "non-finite px"):
         table.add_column(column, justify="left" if column == "mode" else "right")
@@ -104,42 +128,50 @@ def cmd_render(args: argparse.Namespace) -> None:
             str(int((~finite).sum())),
         )
     out_console.print(table)
-    out_console.print(f"wrote {exr_path}\nwrote {png_path}")
+    out_console.print("\n".join(f"wrote {path}" for path in written))
+
+
+def check_tolerance(tolerance: float) -> None:
+    """Angles lie in [0, 180]: a tolerance outside (0, 180) decides nothing."""
+    if not (math.isfinite(tolerance) and 0 < tolerance < 180):
+        raise UserError(
+            f"--tolerance {tolerance} is not valid; use a positive angle in degrees below 180."
+        )
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
     """Check each tangent-space mode's normals against the OpenGL reference."""
+    from . import exr, outputs
     from . import report as report_mod
-    from .outputs import ensure_output_dir
     from .scene import prepare_objects
-    from .validate import validate
+    from .validate import TANGENT_MODES, validate
 
-    if not args.tolerance > 0:
-        raise UserError(
-            f"--tolerance {args.tolerance} is not valid; use a positive angle in degrees."
-        )
+    check_tolerance(args.tolerance)
     cfg = load_config(args.config)
     objects = prepare_objects(cfg)
     start_backend(cfg)
-    out_dir = ensure_output_dir(args.out)
-    report = validate(cfg, objects, tolerance=args.tolerance)
+    out_dir = outputs.ensure_output_dir(args.out)
     name = cfg.scene.name
-    written = [report_mod.write_validation_exr(out_dir / f"{name}.validate.exr", report)]
-    for mode in report.modes:
-        written.append(
-            report_mod.write_heatmap(out_dir / f"{name}.validate.{mode}.png", report, mode)
-        )
+    # The modes validate() will compare: the scene's tangent-space modes, or both.
+    modes = [m for m in cfg.scene.modes if m in TANGENT_MODES] or list(TANGENT_MODES)
+    files = [f"{name}.validate.exr", *(f"{name}.validate.{mode}.png" for mode in modes)]
+    outputs.check_targets(out_dir, files)
+    with outputs.output_lock(out_dir), outputs.OutputSet(out_dir) as outs:
+        args.outputs = outs
+        report = validate(cfg, objects, modes=modes, tolerance=args.tolerance)
+        channels, meta = report_mod.validation_layers(report)
+        outs.stage(files[0], lambda temp: exr.save(temp, channels, meta))
+        for mode, file in zip(report.modes, files[1:], strict=True):
+            outs.stage(file, lambda temp, mode=mode: report_mod.save_heatmap(temp, report, mode))
+        written = outs.commit()
     if args.json:
         print(report_mod.to_json(report))
     else:
-        for table in report_mod.validation_tables(report):
-            out_console.print(table)
-        lines = report_mod.diagnosis_lines(report)
-        if lines:
-            out_console.print("likely cause, per disagreeing island:")
-            for line in lines:
-                out_console.print(f"  {line}", markup=False, soft_wrap=True)
-        out_console.print(report_mod.shading_line(report))
+        for item in report_mod.terminal_report(report, verbose=args.verbose):
+            if isinstance(item, str):
+                out_console.print(item, markup=False, soft_wrap=True)
+            else:
+                out_console.print(item)
         for path in written:
             out_console.print(f"wrote {path}")
     if report.disagreeing:
@@ -162,7 +194,8 @@ def build_parser() -> argparse.ArgumentParser:
         """A subcommand taking a scene file and an output folder, as every one does."""
         p = sub.add_parser(name, help=help, description=description)
         p.add_argument("config", type=Path, help="scene YAML file")
-        p.add_argument("--out", type=Path, default=Path("out"), help="output folder (default: out)")
+        # A string, not a Path: Path('') is '.', and an empty --out must be refused.
+        p.add_argument("--out", default="out", help="output folder (default: out)")
         p.set_defaults(run=run)
         return p
 
@@ -189,19 +222,35 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"degrees allowed on the 99th percentile (default: {DEFAULT_TOLERANCE})",
     )
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.add_argument(
+        "--verbose", action="store_true", help="print every UV island's figures and likely cause"
+    )
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    handled = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+    try:
+        previous = {signum: signal.signal(signum, on_signal) for signum in handled}
+    except ValueError:  # not the main thread: leave signals to the caller
+        previous = {}
     try:
         code = args.run(args)
     except UserError as err:
         console.print(f"nmcompare: error: {err}", markup=False, soft_wrap=True)
         return err.exit_code
-    except KeyboardInterrupt:
-        console.print("nmcompare: interrupted; earlier outputs are untouched.", markup=False)
-        return 130
+    except (Interrupted, KeyboardInterrupt) as stop:
+        signum = getattr(stop, "signum", signal.SIGINT)
+        outs = getattr(args, "outputs", None)
+        if outs is not None and outs.committed:
+            console.print(f"nmcompare: interrupted after {outs.out_dir} was updated.", markup=False)
+        else:
+            console.print(f"nmcompare: interrupted; {args.out} was left as it was.", markup=False)
+        return 128 + signum
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
     return code or 0
 
 

@@ -3,10 +3,27 @@
 Layer naming follows the EXR convention `<layer>.<channel>`: `tbn.R`, `tbn.G`, `tbn.B`
 for radiance and `tbn.normal.X/Y/Z` for the first-hit shading normal, so viewers such
 as tev or Nuke list each mode as a layer. Header attributes are prefixed `nmcompare.`.
+
+Header attributes of a `render` EXR (`render_metadata`):
+
+- `spp`, `seed`, `max_depth` (int), `variant` (str): the render settings used;
+- `modes` (str): the modes, comma-separated, in layer order;
+- `config` (str): the scene YAML's text as read;
+- `config_path` (str): the YAML's path relative to the output folder (`../scenes/cube.yaml`),
+  or only its file name when the two share no folder but the root: never an absolute path,
+  so a file passed on does not reveal user names or folder layouts;
+- `conventions` (str): UV origin, green channel, handedness, id encoding;
+- `seconds.<mode>` (float): render time of each mode;
+- `version.<package>` (str): versions of nmcompare, mitsuba, drjit, numpy, OpenEXR and
+  trimesh.
+
+A `validate` EXR (`report.validation_layers`) holds `tolerance_deg` (float), `report`
+(str: the `--json` report) and `angles` (str: what the angle layers mean).
 """
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +35,12 @@ HEADER_PREFIX = "nmcompare."
 
 
 def write_layers(path: str | Path, channels: dict[str, np.ndarray], metadata: dict) -> Path:
-    """Write (H, W) float32 / uint32 channels and metadata (str, int, float) atomically."""
+    """`save` to a temporary file, then rename it onto `path`."""
+    return atomic_write(path, lambda temp: save(temp, channels, metadata))
+
+
+def save(path: str | Path, channels: dict[str, np.ndarray], metadata: dict) -> None:
+    """Write (H, W) float32 / uint32 channels and metadata (str, int, float) to `path`."""
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     for key, value in metadata.items():
         header[HEADER_PREFIX + key] = value
@@ -29,11 +51,8 @@ def write_layers(path: str | Path, channels: dict[str, np.ndarray], metadata: di
             values = values.astype(np.float32)
         data[name] = values
 
-    def write(temp: str) -> None:
-        with OpenEXR.File(header, data) as file:
-            file.write(temp)
-
-    return atomic_write(path, write)
+    with OpenEXR.File(header, data) as file:
+        file.write(str(path))
 
 
 def read_layers(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
@@ -72,7 +91,16 @@ def render_channels(result) -> dict[str, np.ndarray]:
     return out
 
 
-def render_metadata(result) -> dict:
+def relative_config_path(config_path: str | Path, out_dir: str | Path) -> str:
+    """The YAML's path as seen from the output folder, never absolute (see the docstring)."""
+    config_path, out_dir = Path(config_path).resolve(), Path(out_dir).resolve()
+    if os.path.commonpath([config_path, out_dir]) == config_path.anchor:
+        return config_path.name
+    return os.path.relpath(config_path, out_dir)
+
+
+def render_metadata(result, out_dir: str | Path) -> dict:
+    """The header of a render EXR written into `out_dir`."""
     meta = {
         "spp": int(result.spp),
         "seed": int(result.seed),
@@ -80,7 +108,7 @@ def render_metadata(result) -> dict:
         "variant": result.variant,
         "modes": ",".join(result.modes),
         "config": result.config.text,
-        "config_path": str(result.config.path),
+        "config_path": relative_config_path(result.config.path, out_dir),
         "conventions": "uv origin bottom-left (OpenGL); normal maps OpenGL green; "
         "B = w * cross(N, T); object_id/prim_id are index + 1, 0 = background",
     }

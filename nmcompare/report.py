@@ -13,7 +13,7 @@ from rich.table import Table
 
 from . import exr
 from .outputs import atomic_write
-from .validate import SHADING_TOLERANCE, ValidationReport
+from .validate import SHADING_TOLERANCE, AngleStats, ModeReport, ValidationReport
 
 HEATMAP_MAX_DEG = 10.0  # colour scale of the angle heatmaps, clipped above
 
@@ -30,8 +30,14 @@ def stats_row(name, s, tolerance) -> list[str]:
     ]
 
 
-def validation_tables(report: ValidationReport) -> list[Table]:
-    head = ["", "pixels", "mean°", "p95°", "p99°", "max°", f"> {report.tolerance}°"]
+WORST_ISLANDS = 5  # islands listed per mode on the terminal without --verbose
+MIRRORED = " (mirrored)"  # suffix of a mirrored island's name (see validate.validate)
+STATS_HEAD = ["pixels", "mean°", "p95°", "p99°", "max°"]
+
+
+def summary_table(report: ValidationReport) -> Table:
+    """One row per mode: overall statistics and the verdict."""
+    head = ["", *STATS_HEAD, f"> {report.tolerance}°"]
     summary = Table(
         title=f"{report.scene}: shading normal vs raster reference "
         f"(agrees when p99 <= {report.tolerance}°)"
@@ -43,21 +49,99 @@ def validation_tables(report: ValidationReport) -> list[Table]:
         summary.add_row(
             *stats_row(mode, r.overall, report.tolerance), f"{100 * r.policy_share:.2f}%", verdict
         )
-    tables = [summary]
-    for mode, r in report.modes.items():
         if r.undefined_normals:
             summary.caption = (summary.caption or "") + (
                 f"{mode}: {r.undefined_normals} px with an undefined (NaN) normal, "
                 "counted as 180°. "
             )
+    return summary
+
+
+def island_tables(report: ValidationReport) -> list[Table]:
+    """Per mode, every object and UV island (`--verbose`)."""
+    tables = []
     for mode, r in report.modes.items():
         detail = Table(title=f"{mode}: per object and UV island")
-        for column in head:
+        for column in ["", *STATS_HEAD, f"> {report.tolerance}°"]:
             detail.add_column(column, justify="left" if column == "" else "right")
         for name, s in {**r.per_object, **r.per_island}.items():
             detail.add_row(*stats_row(name, s, report.tolerance))
         tables.append(detail)
     return tables
+
+
+def validation_tables(report: ValidationReport) -> list[Table]:
+    """The summary, then every island of every mode."""
+    return [summary_table(report), *island_tables(report)]
+
+
+def cause_groups(r: ModeReport) -> list[tuple[int, int, str]]:
+    """(islands, of which mirrored, cause) per likely cause, the most common first."""
+    groups: dict[str, list[int]] = {}
+    for island, cause in r.diagnosis.items():
+        group = groups.setdefault(cause, [0, 0])
+        group[0] += 1
+        group[1] += island.endswith(MIRRORED)
+    return sorted(
+        ((n, mirrored, cause) for cause, (n, mirrored) in groups.items()), key=lambda g: -g[0]
+    )
+
+
+def cause_line(islands: int, mirrored: int, cause: str) -> str:
+    """'20 mirrored islands: green flipped: ...', '3 islands (1 mirrored): ...'."""
+    plural = "s" if islands != 1 else ""
+    if mirrored == islands:
+        return f"{islands} mirrored island{plural}: {cause}"
+    if mirrored:
+        return f"{islands} island{plural} ({mirrored} mirrored): {cause}"
+    return f"{islands} island{plural}: {cause}"
+
+
+def worst_islands(r: ModeReport, count: int = WORST_ISLANDS) -> list[tuple[str, AngleStats]]:
+    """The `count` islands with the largest p99 angle (islands with compared pixels)."""
+    seen = [(name, s) for name, s in r.per_island.items() if s.pixels]
+    return sorted(seen, key=lambda item: -item[1].p99)[:count]
+
+
+def short_cause(cause: str) -> str:
+    return cause.split(":")[0]
+
+
+def worst_table(report: ValidationReport, mode: str) -> Table:
+    r = report.modes[mode]
+    worst = worst_islands(r)
+    table = Table(title=f"{mode}: worst {len(worst)} of {len(r.per_island)} UV islands, by p99")
+    for column in ["island", *STATS_HEAD, f"> {report.tolerance}°", "likely cause"]:
+        table.add_column(
+            column, justify="left" if column in ("island", "likely cause") else "right"
+        )
+    for name, s in worst:
+        table.add_row(*stats_row(name, s, report.tolerance), short_cause(r.diagnosis.get(name, "")))
+    return table
+
+
+def terminal_report(report: ValidationReport, verbose: bool = False) -> list[Table | str]:
+    """What `validate` prints: per mode the verdict and statistics, disagreeing islands
+    grouped by likely cause and the worst islands; `verbose` adds every island's row and
+    cause. Strings are plain text (no markup)."""
+    out: list[Table | str] = [summary_table(report)]
+    for mode, r in report.modes.items():
+        groups = cause_groups(r)
+        if groups:
+            total = sum(n for n, _, _ in groups)
+            out.append(
+                f"{mode}: {total} of {len(r.per_island)} UV islands disagree, by likely cause:"
+            )
+            out.extend(f"  {cause_line(*group)}" for group in groups)
+        out.append(worst_table(report, mode))
+    if verbose:
+        out.extend(island_tables(report))
+        lines = diagnosis_lines(report)
+        if lines:
+            out.append("likely cause, per disagreeing island:")
+            out.extend(f"  {line}" for line in lines)
+    out.append(shading_line(report))
+    return out
 
 
 def diagnosis_lines(report: ValidationReport) -> list[str]:
@@ -89,6 +173,11 @@ def to_json(report: ValidationReport) -> str:
 
 
 def write_validation_exr(path: Path, report: ValidationReport) -> Path:
+    return exr.write_layers(path, *validation_layers(report))
+
+
+def validation_layers(report: ValidationReport) -> tuple[dict[str, np.ndarray], dict]:
+    """Channels and header of `<name>.validate.exr`."""
     channels = {}
     for mode, angle in report.angle_images.items():
         channels[f"{mode}.angle_error"] = angle
@@ -102,10 +191,14 @@ def write_validation_exr(path: Path, report: ValidationReport) -> Path:
         "angles": "degrees between each mode's mapped normal (before the below-surface "
         "policy) and the raster reference; 0 where not compared",
     }
-    return exr.write_layers(path, channels, meta)
+    return channels, meta
 
 
 def write_heatmap(path: Path, report: ValidationReport, mode: str) -> Path:
+    return atomic_write(path, lambda temp: save_heatmap(temp, report, mode))
+
+
+def save_heatmap(path: str | Path, report: ValidationReport, mode: str) -> None:
     """Raster normal | path-traced normal | angle heatmap with a colour bar, one PNG."""
     import matplotlib
 
@@ -139,6 +232,7 @@ def write_heatmap(path: Path, report: ValidationReport, mode: str) -> Path:
     verdict = "agrees" if r.agrees else "DISAGREES"
     fig.suptitle(f"{report.scene} / {mode}: {verdict} (tolerance {report.tolerance}° on p99)")
     fig.tight_layout()
-    atomic_write(path, lambda temp: fig.savefig(temp, format="png"))
-    plt.close(fig)
-    return path
+    try:
+        fig.savefig(path, format="png")
+    finally:
+        plt.close(fig)
