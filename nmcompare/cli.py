@@ -179,6 +179,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
             f"nmcompare: {', '.join(report.disagreeing)} disagree(s) with the raster reference "
             f"(p99 angle over {args.tolerance}°, no pixel compared, or a failed shading check).",
             markup=False,
+            soft_wrap=True,
         )
     return report.exit_code
 
@@ -244,9 +245,17 @@ def main(argv: list[str] | None = None) -> int:
         signum = getattr(stop, "signum", signal.SIGINT)
         outs = getattr(args, "outputs", None)
         if outs is not None and outs.committed:
-            console.print(f"nmcompare: interrupted after {outs.out_dir} was updated.", markup=False)
+            console.print(
+                f"nmcompare: interrupted after {outs.out_dir} was updated.",
+                markup=False,
+                soft_wrap=True,
+            )
         else:
-            console.print(f"nmcompare: interrupted; {args.out} was left as it was.", markup=False)
+            console.print(
+                f"nmcompare: interrupted; {args.out} was left as it was.",
+                markup=False,
+                soft_wrap=True,
+            )
         return 128 + signum
     finally:
         for signum, handler in previous.items():
