@@ -43,7 +43,9 @@ def parse_modes(text: str | None, config_path: Path) -> list[str] | None:
         raise UserError(f"--modes is empty; use a comma-separated list of {', '.join(MODES)}.")
     for mode in modes:
         if modes.count(mode) > 1:  # the same rule as the YAML's `modes`
-            raise UserError(f"--modes lists '{mode}' twice; each mode may be listed once.")
+            raise UserError(
+                f"--modes lists '{mode}' twice (for {config_path}); each mode may be listed once."
+            )
     return modes
 
 

@@ -6,6 +6,7 @@ no traceback, and must leave earlier outputs byte for byte as they were.
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -81,7 +82,7 @@ def test_exr_values_read_back_exactly(rendered, tmp_path):
     config, out, _ = rendered
     result = render(load_config(config), spp=2)
     path = exr.write_layers(
-        tmp_path / "again.exr", exr.render_channels(result), exr.render_metadata(result)
+        tmp_path / "again.exr", exr.render_channels(result), exr.render_metadata(result, tmp_path)
     )
     channels, _ = exr.read_layers(path)
     for mode, image in result.modes.items():
@@ -91,6 +92,23 @@ def test_exr_values_read_back_exactly(rendered, tmp_path):
     # The same seed gives the same image as the CLI run.
     first, _ = exr.read_layers(out / "test.exr")
     np.testing.assert_array_equal(first["tbn.G"], channels["tbn.G"])
+
+
+def test_exr_header_holds_no_absolute_path(rendered):
+    """`config_path` is relative to the output folder; no other attribute names a path
+    (the YAML text in `config` is the user's own)."""
+    config, out, _ = rendered
+    _, meta = exr.read_layers(out / "test.exr")
+    assert meta["config_path"] == "../scene.yaml"
+    assert (out / meta["config_path"]).resolve() == config.resolve()
+    for key, value in meta.items():
+        if key != "config":
+            assert str(config.parent) not in str(value) and not str(value).startswith("/"), key
+
+
+def test_config_path_outside_any_shared_folder_is_its_name():
+    assert exr.relative_config_path("/tmp/a/scene.yaml", "/tmp/b/out") == "../../a/scene.yaml"
+    assert exr.relative_config_path("/home/alice/scene.yaml", "/srv/out") == "scene.yaml"
 
 
 def bad_case(name, tmp_path):
@@ -119,6 +137,10 @@ def bad_case(name, tmp_path):
         return text.replace("- tbn", "- tbnn"), []
     if name == "unknown_mode_flag":
         return text, ["--modes", "flat,tbnn"]
+    if name == "duplicate_mode_flag":
+        return text, ["--modes", "flat,tbn,flat"]
+    if name == "empty_out":
+        return text, ["--out", ""]
     if name == "missing_texture":
         return with_normal_map("nope.png"), []
     if name == "unreadable_image":
@@ -184,6 +206,8 @@ BAD = [
     "negative_size",
     "unknown_mode",
     "unknown_mode_flag",
+    "duplicate_mode_flag",
+    "empty_out",
     "missing_texture",
     "unreadable_image",
     "two_channel_normal_map",
@@ -209,6 +233,8 @@ EXPECTED_WORDS = {
     "negative_size": ["scene.yaml:", "camera.width", "-64"],
     "unknown_mode": ["scene.yaml:", "'tbnn'", "'tbn'"],
     "unknown_mode_flag": ["--modes", "'tbnn'", "scene.yaml"],
+    "duplicate_mode_flag": ["--modes", "'flat' twice", "scene.yaml", "listed once"],
+    "empty_out": ["--out is empty", "--out out"],
     "missing_texture": ["scene.yaml:", "nope.png", "not found", "resolved to"],
     "unreadable_image": ["scene.yaml", "broken.png", "cannot read"],
     "two_channel_normal_map": ["scene.yaml", "la.png", "channel", "3 (RGB)"],
@@ -272,3 +298,100 @@ def test_cuda_variant_without_gpu_is_a_clear_error(write_scene, tmp_path):
     assert "scene.yaml" in proc.stderr and "NVIDIA GPU" in proc.stderr
     assert "llvm_ad_rgb" in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("value", ["inf", "nan", "-inf", "180", "0"])
+def test_validate_refuses_a_tolerance_that_decides_nothing(value, tmp_path):
+    """Angles lie in [0, 180]: inf, NaN or 180 would make every mode agree."""
+    proc = run_cli(
+        "validate", REPO / "scenes" / "cube.yaml", f"--tolerance={value}", "--out", tmp_path
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert f"--tolerance {float(value)} is not valid" in proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1
+    assert not list(tmp_path.iterdir())
+
+
+def synthetic_report():
+    """50 islands: 20 mirrored with green flipped, 4 swapped (1 mirrored), 26 agreeing."""
+    from nmcompare.validate import AngleStats, ModeReport, ValidationReport
+
+    islands, causes = {}, {}
+    green = "green flipped: a lost handedness sign (mirrored UVs) or a DirectX map read as OpenGL"
+    for i in range(50):
+        mirrored = i < 20 or i == 20
+        name = f"object 0 / island {i}{' (mirrored)' if mirrored else ''}"
+        p99 = 80.0 + i if i < 20 else (30.0 + i if i < 24 else 0.1)
+        islands[name] = AngleStats(100 + i, p99 / 2, p99 * 0.9, p99, p99 + 1, 0.5 if i < 24 else 0)
+        if i < 20:
+            causes[name] = green
+        elif i < 24:
+            causes[name] = "tangent and bitangent swapped"
+    overall = AngleStats(6000, 30.0, 90.0, 95.0, 100.0, 0.48)
+    mode = ModeReport("mitsuba", overall, {"object 0": overall}, islands, False, diagnosis=causes)
+    tbn = ModeReport(
+        "tbn",
+        AngleStats(6000, 0.01, 0.02, 0.03, 0.1, 0.0),
+        {},
+        {"object 0 / island 0": overall},
+        True,
+    )
+    return ValidationReport("many", 0.5, {"mitsuba": mode, "tbn": tbn})
+
+
+def printed(items) -> str:
+    from rich.console import Console
+
+    console = Console(width=200, record=True, file=open(os.devnull, "w"))
+    for item in items:
+        console.print(item, markup=False) if isinstance(item, str) else console.print(item)
+    return console.export_text()
+
+
+def test_validate_summary_groups_islands_by_cause():
+    from nmcompare import report as report_mod
+
+    report = synthetic_report()
+    r = report.modes["mitsuba"]
+    assert report_mod.cause_groups(r) == [
+        (20, 20, r.diagnosis["object 0 / island 0 (mirrored)"]),
+        (4, 1, "tangent and bitangent swapped"),
+    ]
+    worst = [name for name, _ in report_mod.worst_islands(r)]
+    assert worst == [f"object 0 / island {i} (mirrored)" for i in (19, 18, 17, 16, 15)]
+    text = printed(report_mod.terminal_report(report))
+    assert "mitsuba: 24 of 50 UV islands disagree, by likely cause:" in text
+    assert "  20 mirrored islands: green flipped: a lost handedness sign" in text
+    assert "  4 islands (1 mirrored): tangent and bitangent swapped" in text
+    assert "worst 5 of 50 UV islands" in text
+    assert "island 14 " not in text and "island 30" not in text  # neither worst nor listed
+    assert len(text.splitlines()) < 45
+    verbose = printed(report_mod.terminal_report(report, verbose=True))
+    assert all(f"island {i}" in verbose for i in range(50))
+    assert "mitsuba / object 0 / island 21: tangent and bitangent swapped" in verbose
+
+
+def test_validate_summary_on_the_mirrored_panel(tmp_path):
+    """scenes/mirrored.yaml at a fifth of its size, through the CLI."""
+    import yaml
+
+    scene = yaml.safe_load((REPO / "scenes" / "mirrored.yaml").read_text())
+    for key in ("mesh", "albedo", "normal_map"):
+        scene["objects"][0][key] = str((REPO / "scenes" / scene["objects"][0][key]).resolve())
+    scene["camera"].update(width=128, height=80)
+    config = tmp_path / "mirrored.yaml"
+    config.write_text(yaml.safe_dump(scene))
+    proc = run_cli("validate", config, "--out", tmp_path / "v")
+    assert proc.returncode == 1, proc.stderr
+    assert "mitsuba: 1 of 2 UV islands disagree, by likely cause:" in proc.stdout
+    assert "  1 mirrored island: green flipped" in proc.stdout
+    assert "per disagreeing island" not in proc.stdout  # that is --verbose
+    verbose = run_cli("validate", config, "--out", tmp_path / "v", "--verbose")
+    assert verbose.returncode == 1
+    assert "mitsuba / object 0 / island 1 (mirrored): green flipped" in verbose.stdout
+    assert "tbn: per object and UV island" in verbose.stdout
+    assert sorted(p.name for p in (tmp_path / "v").iterdir()) == [
+        "mirrored.validate.exr",
+        "mirrored.validate.mitsuba.png",
+        "mirrored.validate.tbn.png",
+    ]
