@@ -24,8 +24,9 @@ from pydantic import (
 
 from .conventions import NORMAL_CONVENTIONS
 from .errors import UserError
+from .modes import NAMES
 
-MODES = ("flat", "no_tangent", "mitsuba", "tbn")
+MODES = NAMES
 """Shading modes, in the order they are shown: see `nmcompare.shaders`."""
 
 MAX_IMAGE_SIZE = 16384  # OpenGL's renderbuffer limit on llvmpipe (the raster reference)

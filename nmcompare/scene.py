@@ -12,12 +12,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import meshes as meshes_mod
+from . import modes as modes_registry
 from .config import Object as ObjectConfig
 from .config import SceneConfig
 from .conventions import uv_to_mitsuba
 from .errors import UserError
 from .meshes import Mesh
-from .shaders import SIGN_ATTRIBUTE, TANGENT_ATTRIBUTE, shader_classes
+from .modes import Shading
+from .shaders import SIGN_ATTRIBUTE, TANGENT_ATTRIBUTE
 from .tangents import compute_tangents, orthonormalize, split_by_corner_tangents
 from .textures import load_albedo, load_normal_map
 
@@ -173,68 +175,13 @@ def texture_dict(mi, texels: np.ndarray, filter_type: str) -> dict:
     }
 
 
-@dataclass
-class Shading:
-    """An object's BSDF in one mode and its world-space normals at a hit.
-
-    `normal` is the normal the BSDF shades with; `mapped_normal` is the normal map's
-    normal through the mode's tangent frame *before* the below-surface policy (our bend
-    toward a grazing viewer, Mitsuba's flip), which is what tangent validation compares.
-    """
-
-    bsdf: object
-    normal: object  # callable(si, active) -> mi.Vector3f
-    mapped_normal: object = None  # same signature; None: equal to `normal`
-
-    def __post_init__(self):
-        if self.mapped_normal is None:
-            self.mapped_normal = self.normal
-
-    def bind(self, shape) -> None:
-        """Give a BSDF that reads mesh attributes (the TBN shader) its mesh's buffers."""
-        if hasattr(self.bsdf, "bind"):
-            self.bsdf.bind(shape)
-
-
 def shading_for(mi, config: SceneConfig, obj: PreparedObject, mode: str) -> Shading:
-    """The BSDF an object gets in a shading mode, with its first-hit normal function."""
-    nested = mi.load_dict(
-        {"type": "diffuse", "reflectance": texture_dict(mi, obj.albedo, obj.filter)}
-    )
-    if mode == "flat" or obj.normal_map is None:
-        return Shading(nested, lambda si, active=True: si.sh_frame.n)
-    texture = mi.load_dict(texture_dict(mi, obj.normal_map, obj.filter))
-    classes = shader_classes(mi.variant())
-    if mode == "mitsuba":
-        options = config.scene.mitsuba
-        bsdf = mi.load_dict(
-            {
-                "type": "normalmap",
-                "normalmap": texture,
-                "bsdf": nested,
-                "flip_invalid_normals": options.flip_invalid_normals,
-                "use_shadowing_function": options.use_shadowing_function,
-            }
-        )
-
-        def normal(si, active=True):
-            return classes.mitsuba_normal(texture, si, options.flip_invalid_normals, active)
-
-        def mapped(si, active=True):
-            return classes.mitsuba_normal(texture, si, False, active)
-
-        return Shading(bsdf, normal, mapped)
-    if mode == "tbn":
-        bsdf = classes.TangentSpaceBSDF(nested, texture)
-    elif mode == "no_tangent":
-        bsdf = classes.WorldSpaceBSDF(nested, texture)
-    else:
-        raise ValueError(f"unknown mode {mode!r}")
-    return Shading(
-        bsdf,
-        lambda si, active=True: bsdf.shading_frame(si, active).n,
-        lambda si, active=True: bsdf.world_normal(si, active)[0],
-    )
+    """The BSDF an object gets in a shading mode (see `nmcompare.modes`), with its
+    first-hit normal function. Without a normal map every mode that uses one is `flat`."""
+    entry = modes_registry.get(mode)
+    if entry.uses_normal_map and obj.normal_map is None:
+        entry = modes_registry.get("flat")
+    return entry.shading(mi, config, obj)
 
 
 def mitsuba_mesh(mi, obj: PreparedObject, bsdf):

@@ -17,10 +17,9 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from .config import SceneConfig
+from .modes import TANGENT_MODES  # modes whose normal goes through a tangent frame
 from .scene import PreparedObject
 
-TANGENT_MODES = ("mitsuba", "tbn")
-"""Modes whose normal goes through a tangent frame (and so can be validated)."""
 DEFAULT_TOLERANCE = 0.5  # degrees, on the 99th percentile
 SHADING_TOLERANCE = 1e-3  # shading check: largest error of the n.l factor per pixel
 

@@ -1,0 +1,31 @@
+"""The shading modes: one module per mode, one registry every command reads.
+
+A mode declares what it is (`Mode`): how an object is shaded in it, whether it uses the
+normal map at all, whether its mapped normal goes through a tangent frame (so that
+`validate` applies), and whether it renders other geometry than the mesh (the effect plan
+must not trust the mesh's convexity then). Adding a mode is one new module that defines
+`MODE` and one line in `_MODULES`.
+"""
+
+from __future__ import annotations
+
+from importlib import import_module
+
+from .base import Mode, Shading
+
+_MODULES = ("flat", "no_tangent", "mitsuba", "tbn")  # the order modes are shown in
+
+REGISTRY: dict[str, Mode] = {
+    mode.name: mode for mode in (import_module(f".{m}", __name__).MODE for m in _MODULES)
+}
+NAMES: tuple[str, ...] = tuple(REGISTRY)
+"""Every mode name, in display order (the YAML `modes` list and `--modes` accept these)."""
+TANGENT_MODES: tuple[str, ...] = tuple(n for n, m in REGISTRY.items() if m.tangent_frame)
+"""Modes whose mapped normal goes through a tangent frame (`validate` checks these)."""
+
+
+def get(name: str) -> Mode:
+    return REGISTRY[name]
+
+
+__all__ = ["NAMES", "REGISTRY", "TANGENT_MODES", "Mode", "Shading", "get"]
