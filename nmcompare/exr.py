@@ -79,6 +79,7 @@ def render_metadata(result) -> dict:
         "max_depth": int(result.max_depth),
         "variant": result.variant,
         "modes": ",".join(result.modes),
+        "plan": str(getattr(result, "plan", None)),
         "config": result.config.text,
         "config_path": str(result.config.path),
         "conventions": "uv origin bottom-left (OpenGL); normal maps OpenGL green; "

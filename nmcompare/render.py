@@ -18,7 +18,8 @@ import numpy as np
 from .backend import load_mitsuba
 from .config import SceneConfig
 from .conventions import uv_to_mitsuba
-from .scene import PreparedObject, build_scene, plan_max_depth, prepare_objects, shading_for
+from .plan import Plan, make_plan
+from .scene import PreparedObject, build_scene, prepare_objects, shading_for
 
 
 @dataclass
@@ -40,6 +41,7 @@ class ModeImage:
     normal: np.ndarray  # (H, W, 3) float32, world-space shading normal (0 on a miss)
     seconds: float  # wall time of the radiance render, kernel compilation included
     nonfinite_normals: int = 0  # pixels whose normal was NaN/Inf, written as 0
+    same_as: str | None = None  # the plan rendered it once, as this earlier mode
 
 
 def finite_normals(normals: np.ndarray) -> tuple[np.ndarray, int]:
@@ -67,6 +69,7 @@ class RenderResult:
     max_depth: int
     variant: str
     versions: dict[str, str] = field(default_factory=dict)
+    plan: Plan | None = None  # the effect plan used (nmcompare.plan)
 
 
 def package_versions() -> dict[str, str]:
@@ -151,10 +154,14 @@ def render(
     on_mode_start: Callable[[str], None] | None = None,
     on_mode_done: Callable[[ModeImage], None] | None = None,
     objects: list[PreparedObject] | None = None,
+    plan: str | Plan = "auto",
 ) -> RenderResult:
     """Render `modes` (default: the config's) and their first-hit normals.
 
     `objects` may be passed in when the caller already prepared (and so validated) them.
+    `plan`: "auto" (simulate only what the scene calls for), "full" (Mitsuba's path at
+    depth 8, every effect on) or a `Plan`; a mode the plan finds identical to an earlier
+    one is rendered once.
     """
     settings = config.scene.render
     mi = load_mitsuba(settings.variant)
@@ -163,12 +170,23 @@ def render(
     modes = list(modes or config.scene.modes)
     spp = int(spp or settings.spp)
     objects = objects if objects is not None else prepare_objects(config)
+    if not isinstance(plan, Plan):
+        plan = make_plan(config, objects, modes, plan)
     images: dict[str, ModeImage] = {}
     hit = None
     for mode in modes:
         if on_mode_start:
             on_mode_start(mode)
-        scene, parts = build_scene(mi, config, objects, mode)
+        if mode in plan.same_as:
+            same = images[plan.same_as[mode]]
+            image = ModeImage(
+                mode, same.radiance, same.normal, 0.0, same.nonfinite_normals, same.mode
+            )
+            images[mode] = image
+            if on_mode_done:
+                on_mode_done(image)
+            continue
+        scene, parts = build_scene(mi, config, objects, mode, plan=plan)
         start = time.perf_counter()
         radiance = mi.render(scene, spp=spp, seed=settings.seed)
         dr.eval(radiance)
@@ -188,9 +206,10 @@ def render(
         first_hit=hit,
         spp=spp,
         seed=settings.seed,
-        max_depth=plan_max_depth(config, objects),
+        max_depth=plan.max_depth,
         variant=settings.variant,
         versions=package_versions(),
+        plan=plan,
     )
 
 

@@ -145,9 +145,12 @@ def sensor_dict(mi, config: SceneConfig, sampler: dict | None = None) -> dict:
     }
 
 
-def emitter_dicts(config: SceneConfig) -> dict:
+def emitter_dicts(config: SceneConfig, keep=None) -> dict:
+    """Mitsuba emitters of the config's lights (only the indices in `keep`, if given)."""
     out = {}
     for i, light in enumerate(config.scene.lights):
+        if keep is not None and i not in keep:
+            continue
         if light.type == "point":
             d = {"position": list(light.position), "intensity": _rgb(light.intensity)}
         elif light.type == "directional":
@@ -215,14 +218,25 @@ def build_scene(
     mode: str,
     integrator: dict | None = None,
     sampler: dict | None = None,
+    plan=None,
 ):
     """The Mitsuba scene of one shading mode (everything but the BSDFs is shared) and
-    each object's `(shape, Shading)`, in object order."""
+    each object's `(shape, Shading)`, in object order.
+
+    With an effect plan (`nmcompare.plan.Plan`) its integrator, sampler and lights are
+    used unless `integrator` / `sampler` are given; without one, Mitsuba's `path` at
+    `plan_max_depth` with every light.
+    """
+    lights = None
+    if plan is not None:
+        integrator = integrator or plan.integrator_dict(mi)
+        sampler = sampler or plan.sampler_dict(config.scene.render.spp)
+        lights = plan.lights
     scene = {
         "type": "scene",
         "integrator": integrator or {"type": "path", "max_depth": plan_max_depth(config, objects)},
         "sensor": sensor_dict(mi, config, sampler),
-        **emitter_dicts(config),
+        **emitter_dicts(config, lights),
     }
     parts = []
     for obj in objects:

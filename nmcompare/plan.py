@@ -1,0 +1,246 @@
+"""The effect plan: simulate only the light transport that can show in the image.
+
+`make_plan` looks at a prepared scene and decides, with a reason for each decision:
+
+- **visibility**: one convex object (and no mode that renders other geometry) is
+  unoccluded in direction w exactly when dot(n_g, w) > 0, so no shadow ray and no
+  secondary ray is needed (`convex_integrator`); anything else gets Mitsuba's `path`;
+- **depth**: direct light only where nothing can be reflected onto the object, else
+  `render.max_depth` (auto: `scene.GENERAL_DEPTH`) with Mitsuba's Russian roulette;
+- **lights**: delta lights evaluated at every sample (convex case); the environment by
+  MIS; a light with zero power, or one that shines only on faces the camera cannot see,
+  is dropped;
+- **modes**: a mode that cannot differ from an earlier one (no normal map) is rendered once;
+- **outputs**: first-hit normals only when the command needs them;
+- **sampler**: `independent` (see `SAMPLER_REASON`).
+
+The `full` plan is the comparison point: Mitsuba's `path` at depth `FULL_DEPTH`, the
+`independent` sampler, every light, every mode rendered.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import modes as modes_registry
+from .config import SceneConfig
+
+PLANS = ("auto", "full")
+FULL_DEPTH = 8
+SAMPLER_REASON = (
+    "independent: no stratified or low-discrepancy sampler measured lower error at equal spp "
+    "on the default scene (benchmarks/bench_plan.py --samplers)"
+)
+
+
+@dataclass(frozen=True)
+class Decision:
+    topic: str  # visibility, depth, lights, modes, outputs, sampler
+    choice: str
+    reason: str
+
+    def line(self) -> str:
+        return f"{self.topic}: {self.choice} ({self.reason})"
+
+
+@dataclass
+class Plan:
+    name: str  # "auto" or "full"
+    integrator: str  # "convex" (analytic visibility) or "path" (Mitsuba's)
+    max_depth: int
+    sampler: str
+    lights: tuple[int, ...]  # indices into config.scene.lights that are rendered
+    dropped: dict[int, str] = field(default_factory=dict)  # light index -> reason
+    same_as: dict[str, str] = field(default_factory=dict)  # mode -> earlier identical mode
+    outputs: tuple[str, ...] = ("radiance",)
+    decisions: tuple[Decision, ...] = ()
+
+    def integrator_dict(self, mi):
+        if self.integrator == "convex":
+            from .convex_integrator import convex_integrator
+
+            return convex_integrator(mi)
+        return {"type": "path", "max_depth": self.max_depth}
+
+    def sampler_dict(self, spp: int) -> dict:
+        return {"type": self.sampler, "sample_count": spp}
+
+    def lines(self) -> list[str]:
+        return [f"plan: {self.name}"] + [d.line() for d in self.decisions]
+
+    def __str__(self) -> str:
+        """One line for the EXR header."""
+        same = ",".join(f"{m}={o}" for m, o in self.same_as.items()) or "none"
+        return (
+            f"{self.name}: integrator {self.integrator}, max_depth {self.max_depth}, "
+            f"sampler {self.sampler}, lights {','.join(map(str, self.lights)) or 'none'}, "
+            f"dropped {','.join(map(str, self.dropped)) or 'none'}, same {same}, "
+            f"outputs {','.join(self.outputs)}"
+        )
+
+
+def _face_planes(mesh):
+    """(unit normals, a point) of the non-degenerate faces, outward for CCW winding."""
+    p = mesh.corner_positions
+    n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    length = np.linalg.norm(n, axis=1)
+    keep = length > 0
+    return n[keep] / length[keep, None], p[keep, 0]
+
+
+def _lit_faces(light, normals, points) -> np.ndarray:
+    """Faces a delta light reaches on a lone convex object (dot(n_g, w) > 0)."""
+    if light.type == "point":
+        return np.einsum("fi,fi->f", normals, np.asarray(light.position) - points) > 0
+    return normals @ -np.asarray(light.direction, float) > 0
+
+
+_POWER_KEY = {"point": "intensity", "directional": "irradiance", "constant": "radiance"}
+
+
+def _power(light) -> np.ndarray:
+    return np.asarray(getattr(light, _POWER_KEY[light.type]), float)
+
+
+def _same_as(objects, mode_list) -> dict[str, str]:
+    """mode -> the first earlier mode it cannot differ from (no object has a normal map)."""
+    if any(obj.normal_map is not None for obj in objects):
+        return {}
+    out, first_flat = {}, None
+    for mode in mode_list:
+        entry = modes_registry.get(mode)
+        if entry.changes_geometry or (entry.uses_normal_map is False and mode != "flat"):
+            continue
+        if first_flat is None:
+            first_flat = mode
+        else:
+            out[mode] = first_flat
+    return out
+
+
+def full_plan(config: SceneConfig, mode_list: list[str] | None = None, command="render") -> Plan:
+    """Mitsuba's `path` at depth 8, independent sampler, every light and mode: the reference."""
+    lights = tuple(range(len(config.scene.lights)))
+    outputs = _outputs(command)
+    decisions = (
+        Decision("visibility", "traced", "plan full: shadow rays and secondary rays everywhere"),
+        Decision("depth", str(FULL_DEPTH), "plan full: Mitsuba's path, Russian roulette from 5"),
+        Decision("lights", f"{len(lights)} by emitter sampling", "plan full: every light kept"),
+        Decision("modes", "every mode rendered", "plan full"),
+        Decision("outputs", ", ".join(outputs), _outputs_reason(command)),
+        Decision("sampler", "independent", "plan full"),
+    )
+    return Plan("full", "path", FULL_DEPTH, "independent", lights, {}, {}, outputs, decisions)
+
+
+def _outputs(command: str) -> tuple[str, ...]:
+    return ("radiance", "first-hit normals") if command == "render" else ("radiance",)
+
+
+def _outputs_reason(command: str) -> str:
+    if command == "render":
+        return "render writes the normal layers into the EXR and the preview"
+    return f"{command} reads radiance only"
+
+
+def make_plan(
+    config: SceneConfig,
+    objects: list,
+    mode_list: list[str] | None = None,
+    name: str = "auto",
+    command: str = "render",
+) -> Plan:
+    """The plan `name` ("auto" or "full") for a prepared scene and the modes to render."""
+    mode_list = list(mode_list or config.scene.modes)
+    if name == "full":
+        return full_plan(config, mode_list, command)
+    if name != "auto":
+        raise ValueError(f"unknown plan {name!r}; use one of {PLANS}")
+    decisions = []
+    depth_setting = config.scene.render.max_depth
+    geometry_modes = [m for m in mode_list if modes_registry.get(m).changes_geometry]
+    lone_convex = len(objects) == 1 and objects[0].convex
+    if geometry_modes:
+        analytic, why = False, f"mode {geometry_modes[0]} renders other geometry than the mesh"
+    elif len(objects) > 1:
+        analytic, why = False, f"{len(objects)} objects: one can shadow or reflect onto another"
+    elif not lone_convex:
+        analytic, why = False, "object 0 is not convex: it can shadow and reflect onto itself"
+    elif depth_setting != "auto" and int(depth_setting) < 2:
+        analytic, why = False, f"render.max_depth {depth_setting}: no surface is lit at all"
+    else:
+        analytic, why = True, "one convex object: nothing can shadow it"
+    if analytic:
+        integrator, depth = "convex", 2
+        decisions.append(Decision("visibility", "analytic, dot(n_g, w) > 0", why))
+        extra = (
+            f"; render.max_depth {depth_setting}: every later bounce escapes"
+            if depth_setting != "auto"
+            else ""
+        )
+        decisions.append(
+            Decision("depth", "direct light only", f"nothing can be reflected onto it{extra}")
+        )
+    else:
+        integrator = "path"
+        depth = FULL_DEPTH if depth_setting == "auto" else int(depth_setting)
+        decisions.append(Decision("visibility", "traced (shadow rays)", why))
+        source = "render.max_depth auto" if depth_setting == "auto" else "render.max_depth"
+        decisions.append(
+            Decision("depth", f"{depth}", f"{source}; Mitsuba's path, Russian roulette from 5")
+        )
+
+    kept, dropped = [], {}
+    if analytic:
+        normals, points = _face_planes(objects[0].mesh)
+        seen = np.einsum("fi,fi->f", normals, np.asarray(config.scene.camera.origin) - points) > 0
+    for i, light in enumerate(config.scene.lights):
+        if not np.any(_power(light) > 0):
+            dropped[i] = "zero power"
+        elif (
+            analytic
+            and light.type != "constant"
+            and not np.any(seen & _lit_faces(light, normals, points))
+        ):
+            dropped[i] = "shines only on faces the camera cannot see"
+        else:
+            kept.append(i)
+    lights = config.scene.lights
+    delta = [i for i in kept if lights[i].type != "constant"]
+    env = [i for i in kept if lights[i].type == "constant"]
+    parts = []
+    if delta:
+        how = "evaluated every sample" if analytic else "by Mitsuba's emitter sampling"
+        parts.append(f"{len(delta)} delta light{'s' * (len(delta) != 1)} {how}")
+    if env:
+        parts.append("environment by MIS of the BSDF and the environment")
+    reason = "; ".join(f"light {i} ({lights[i].type}) dropped: {r}" for i, r in dropped.items())
+    decisions.append(
+        Decision(
+            "lights",
+            "; ".join(parts) or "none",
+            reason or ("delta lights: noise-free, no random choice" if analytic else "all kept"),
+        )
+    )
+    same = _same_as(objects, mode_list)
+    if same:
+        text = ", ".join(f"{m} same as {o}" for m, o in same.items())
+        decisions.append(Decision("modes", text, "no normal map: rendered once"))
+    else:
+        decisions.append(Decision("modes", "every mode rendered", "each can differ"))
+    outputs = _outputs(command)
+    decisions.append(Decision("outputs", ", ".join(outputs), _outputs_reason(command)))
+    decisions.append(Decision("sampler", "independent", SAMPLER_REASON.split(": ", 1)[1]))
+    return Plan(
+        "auto",
+        integrator,
+        depth,
+        "independent",
+        tuple(kept),
+        dropped,
+        same,
+        outputs,
+        tuple(decisions),
+    )
