@@ -1,0 +1,254 @@
+"""The effect plan and the convex integrator: `auto` equals `full` within Monte Carlo error.
+
+Noise-aware by the protocol of Mitsuba's render tests: a per-pixel z-test of the
+difference of two means against its variance, Sidak-corrected over the pixels at a
+significance of 0.01, passing when at least 99.75% of the pixels pass. The variances
+come from K independent seeds per plan, so the test statistic is Student's t with K - 1
+degrees of freedom (conservative for the sum of two variances). Images are tiny
+(32x32) so each test takes seconds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import REPO, TEXTURES, scene_dict
+from scipy import stats
+from test_radiance import (
+    ALBEDO,
+    CUBE_FACES,
+    expected_radiance,
+    face_interiors,
+    tilted_scene,
+)
+
+from nmcompare import modes
+from nmcompare.backend import load_mitsuba
+from nmcompare.config import load_config
+from nmcompare.convex_integrator import convex_integrator
+from nmcompare.plan import FULL_DEPTH, make_plan
+from nmcompare.render import render
+from nmcompare.scene import build_scene, prepare_objects
+
+mi = load_mitsuba()
+
+SEEDS = 16
+PASS_SHARE = 0.9975
+PIXEL_CENTRE = {"type": "stratified", "sample_count": 1, "jitter": False}
+
+
+def small(config, width=32, height=32):
+    config.scene.camera.width, config.scene.camera.height = width, height
+    return config
+
+
+def per_seed(scene, spp: int, first_seed: int) -> np.ndarray:
+    """(SEEDS, H, W) mean-of-RGB images from independent seeds."""
+    out = []
+    for seed in range(first_seed, first_seed + SEEDS):
+        image = np.array(mi.render(scene, spp=spp, seed=seed), dtype=np.float64)
+        out.append(image[..., :3].mean(axis=-1))
+    return np.stack(out)
+
+
+def z_test_share(a: np.ndarray, b: np.ndarray, significance: float = 0.01) -> float:
+    """Share of pixels where the means of `a` and `b` (K seeds each) agree (Sidak)."""
+    k = a.shape[0]
+    diff = a.mean(axis=0) - b.mean(axis=0)
+    var = (a.var(axis=0, ddof=1) + b.var(axis=0, ddof=1)) / k
+    z = np.abs(diff) / np.sqrt(np.maximum(var, 1e-14))
+    alpha = 1.0 - (1.0 - significance) ** (1.0 / diff.size)
+    p = 2.0 * stats.t.sf(z, df=k - 1)
+    return float((p > alpha).mean())
+
+
+def plan_images(config, objects, mode, name, spp=4, integrator=None):
+    plan = make_plan(config, objects, [mode], name)
+    scene, _ = build_scene(mi, config, objects, mode, integrator=integrator, plan=plan)
+    return per_seed(scene, spp, 0 if name == "auto" else 1000)
+
+
+@pytest.mark.parametrize(
+    ("path", "size"), [("scenes/cube.yaml", (32, 32)), ("scenes/mirrored.yaml", (40, 25))]
+)
+def test_auto_equals_full_within_noise(path, size):
+    config = small(load_config(REPO / path), *size)
+    objects = prepare_objects(config)
+    for mode in modes.NAMES:
+        auto = plan_images(config, objects, mode, "auto")
+        full = plan_images(config, objects, mode, "full")
+        share = z_test_share(auto, full)
+        assert share >= PASS_SHARE, f"{path} {mode}: {share:.4f} of pixels pass"
+
+
+def effects_scene(write_scene, kind: str):
+    """A cube on a floor (shadow and interreflection) or two cubes, one shading the other."""
+    cube = {"mesh": "cube", "albedo": [0.8, 0.8, 0.8], "normal_map": [0.6, 0.5, 0.9]}
+    if kind == "floor":
+        other = {
+            "mesh": "cube",
+            "albedo": [0.9, 0.9, 0.9],
+            "transform": {"translate": [0, -1.1, 0], "scale": [4, 0.1, 4]},
+        }
+    else:
+        other = {**cube, "transform": {"translate": [2.0, -1.0, 2.0], "scale": 0.5}}
+    scene = scene_dict(
+        objects=[cube, other],
+        lights=[{"type": "point", "position": [-3.0, 2.0, -3.0], "intensity": [60, 60, 60]}],
+        modes=["tbn"],
+    )
+    scene["camera"].update(origin=[4.0, 3.5, 5.5], width=32, height=32)
+    return load_config(write_scene(scene))
+
+
+@pytest.mark.parametrize("kind", ["floor", "two_cubes"])
+def test_effects_get_full_transport_and_the_analytic_one_fails(write_scene, kind):
+    config = effects_scene(write_scene, kind)
+    objects = prepare_objects(config)
+    plan = make_plan(config, objects)
+    assert plan.integrator == "path" and plan.max_depth == FULL_DEPTH
+    assert "2 objects" in plan.decisions[0].reason
+    full = plan_images(config, objects, "tbn", "full")
+    auto = plan_images(config, objects, "tbn", "auto")
+    assert z_test_share(auto, full) >= PASS_SHARE
+    forced = plan_images(config, objects, "tbn", "auto", integrator=convex_integrator(mi))
+    share = z_test_share(forced, full)
+    assert share < PASS_SHARE, f"analytic visibility on {kind} passed ({share:.4f})"
+
+
+def decisions(plan) -> dict[str, str]:
+    return {d.topic: f"{d.choice} ({d.reason})" for d in plan.decisions}
+
+
+def test_plan_for_a_lone_convex_object(write_scene):
+    config = load_config(write_scene(scene_dict()))
+    plan = make_plan(config, prepare_objects(config))
+    assert (plan.integrator, plan.max_depth, plan.sampler) == ("convex", 2, "independent")
+    text = decisions(plan)
+    assert text["visibility"].startswith("analytic") and "one convex object" in text["visibility"]
+    assert "1 delta light evaluated every sample" in text["lights"]
+    assert "environment" not in text["lights"]
+
+
+def test_plan_takes_the_environment_by_mis(write_scene):
+    lights = [{"type": "constant", "radiance": [0.2, 0.2, 0.2]}]
+    config = load_config(write_scene(scene_dict(lights=lights)))
+    plan = make_plan(config, prepare_objects(config))
+    assert plan.lights == (0,)
+    assert decisions(plan)["lights"].startswith("environment by MIS")
+
+
+def test_plan_drops_lights_nothing_visible_receives(write_scene):
+    lights = [
+        {"type": "directional", "direction": [-1.0, -1.0, -0.5]},  # lights +x, +y, +z
+        {"type": "directional", "direction": [0.0, 1.0, 0.0]},  # only the -y face: unseen
+        {"type": "point", "position": [0.0, -3.0, 0.0], "intensity": [50, 50, 50]},  # -y only
+        {"type": "point", "position": [2.0, 3.0, 2.0], "intensity": [0.0, 0.0, 0.0]},
+        {"type": "constant", "radiance": [0.0, 0.0, 0.0]},
+    ]
+    config = load_config(write_scene(scene_dict(lights=lights, modes=["tbn"])))
+    objects = prepare_objects(config)
+    plan = make_plan(config, objects)
+    assert plan.lights == (0,)
+    assert plan.dropped == {
+        1: "shines only on faces the camera cannot see",
+        2: "shines only on faces the camera cannot see",
+        3: "zero power",
+        4: "zero power",
+    }
+    assert "light 2 (point) dropped" in decisions(plan)["lights"]
+    # Dropping them changes nothing: the same integrator with every light gives the same image.
+    scene, _ = build_scene(mi, config, objects, "tbn", sampler=PIXEL_CENTRE, plan=plan)
+    every, _ = build_scene(
+        mi, config, objects, "tbn", integrator=convex_integrator(mi), sampler=PIXEL_CENTRE
+    )
+    dropped = np.array(mi.render(scene, spp=1))
+    kept = np.array(mi.render(every, spp=1))
+    assert kept.max() > 0.05
+    np.testing.assert_array_equal(dropped, kept)
+    # A light on a visible face is not dropped.
+    lights[2]["position"] = [0.0, 0.0, 3.0]
+    config = load_config(write_scene(scene_dict(lights=lights, modes=["tbn"])))
+    assert make_plan(config, prepare_objects(config)).lights == (0, 2)
+
+
+def test_identical_modes_are_rendered_once(write_scene):
+    scene = scene_dict(objects=[{"mesh": "cube", "albedo": str(TEXTURES / "cube_diffuse.png")}])
+    config = small(load_config(write_scene(scene)), 16, 16)
+    objects = prepare_objects(config)
+    plan = make_plan(config, objects)
+    assert plan.same_as == {"no_tangent": "flat", "mitsuba": "flat", "tbn": "flat"}
+    assert "no_tangent same as flat" in decisions(plan)["modes"]
+    result = render(config, spp=1, objects=objects)
+    assert result.modes["tbn"].same_as == "flat" and result.modes["tbn"].seconds == 0.0
+    np.testing.assert_array_equal(result.modes["tbn"].radiance, result.modes["flat"].radiance)
+    # Any normal map: every mode is rendered, even a subset without flat.
+    with_map = load_config(write_scene(scene_dict()))
+    assert make_plan(with_map, prepare_objects(with_map)).same_as == {}
+    assert make_plan(config, objects, ["tbn", "mitsuba"]).same_as == {"mitsuba": "tbn"}
+    assert make_plan(config, objects, name="full").same_as == {}
+
+
+def test_plan_visibility_and_depth_decisions(write_scene):
+    panel = load_config(REPO / "scenes/mirrored.yaml")
+    plan = make_plan(panel, prepare_objects(panel))
+    assert plan.integrator == "path" and "not convex" in plan.decisions[0].reason
+    scene = scene_dict()
+    scene["render"]["max_depth"] = 1
+    config = load_config(write_scene(scene))
+    assert make_plan(config, prepare_objects(config)).integrator == "path"
+    scene["render"]["max_depth"] = 5
+    config = load_config(write_scene(scene))
+    plan = make_plan(config, prepare_objects(config))
+    assert plan.integrator == "convex" and "every later bounce escapes" in decisions(plan)["depth"]
+    full = make_plan(config, prepare_objects(config), name="full")
+    assert (full.integrator, full.max_depth, full.sampler) == ("path", 8, "independent")
+    assert decisions(make_plan(config, prepare_objects(config), command="bench"))[
+        "outputs"
+    ].startswith("radiance (")
+
+
+@pytest.mark.parametrize("shadowing", [False, True])
+def test_convex_integrator_reproduces_analytic_radiance(write_scene, shadowing):
+    """Delta lights only, one sample at each pixel centre: the closed form to 1e-5."""
+    config = tilted_scene(write_scene, shadowing)
+    result = render(config, spp=1)  # for the face masks and first-hit positions
+    objects = result.objects
+    interiors = face_interiors(result)
+    assert sorted(interiors) == [0, 2, 4]
+    for mode in config.scene.modes:
+        scene, _ = build_scene(
+            mi, config, objects, mode, integrator=convex_integrator(mi), sampler=PIXEL_CENTRE
+        )
+        image = np.array(mi.render(scene, spp=1))[..., :3]
+        for face, mask in interiors.items():
+            expected = expected_radiance(mode, face, shadowing)
+            scale = ALBEDO / np.pi * 2.0
+            err = np.abs(image[mask] - expected).max(axis=0) / scale
+            assert err.max() <= 1e-5, f"{mode} face {CUBE_FACES[face][0]}: {err.max():.2e}"
+
+
+def test_convex_integrator_point_light_per_pixel(write_scene):
+    """A point light: L = albedo / pi * I cos / d^2 at each pixel centre's hit, to 1e-5."""
+    position, intensity = np.array([2.0, 3.0, 2.5]), 30.0
+    scene = scene_dict(
+        objects=[{"mesh": "cube", "albedo": ALBEDO.tolist()}],
+        lights=[{"type": "point", "position": position.tolist(), "intensity": [intensity] * 3}],
+        modes=["flat"],
+    )
+    config = load_config(write_scene(scene))
+    result = render(config, spp=1)
+    hit = result.first_hit
+    to_light = position - hit.position
+    d2 = np.sum(to_light**2, axis=-1)
+    cos = np.sum(hit.geo_normal * to_light, axis=-1) / np.sqrt(d2)
+    expected = ALBEDO / np.pi * intensity * (np.maximum(cos, 0) / d2)[..., None]
+    scene, _ = build_scene(
+        mi, config, result.objects, "flat", integrator=convex_integrator(mi), sampler=PIXEL_CENTRE
+    )
+    image = np.array(mi.render(scene, spp=1))[..., :3]
+    inner = face_interiors(result)
+    mask = np.any(list(inner.values()), axis=0)
+    assert mask.sum() > 500
+    peak = expected[mask].max()
+    assert np.abs(image[mask] - expected[mask]).max() <= 1e-5 * peak
