@@ -84,7 +84,13 @@ def cmd_render(args: argparse.Namespace) -> None:
 
     console.print(f"[bold]{name}[/bold]: {config}")
     result = render_modes(
-        cfg, mode_list, spp, on_mode_start=started, on_mode_done=done, objects=objects
+        cfg,
+        mode_list,
+        spp,
+        on_mode_start=started,
+        on_mode_done=done,
+        objects=objects,
+        plan=args.plan,
     )
     exr_path = exr.write_layers(
         out_dir / f"{name}.exr", exr.render_channels(result), exr.render_metadata(result)
@@ -92,7 +98,10 @@ def cmd_render(args: argparse.Namespace) -> None:
     png_path = outputs.atomic_write(
         out_dir / f"{name}.png", lambda temp: preview.modes_preview(result).save(temp, "PNG")
     )
-    table = Table(title=f"{name}: {result.spp} spp, max_depth {result.max_depth}")
+    table = Table(
+        title=f"{name}: {result.spp} spp, plan {result.plan.name} "
+        f"({result.plan.integrator}), max_depth {result.max_depth}"
+    )
     for column in ("mode", "seconds", "mean radiance", "non-finite px"):
         table.add_column(column, justify="left" if column == "mode" else "right")
     for image in result.modes.values():
@@ -105,6 +114,18 @@ def cmd_render(args: argparse.Namespace) -> None:
         )
     out_console.print(table)
     out_console.print(f"wrote {exr_path}\nwrote {png_path}")
+
+
+def cmd_plan(args: argparse.Namespace) -> None:
+    """Print the effect plan's decisions for a scene, each with its reason."""
+    from .plan import make_plan
+    from .scene import prepare_objects
+
+    cfg = load_config(args.config)
+    mode_list = parse_modes(args.modes, args.config)
+    plan = make_plan(cfg, prepare_objects(cfg), mode_list, args.plan)
+    for line in plan.lines():
+        out_console.print(line, markup=False, soft_wrap=True)
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
@@ -151,6 +172,14 @@ def cmd_validate(args: argparse.Namespace) -> int:
     return report.exit_code
 
 
+PLAN_OPTION = {
+    "choices": ("auto", "full"),
+    "default": "auto",
+    "help": "auto: simulate only what the scene calls for; full: Mitsuba's path, depth 8, "
+    "independent sampler, every effect on (default: auto)",
+}
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="nmcompare",
@@ -175,6 +204,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--spp", type=int, help="samples per pixel (overrides the YAML)")
     p.add_argument("--modes", help=f"comma-separated subset of: {', '.join(MODES)}")
+    p.add_argument("--plan", **PLAN_OPTION)
+    p = sub.add_parser(
+        "plan",
+        help="print what the effect plan simulates and why",
+        description="Print every decision of the effect plan (visibility, depth, lights, "
+        "modes, outputs, sampler) for a scene, each with its reason.",
+    )
+    p.add_argument("config", type=Path, help="scene YAML file")
+    p.add_argument("--modes", help=f"comma-separated subset of: {', '.join(MODES)}")
+    p.add_argument("--plan", **PLAN_OPTION)
+    p.set_defaults(run=cmd_plan)
     p = command(
         "validate",
         cmd_validate,

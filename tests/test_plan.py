@@ -252,3 +252,37 @@ def test_convex_integrator_point_light_per_pixel(write_scene):
     assert mask.sum() > 500
     peak = expected[mask].max()
     assert np.abs(image[mask] - expected[mask]).max() <= 1e-5 * peak
+
+
+def test_cli_plan_prints_each_decision(write_scene, capsys):
+    from nmcompare.cli import main
+
+    lights = [
+        {"type": "directional", "direction": [-1.0, -1.0, -0.5]},
+        {"type": "directional", "direction": [0.0, 1.0, 0.0]},
+        {"type": "constant", "radiance": [0.1, 0.1, 0.1]},
+    ]
+    path = write_scene(scene_dict(lights=lights))
+    assert main(["plan", str(path)]) == 0
+    out = capsys.readouterr().out
+    for topic in ("visibility: analytic", "depth:", "lights:", "modes:", "outputs:", "sampler:"):
+        assert topic in out, out
+    assert "light 1 (directional) dropped: shines only on faces the camera cannot see" in out
+    assert main(["plan", str(path), "--plan", "full"]) == 0
+    assert "depth: 8 (plan full" in capsys.readouterr().out
+    assert main(["plan", str(path), "--modes", "bogus"]) == 2
+
+
+@pytest.mark.parametrize("name", ["auto", "full"])
+def test_render_records_the_plan_in_the_exr(write_scene, tmp_path, name):
+    from nmcompare import exr
+    from nmcompare.cli import main
+
+    scene = scene_dict(modes=["flat", "tbn"])
+    scene["camera"].update(width=16, height=16)
+    out = tmp_path / "out"
+    assert main(["render", str(write_scene(scene)), "--out", str(out), "--plan", name]) == 0
+    _, meta = exr.read_layers(out / "test.exr")
+    integrator = "convex" if name == "auto" else "path"
+    assert meta["plan"].startswith(f"{name}: integrator {integrator}, max_depth ")
+    assert meta["max_depth"] == (2 if name == "auto" else 8)
