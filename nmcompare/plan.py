@@ -12,7 +12,7 @@
   is dropped;
 - **modes**: a mode that cannot differ from an earlier one (no normal map) is rendered once;
 - **outputs**: first-hit normals only when the command needs them;
-- **sampler**: `independent` (see `SAMPLER_REASON`).
+- **sampler**: `independent` (see `SAMPLER_REASON` for what was measured).
 
 The `full` plan is the comparison point: Mitsuba's `path` at depth `FULL_DEPTH`, the
 `independent` sampler, every light, every mode rendered.
@@ -30,8 +30,9 @@ from .config import SceneConfig
 PLANS = ("auto", "full")
 FULL_DEPTH = 8
 SAMPLER_REASON = (
-    "independent: no stratified or low-discrepancy sampler measured lower error at equal spp "
-    "on the default scene (benchmarks/bench_plan.py --samplers)"
+    "independent: kept for now; without an environment ldsampler, multijitter and stratified "
+    "measured 3.6-4.5x lower RMSE at 64 spp (benchmarks/bench_plan.py --samplers), but they "
+    "round spp to powers of 2 or squares, so switching is left to a follow-up"
 )
 
 

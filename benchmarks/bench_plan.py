@@ -1,0 +1,155 @@
+"""Effect plan `auto` against `full` per mode: seconds at equal spp and at equal error.
+
+For each mode of the scene: the median of N warm renders per plan, taken round robin
+(so drift on a shared machine hits both alike); the RMSE of each plan at that spp
+against a converged reference (`full` at --ref-spp, independent seeds); and from both
+the ratio of seconds to reach the same RMSE (RMSE^2 falls like 1/spp, so the time to a
+target error is seconds x RMSE^2 up to a constant; the reference's own noise adds to both
+RMSEs, which makes the measured ratio an underestimate). Also the camera-rays-only cost
+(Mitsuba's `aov` integrator) for scale. `--samplers` compares samplers for `auto` at
+equal spp on the scene without its environment, where the integrand left is the pixel
+footprint.
+
+    .venv/bin/python benchmarks/bench_plan.py [scenes/cube.yaml] [--size 256] [--spp 64]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from nmcompare.backend import load_mitsuba  # noqa: E402
+from nmcompare.config import load_config  # noqa: E402
+from nmcompare.plan import make_plan  # noqa: E402
+from nmcompare.scene import build_scene, prepare_objects  # noqa: E402
+
+FLOORS = {"equal spp": 2.0, "equal RMSE": 3.0}
+
+
+def render(mi, scene, spp, seed):
+    import drjit as dr
+
+    start = time.perf_counter()
+    image = mi.render(scene, spp=spp, seed=seed)
+    dr.eval(image)
+    dr.sync_thread()
+    seconds = time.perf_counter() - start
+    return np.array(image, dtype=np.float64)[..., :3], seconds
+
+
+def rmse(image, reference):
+    return float(np.sqrt(np.mean((image - reference) ** 2)))
+
+
+def compare_samplers(mi, config, objects, args):
+    scene_cfg = config.scene.model_copy(
+        update={"lights": [li for li in config.scene.lights if li.type != "constant"]}
+    )
+    config = type(config)(scene_cfg, config.path, config.text)
+    plan = make_plan(config, objects, ["tbn"])
+    ref_scene, _ = build_scene(mi, config, objects, "tbn", plan=plan)
+    reference = np.mean(
+        [render(mi, ref_scene, args.ref_spp, 5000 + k)[0] for k in range(args.ref_seeds)], axis=0
+    )
+    print(f"\nsamplers, plan auto, tbn, no environment, {args.spp} spp, RMSE over 4 seeds:")
+    for name in ("independent", "stratified", "multijitter", "ldsampler", "orthogonal"):
+        scene, _ = build_scene(
+            mi, config, objects, "tbn", sampler={"type": name, "sample_count": args.spp}, plan=plan
+        )
+        errors = [rmse(render(mi, scene, args.spp, k)[0], reference) for k in range(4)]
+        print(f"  {name:<12} RMSE {statistics.mean(errors):.5f}")
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("config", nargs="?", default=str(REPO / "scenes" / "cube.yaml"))
+    parser.add_argument("--size", type=int, default=256, help="image width and height")
+    parser.add_argument("--spp", type=int, default=64)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--ref-spp", type=int, default=1024)
+    parser.add_argument("--ref-seeds", type=int, default=2)
+    parser.add_argument("--modes", default=None)
+    parser.add_argument("--samplers", action="store_true")
+    args = parser.parse_args(argv)
+    config = load_config(args.config)
+    config.scene.camera.width = config.scene.camera.height = args.size
+    mi = load_mitsuba(config.scene.render.variant)
+    import drjit as dr
+
+    objects = prepare_objects(config)
+    modes = args.modes.split(",") if args.modes else list(config.scene.modes)
+    print(
+        f"{config.path.name}: {args.size}x{args.size}, {args.spp} spp, {args.repeats} warm "
+        f"renders per plan and mode, round robin; {os.cpu_count()} cores, "
+        f"{dr.thread_count()} Dr.Jit threads, mitsuba {mi.__version__}; reference: full at "
+        f"{args.ref_spp} spp x {args.ref_seeds} seeds"
+    )
+    plans = {name: make_plan(config, objects, modes, name) for name in ("auto", "full")}
+    scenes = {
+        (mode, name): build_scene(mi, config, objects, mode, plan=plan)[0]
+        for mode in modes
+        for name, plan in plans.items()
+    }
+    aov, _ = build_scene(
+        mi, config, objects, modes[0], integrator={"type": "aov", "aovs": "nn:sh_normal"}
+    )
+    for scene in [*scenes.values(), aov]:
+        render(mi, scene, args.spp, 0)  # compile (or load) kernels
+    times = {key: [] for key in scenes}
+    errors = {key: [] for key in scenes}
+    aov_times = []
+    references = {}
+    for mode in modes:
+        ref_scene = scenes[(mode, "full")]
+        references[mode] = np.mean(
+            [render(mi, ref_scene, args.ref_spp, 9000 + k)[0] for k in range(args.ref_seeds)],
+            axis=0,
+        )
+    for r in range(args.repeats):
+        for key, scene in scenes.items():
+            image, seconds = render(mi, scene, args.spp, 100 + r)
+            times[key].append(seconds)
+            errors[key].append(rmse(image, references[key[0]]))
+        aov_times.append(render(mi, aov, args.spp, 100 + r)[1])
+    print(
+        f"{'mode':<11} {'auto (s)':>9} {'full (s)':>9} {'x at spp':>9} {'auto RMSE':>10} "
+        f"{'full RMSE':>10} {'x at RMSE':>10} {'auto/aov':>9}"
+    )
+    aov_median = statistics.median(aov_times)
+    worst = {"equal spp": np.inf, "equal RMSE": np.inf}
+    for mode in modes:
+        ta, tf = (statistics.median(times[(mode, n)]) for n in ("auto", "full"))
+        ea, ef = (statistics.mean(errors[(mode, n)]) for n in ("auto", "full"))
+        at_spp = tf / ta
+        at_rmse = (tf * ef**2) / (ta * ea**2)
+        worst["equal spp"] = min(worst["equal spp"], at_spp)
+        worst["equal RMSE"] = min(worst["equal RMSE"], at_rmse)
+        print(
+            f"{mode:<11} {ta:9.3f} {tf:9.3f} {at_spp:9.2f} {ea:10.5f} {ef:10.5f} "
+            f"{at_rmse:10.2f} {ta / aov_median:9.2f}"
+        )
+    print(f"camera rays only (aov integrator): {aov_median:.3f} s")
+    failed = False
+    for name, floor in FLOORS.items():
+        ok = worst[name] >= floor
+        failed |= not ok
+        print(
+            f"worst speed-up {name}: {worst[name]:.2f} "
+            f"(floor {floor:.1f}: {'ok' if ok else 'UNDER'})"
+        )
+    if args.samplers:
+        compare_samplers(mi, config, objects, args)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
