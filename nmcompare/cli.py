@@ -110,7 +110,13 @@ def cmd_render(args: argparse.Namespace) -> None:
         args.outputs = outs  # main() tells from it whether a signal came after the commit
         try:
             result = render_modes(
-                cfg, mode_list, spp, on_mode_start=started, on_mode_done=done, objects=objects
+                cfg,
+                mode_list,
+                spp,
+                on_mode_start=started,
+                on_mode_done=done,
+                objects=objects,
+                plan=args.plan,
             )
         finally:
             status.stop()
@@ -118,7 +124,10 @@ def cmd_render(args: argparse.Namespace) -> None:
         outs.stage(files[0], lambda temp: exr.save(temp, channels, meta))
         outs.stage(files[1], lambda temp: preview.modes_preview(result).save(temp, "PNG"))
         written = outs.commit()
-    table = Table(title=f"{name}: {result.spp} spp, max_depth {result.max_depth}")
+    table = Table(
+        title=f"{name}: {result.spp} spp, plan {result.plan.name} "
+        f"({result.plan.integrator}), max_depth {result.max_depth}"
+    )
     for column in ("mode", "seconds", "mean radiance", "non-finite px"):
         table.add_column(column, justify="left" if column == "mode" else "right")
     for image in result.modes.values():
@@ -139,6 +148,18 @@ def check_tolerance(tolerance: float) -> None:
         raise UserError(
             f"--tolerance {tolerance} is not valid; use a positive angle in degrees below 180."
         )
+
+
+def cmd_plan(args: argparse.Namespace) -> None:
+    """Print the effect plan's decisions for a scene, each with its reason."""
+    from .plan import make_plan
+    from .scene import prepare_objects
+
+    cfg = load_config(args.config)
+    mode_list = parse_modes(args.modes, args.config)
+    plan = make_plan(cfg, prepare_objects(cfg), mode_list, args.plan)
+    for line in plan.lines():
+        out_console.print(line, markup=False, soft_wrap=True)
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
@@ -186,6 +207,14 @@ def cmd_validate(args: argparse.Namespace) -> int:
     return report.exit_code
 
 
+PLAN_OPTION = {
+    "choices": ("auto", "full"),
+    "default": "auto",
+    "help": "auto: simulate only what the scene calls for; full: Mitsuba's path, depth 8, "
+    "independent sampler, every effect on (default: auto)",
+}
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="nmcompare",
@@ -211,6 +240,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--spp", type=int, help="samples per pixel (overrides the YAML)")
     p.add_argument("--modes", help=f"comma-separated subset of: {', '.join(MODES)}")
+    p.add_argument("--plan", **PLAN_OPTION)
+    p = sub.add_parser(
+        "plan",
+        help="print what the effect plan simulates and why",
+        description="Print every decision of the effect plan (visibility, depth, lights, "
+        "modes, outputs, sampler) for a scene, each with its reason.",
+    )
+    p.add_argument("config", type=Path, help="scene YAML file")
+    p.add_argument("--modes", help=f"comma-separated subset of: {', '.join(MODES)}")
+    p.add_argument("--plan", **PLAN_OPTION)
+    p.set_defaults(run=cmd_plan)
     p = command(
         "validate",
         cmd_validate,

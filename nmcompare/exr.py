@@ -107,6 +107,7 @@ def render_metadata(result, out_dir: str | Path) -> dict:
         "max_depth": int(result.max_depth),
         "variant": result.variant,
         "modes": ",".join(result.modes),
+        "plan": str(getattr(result, "plan", None)),
         "config": result.config.text,
         "config_path": relative_config_path(result.config.path, out_dir),
         "conventions": "uv origin bottom-left (OpenGL); normal maps OpenGL green; "
