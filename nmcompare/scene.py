@@ -12,8 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import meshes as meshes_mod
+from .config import MAX_COORDINATE, SceneConfig, sci_text
 from .config import Object as ObjectConfig
-from .config import SceneConfig
 from .conventions import uv_to_mitsuba
 from .errors import UserError
 from .meshes import Mesh
@@ -66,11 +66,41 @@ def load_object_mesh(config: SceneConfig, index: int) -> tuple[Mesh, np.ndarray 
             need_tangents=obj.tangents == "supplied",
         )
         mesh, supplied = loaded.mesh, loaded.tangents
+        _check_world_mesh(mesh, supplied, where, "re-export the mesh at a smaller scale")
     t = obj.transform
     matrix = meshes_mod.transform_matrix(t.translate, t.rotate, t.scale)
-    if supplied is not None:
-        supplied = meshes_mod.transformed_tangents(supplied, matrix)
-    return meshes_mod.transformed(mesh, matrix), supplied
+    with np.errstate(all="ignore"):  # overflow is reported below, naming the key
+        if supplied is not None:
+            supplied = meshes_mod.transformed_tangents(supplied, matrix)
+        world = meshes_mod.transformed(mesh, matrix)
+    fix = "bring the transform's scale and translate (with the mesh's own size) toward unit size"
+    _check_world_mesh(world, supplied, f"{config.path}: objects[{index}].transform", fix)
+    return world, supplied
+
+
+def _check_world_mesh(mesh: Mesh, supplied: np.ndarray | None, where: str, fix: str) -> None:
+    """A transform of finite numbers can still overflow (scale 1e300 on a mesh of size
+    1e10) or underflow (scale 1e-300: normals by the inverse become infinite), and
+    Mitsuba works in float32: refuse a mesh that is not finite, leaves +-MAX_COORDINATE,
+    or collapses to a point in float32, naming the key (`where`)."""
+    largest = float(np.max(np.abs(mesh.positions))) if mesh.positions.size else 0.0
+    if not np.isfinite(mesh.positions).all() or largest > MAX_COORDINATE:
+        raise UserError(
+            f"{where}: the mesh reaches coordinates beyond +-{sci_text(MAX_COORDINATE)} "
+            f"(largest {largest:.3g}), too large for Mitsuba's float32; {fix}."
+        )
+    p32 = mesh.positions.astype(np.float32)
+    if mesh.positions.size and np.ptp(mesh.positions) > 0 and np.ptp(p32, axis=0).max() == 0:
+        raise UserError(
+            f"{where}: the mesh collapses to a single point in float32 (its "
+            f"size is {float(np.ptp(mesh.positions, axis=0).max()):.3g}); {fix}."
+        )
+    for label, values in (("normals", mesh.normals), ("tangents", supplied)):
+        if values is not None and not np.isfinite(values).all():
+            raise UserError(
+                f"{where}: the mesh's {label} become NaN or infinite (a scale too small or "
+                f"too large to invert in float64); {fix}."
+            )
 
 
 def corner_tangents(mesh: Mesh, method: str, supplied: np.ndarray | None) -> np.ndarray:
