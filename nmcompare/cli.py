@@ -39,6 +39,12 @@ def parse_modes(text: str | None, config_path: Path) -> list[str] | None:
     return list(dict.fromkeys(modes))
 
 
+def print_notes(cfg) -> None:
+    """What the reader changed in the scene (constant lights summed into one, say)."""
+    for note in cfg.notes:
+        console.print(f"nmcompare: note: {note}", markup=False, soft_wrap=True)
+
+
 def start_backend(cfg) -> None:
     """Import Mitsuba with the scene's variant; a missing GPU or LLVM names the scene file."""
     from .backend import load_mitsuba
@@ -58,6 +64,7 @@ def cmd_render(args: argparse.Namespace) -> None:
     from .scene import prepare_objects
 
     cfg = load_config(config)
+    print_notes(cfg)
     mode_list = parse_modes(args.modes, config)
     if spp is not None and spp <= 0:
         raise UserError(f"--spp {spp} is not valid; use a positive number of samples per pixel.")
@@ -119,6 +126,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
             f"--tolerance {args.tolerance} is not valid; use a positive angle in degrees."
         )
     cfg = load_config(args.config)
+    print_notes(cfg)
     objects = prepare_objects(cfg)
     start_backend(cfg)
     out_dir = ensure_output_dir(args.out)

@@ -63,14 +63,14 @@ import base64
 import json
 import re
 import struct
-import urllib.parse
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from nmcompare.errors import UserError
+from nmcompare import inputs
+from nmcompare.errors import UserError, cut, quote
 from nmcompare.meshes import Mesh, transformed_tangents
 
 __all__ = ["FORMATS", "LoadedMesh", "load_mesh_file"]
@@ -124,7 +124,11 @@ def load_mesh_file(
             f"use one of {', '.join(FORMATS)}."
         )
     try:
-        data = path.read_bytes()
+        data = inputs.read_regular(path)  # a FIFO is refused, not waited on
+    except inputs.NotRegular as exc:
+        raise UserError(
+            f"{where}: {name} is {exc.kind}, not a regular file; point the key at a mesh file."
+        ) from None
     except OSError as exc:
         raise UserError(
             f"{where}: cannot read {name} ({exc.strerror or exc}); check the path and "
@@ -142,12 +146,15 @@ def load_mesh_file(
             raw = _read_gltf(data, path, binary=ext == ".glb")
     except _Bad as exc:
         raise UserError(
-            f"{where}: {name} is not a valid {kind} file ({exc}); re-export it."
+            f"{where}: {name} is not a valid {kind} file ({cut(exc, 300)}); re-export it."
         ) from None
-    except (AttributeError, KeyError, IndexError, TypeError, ValueError, MemoryError) as exc:
+    except (
+        AttributeError, KeyError, IndexError, TypeError, ValueError, ArithmeticError, MemoryError,
+        RecursionError,
+    ) as exc:  # fmt: skip
         # Structure the readers did not expect (a number where a list belongs, say).
         raise UserError(
-            f"{where}: {name} is not a valid {kind} file ({type(exc).__name__}: {exc}); "
+            f"{where}: {name} is not a valid {kind} file ({type(exc).__name__}: {cut(exc)}); "
             "re-export it."
         ) from None
     return _finish(raw, where, name, need_uvs, need_tangents)
@@ -292,7 +299,7 @@ def _obj_index(token: str, count: int, kind: str, lineno: int) -> int:
     try:
         i = int(token)
     except ValueError:
-        raise _Bad(f"line {lineno}: '{token}' is not a {kind} index") from None
+        raise _Bad(f"line {lineno}: {quote(token)} is not a {kind} index") from None
     j = i - 1 if i > 0 else count + i
     if i == 0 or not 0 <= j < count:
         raise _Bad(f"line {lineno}: {kind} index {i} is out of range (1..{count})")
@@ -324,7 +331,8 @@ def _read_obj(data: bytes) -> _Raw:
                 if len(vn[-1]) != 3:
                     raise ValueError
         except ValueError:
-            raise _Bad(f"line {lineno}: '{line.strip()}' is not a valid '{tag}' line") from None
+            bad = f"{quote(line.strip())} is not a valid {quote(tag)} line"
+            raise _Bad(f"line {lineno}: {bad}") from None
         if tag != "f":
             continue
         if len(parts) < 4:
@@ -333,7 +341,7 @@ def _read_obj(data: bytes) -> _Raw:
         for tok in parts[1:]:
             fields = tok.split("/")
             if len(fields) > 3 or not fields[0]:
-                raise _Bad(f"line {lineno}: '{tok}' is not a face corner")
+                raise _Bad(f"line {lineno}: {quote(tok)} is not a face corner")
             vi = _obj_index(fields[0], len(v), "vertex", lineno)
             ti = (
                 _obj_index(fields[1], len(vt), "texture", lineno)
@@ -391,7 +399,7 @@ _PLY_UV_NAMES = (("u", "v"), ("s", "t"), ("texture_u", "texture_v"), ("texture_s
 
 def _ply_type(name: str) -> str:
     if name not in _PLY_TYPES:
-        raise _Bad(f"unknown property type '{name}'")
+        raise _Bad(f"unknown property type {quote(name)}")
     return _PLY_TYPES[name]
 
 
@@ -408,6 +416,13 @@ def _ply_header(data: bytes):
         if p[0] == "format" and len(p) >= 2:
             fmt = p[1]
         elif p[0] == "element" and len(p) == 3:
+            # A count is checked against the file's size before anything is allocated: every
+            # element takes at least one byte (binary) or one token (ASCII).
+            if not re.fullmatch(r"[0-9]{1,19}", p[2]) or int(p[2]) > len(data):
+                raise _Bad(
+                    f"element {quote(p[1])} has count {quote(p[2])}, not a whole number up to "
+                    f"the file's {len(data)} bytes"
+                )
             elements.append((p[1], int(p[2]), []))
         elif p[0] == "property" and elements:
             if p[1] == "list" and len(p) == 5:
@@ -415,11 +430,11 @@ def _ply_header(data: bytes):
             elif len(p) == 3:
                 elements[-1][2].append((p[2], _ply_type(p[1]), None))
             else:
-                raise _Bad(f"bad header line '{line}'")
+                raise _Bad(f"bad header line {quote(line)}")
         else:
-            raise _Bad(f"bad header line '{line}'")
+            raise _Bad(f"bad header line {quote(line)}")
     if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
-        raise _Bad(f"unknown format '{fmt}'")
+        raise _Bad(f"unknown format {quote(fmt)}")
     return fmt, elements, end.end()
 
 
@@ -435,7 +450,7 @@ def _ply_elements(data: bytes) -> dict[str, dict[str, object]]:
             if all(p[2] is None for p in props):
                 n = count * len(props)
                 if pos + n > len(tokens):
-                    raise _Bad(f"element '{name}' is cut short")
+                    raise _Bad(f"element {quote(name)} is cut short")
                 block = np.array(tokens[pos : pos + n], dtype=np.float64).reshape(count, -1)
                 pos += n
                 out[name] = {p[0]: block[:, j] for j, p in enumerate(props)}
@@ -450,7 +465,7 @@ def _ply_elements(data: bytes) -> dict[str, dict[str, object]]:
                         cols[pname].append(np.array(tokens[pos + 1 : pos + 1 + c], np.float64))
                         pos += 1 + c
             if pos > len(tokens):
-                raise _Bad(f"element '{name}' is cut short")
+                raise _Bad(f"element {quote(name)} is cut short")
             out[name] = {
                 p[0]: (np.array(cols[p[0]]) if p[2] is None else cols[p[0]]) for p in props
             }
@@ -461,7 +476,7 @@ def _ply_elements(data: bytes) -> dict[str, dict[str, object]]:
         if all(p[2] is None for p in props):
             dt = np.dtype([(p[0], bo + p[1]) for p in props])
             if pos + dt.itemsize * count > len(data):
-                raise _Bad(f"element '{name}' is cut short")
+                raise _Bad(f"element {quote(name)} is cut short")
             rec = np.frombuffer(data, dtype=dt, count=count, offset=pos)
             pos += dt.itemsize * count
             out[name] = {p[0]: rec[p[0]].astype(np.float64) for p in props}
@@ -589,6 +604,29 @@ _SUPPORTED_REQUIRED = {"KHR_mesh_quantization"}
 
 
 _MAX_ACCESSOR_COUNT = 1 << 28  # a quarter billion elements: beyond any mesh we can render
+_MAX_VERTICES = 1 << 28  # over all primitives and instances together
+_MAX_NODE_DEPTH = 1000  # node hierarchies (skeletons included) are far shallower
+_MAX_INSTANCES = 1 << 16  # a node tree sharing children can otherwise multiply exponentially
+_MAX_BYTES = 1 << 62  # byte offsets and lengths
+
+
+def _int(value, what: str, hi: int = _MAX_BYTES, lo: int = 0) -> int:
+    """A JSON integer in lo..hi: JSON gives floats (1.5, 1e400 = Infinity, NaN), bools and
+    strings as well, which `int()` would round, overflow on, or take as 0/1."""
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise _Bad(f"{what} is {quote(value)}, not an integer in {lo}..{hi}")
+    return value
+
+
+def _item(seq, index, what: str):
+    """seq[index] for a JSON index: a whole number in range (no negative indexing)."""
+    if not isinstance(seq, list):
+        raise _Bad(f"{what} refers to a missing or malformed list")
+    if not seq:
+        raise _Bad(f"{what} is {quote(index)}, but the list it indexes is empty")
+    return seq[_int(index, what, len(seq) - 1)]
+
+
 _ATTRIBUTE_WIDTH = {"POSITION": 3, "NORMAL": 3, "TANGENT": 4, "TEXCOORD": 2}
 
 
@@ -628,8 +666,16 @@ def _json(raw: bytes) -> dict:
 
 def _buffers(doc: dict, path: Path, glb_bin: bytes | None) -> list[bytes]:
     out = []
-    for i, buf in enumerate(doc.get("buffers", [])):
+    buffers = doc.get("buffers", [])
+    if not isinstance(buffers, list):
+        raise _Bad("'buffers' is not a list")
+    for i, buf in enumerate(buffers):
+        if not isinstance(buf, dict):
+            raise _Bad(f"buffers[{i}] is not an object")
         uri = buf.get("uri")
+        length = _int(buf.get("byteLength", 0), f"buffers[{i}].byteLength")
+        if uri is not None and not isinstance(uri, str):
+            raise _Bad(f"buffers[{i}].uri is {quote(uri)}, not a string")
         if uri is None:
             if i != 0 or glb_bin is None:
                 raise _Bad(f"buffers[{i}] has no uri and there is no GLB BIN chunk")
@@ -643,12 +689,17 @@ def _buffers(doc: dict, path: Path, glb_bin: bytes | None) -> list[bytes]:
             except ValueError:
                 raise _Bad(f"buffers[{i}] has a bad base64 data: URI") from None
         else:
-            target = path.parent / urllib.parse.unquote(uri)
             try:
-                blob = target.read_bytes()
+                target = inputs.confined(path.parent, uri)
+            except ValueError as exc:
+                raise _Bad(f"buffers[{i}].uri {quote(uri)} is refused: {exc}") from None
+            try:  # only the bytes the buffer declares; a FIFO is refused, not waited on
+                blob = inputs.read_regular(target, length=length)
             except OSError as exc:
-                raise _Bad(f"cannot read buffers[{i}] '{target}' ({exc.strerror})") from None
-        if len(blob) < int(buf.get("byteLength", 0)):
+                raise _Bad(
+                    f"cannot read buffers[{i}] {quote(str(target))} ({exc.strerror or exc})"
+                ) from None
+        if len(blob) < length:
             raise _Bad(f"buffers[{i}] is shorter than its byteLength")
         out.append(blob)
     return out
@@ -656,21 +707,25 @@ def _buffers(doc: dict, path: Path, glb_bin: bytes | None) -> list[bytes]:
 
 def _accessor(doc: dict, buffers: list[bytes], index: int) -> np.ndarray:
     """Accessor `index` as a (count, width) float64 array (normalised ints scaled)."""
+    acc = _item(doc.get("accessors"), index, "an accessor index")
     try:
-        acc = doc["accessors"][index]
         ctype = _GLTF_COMPONENTS[acc["componentType"]]
         width = _GLTF_WIDTH[acc["type"]]
-        count = acc["count"]
-        if not isinstance(count, int) or not 0 <= count <= _MAX_ACCESSOR_COUNT:
-            raise ValueError(f"count {count!r} is not an integer in 0..{_MAX_ACCESSOR_COUNT}")
-        out = np.zeros((count, width), dtype=np.float64)
-        raw = None
+        count = _int(acc["count"], "count", _MAX_ACCESSOR_COUNT)
         if "bufferView" in acc:
-            raw = _view_elements(doc, buffers, acc["bufferView"], acc, ctype, width, count)
-            out = raw.astype(np.float64)
+            out = _view_elements(doc, buffers, acc["bufferView"], acc, ctype, width, count)
+            out = out.astype(np.float64)
+        else:  # zeros (sparse values aside): no larger than the data the file carries
+            available = sum(len(b) for b in buffers)
+            if count > max(available, 1 << 16):
+                raise _Bad(
+                    f"count {count} has no bufferView and exceeds the {available} bytes of "
+                    "the file's buffers"
+                )
+            out = np.zeros((count, width), dtype=np.float64)
         if "sparse" in acc:
             sp = acc["sparse"]
-            n = int(sp["count"])
+            n = _int(sp["count"], "sparse.count", count)
             idt = _GLTF_COMPONENTS[sp["indices"]["componentType"]]
             ids = _view_elements(
                 doc, buffers, sp["indices"]["bufferView"], sp["indices"], idt, 1, n
@@ -678,25 +733,33 @@ def _accessor(doc: dict, buffers: list[bytes], index: int) -> np.ndarray:
             vals = _view_elements(
                 doc, buffers, sp["values"]["bufferView"], sp["values"], ctype, width, n
             )
-            out[ids[:, 0].astype(np.int64)] = vals
+            ids = ids[:, 0].astype(np.int64)
+            if n and (ids.min() < 0 or ids.max() >= count):
+                raise _Bad(f"sparse indices reach outside the {count} elements")
+            out[ids] = vals
         if acc.get("normalized") and ctype != "f4":
             info = np.iinfo(np.dtype(ctype))
             out = np.maximum(out / info.max, -1.0)
         return out
+    except _Bad as exc:
+        raise _Bad(f"accessors[{index}] cannot be read ({exc})") from None
     except (KeyError, IndexError, TypeError, ValueError) as exc:
-        raise _Bad(f"accessors[{index}] cannot be read ({exc.__class__.__name__}: {exc})") from None
+        raise _Bad(
+            f"accessors[{index}] cannot be read ({exc.__class__.__name__}: {cut(exc)})"
+        ) from None
 
 
 def _view_elements(doc, buffers, view_index, holder, ctype, width, count) -> np.ndarray:
-    view = doc["bufferViews"][view_index]
-    blob = buffers[view["buffer"]]
-    base = int(view.get("byteOffset", 0)) + int(holder.get("byteOffset", 0))
+    view = _item(doc.get("bufferViews"), view_index, "bufferView")
+    blob = _item(buffers, view["buffer"], "bufferView.buffer")
+    view_offset = _int(view.get("byteOffset", 0), "bufferView.byteOffset")
+    base = view_offset + _int(holder.get("byteOffset", 0), "byteOffset")
     item = np.dtype("<" + ctype).itemsize
     elem = item * width
-    stride = int(view.get("byteStride", elem)) or elem
+    stride = _int(view.get("byteStride", elem), "byteStride") or elem
     if "byteStride" in view and not (elem <= stride <= 252 and stride % 4 == 0):
         raise ValueError(f"byteStride {stride} is not a multiple of 4 in {elem}..252")
-    end = int(view.get("byteOffset", 0)) + int(view["byteLength"])
+    end = view_offset + _int(view["byteLength"], "bufferView.byteLength")
     if count and base + stride * (count - 1) + elem > min(end, len(blob)):
         raise ValueError("the data runs past its bufferView")
     if count == 0:
@@ -711,6 +774,8 @@ def _view_elements(doc, buffers, view_index, holder, ctype, width, count) -> np.
 
 
 def _node_matrix(node: dict) -> np.ndarray:
+    if not isinstance(node, dict):
+        raise _Bad("a node is not an object")
     if "matrix" in node:
         return np.array(node["matrix"], dtype=np.float64).reshape(4, 4).T  # column-major
     t = np.eye(4)
@@ -732,19 +797,23 @@ def _mesh_instances(doc: dict) -> list[tuple[int, np.ndarray]]:
     scenes = doc.get("scenes")
     if not scenes:  # no scene: every mesh once, untransformed
         return [(i, np.eye(4)) for i in range(len(doc.get("meshes", [])))]
-    roots = scenes[int(doc.get("scene", 0))].get("nodes", [])
+    roots = _item(scenes, doc.get("scene", 0), "scene").get("nodes", [])
     out: list[tuple[int, np.ndarray]] = []
-    stack = [(int(r), np.eye(4), ()) for r in reversed(roots)]
+    stack = [(_int(r, "a scene's node", len(nodes) - 1), np.eye(4), ()) for r in reversed(roots)]
     while stack:
         ni, parent, seen = stack.pop()
         if ni in seen:
             raise _Bad(f"nodes[{ni}] is its own ancestor")
+        if len(seen) >= _MAX_NODE_DEPTH:
+            raise _Bad(f"the node tree is more than {_MAX_NODE_DEPTH} levels deep")
         node = nodes[ni]
         world = parent @ _node_matrix(node)
         if "mesh" in node:
-            out.append((int(node["mesh"]), world))
+            out.append((_int(node["mesh"], f"nodes[{ni}].mesh"), world))
+            if len(out) > _MAX_INSTANCES:
+                raise _Bad(f"the node tree places meshes more than {_MAX_INSTANCES} times")
         for c in reversed(node.get("children", [])):
-            stack.append((int(c), world, (*seen, ni)))
+            stack.append((_int(c, f"nodes[{ni}].children", len(nodes) - 1), world, (*seen, ni)))
     return out
 
 
@@ -788,7 +857,7 @@ def _read_gltf(data: bytes, path: Path, binary: bool) -> _Raw:
         meshes = doc.get("meshes", [])
         parts = []
         for mi, world in instances:
-            for pi, prim in enumerate(meshes[mi]["primitives"]):
+            for pi, prim in enumerate(_item(meshes, mi, "a node's mesh")["primitives"]):
                 parts.append((mi, pi, prim, world))
     except (KeyError, IndexError, TypeError, ValueError) as exc:
         raise _Bad(f"bad scene, node or mesh ({exc.__class__.__name__}: {exc})") from None
@@ -806,13 +875,15 @@ def _read_gltf(data: bytes, path: Path, binary: bool) -> _Raw:
             want = _ATTRIBUTE_WIDTH.get(key.split("_")[0] if key.startswith("TEXCOORD") else key)
             if want is None:
                 continue
-            acc = doc["accessors"][attrs[key]]
+            acc = _item(doc.get("accessors"), attrs[key], f"{label} attribute {key}")
             if _GLTF_WIDTH.get(acc.get("type")) != want or acc.get("count") != len(p):
                 raise _Bad(
                     f"{label} attribute {key} is {acc.get('count')} x {acc.get('type')}, but "
                     f"POSITION has {len(p)} vertices and {key} must be VEC{want}"
                 )
         p = p[:, :3]
+        if offset + len(p) > _MAX_VERTICES:
+            raise _Bad(f"the primitives hold more than {_MAX_VERTICES} vertices in all")
         f = _prim_faces(prim, doc, buffers, len(p), label)
         if f is None:
             continue
@@ -832,9 +903,10 @@ def _read_gltf(data: bytes, path: Path, binary: bool) -> _Raw:
         mat = prim.get("material")
         if mat is not None:
             try:
-                tex_set = int(doc["materials"][mat].get("normalTexture", {}).get("texCoord", 0))
-            except (KeyError, IndexError, TypeError, ValueError):
-                raise _Bad(f"{label} names a missing material {mat}") from None
+                material = _item(doc.get("materials"), mat, f"{label}.material")
+                tex_set = _int(material.get("normalTexture", {}).get("texCoord", 0), "texCoord")
+            except (_Bad, AttributeError):
+                raise _Bad(f"{label} names a missing or malformed material {quote(mat)}") from None
         key = f"TEXCOORD_{tex_set}"
         if key in attrs:
             uv = _accessor(doc, buffers, attrs[key])[:, :2].copy()
