@@ -49,6 +49,12 @@ def parse_modes(text: str | None, config_path: Path) -> list[str] | None:
     return modes
 
 
+def print_notes(cfg) -> None:
+    """What the reader changed in the scene (constant lights summed into one, say)."""
+    for note in cfg.notes:
+        console.print(f"nmcompare: note: {note}", markup=False, soft_wrap=True)
+
+
 def start_backend(cfg) -> None:
     """Import Mitsuba with the scene's variant; a missing GPU or LLVM names the scene file."""
     from .backend import load_mitsuba
@@ -79,6 +85,7 @@ def cmd_render(args: argparse.Namespace) -> None:
 
     config, spp = args.config, args.spp
     cfg = load_config(config)
+    print_notes(cfg)
     mode_list = parse_modes(args.modes, config)
     if spp is not None and spp <= 0:
         raise UserError(f"--spp {spp} is not valid; use a positive number of samples per pixel.")
@@ -171,6 +178,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
     check_tolerance(args.tolerance)
     cfg = load_config(args.config)
+    print_notes(cfg)
     objects = prepare_objects(cfg)
     start_backend(cfg)
     out_dir = outputs.ensure_output_dir(args.out)
