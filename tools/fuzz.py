@@ -486,7 +486,7 @@ def build_case(case: dict, seeds: dict) -> tuple[dict[str, bytes], list[str], li
         elif target == "argv":
             option = rng.choice(["--spp", "--modes", "--out", "--tolerance"])
             if option == "--spp":
-                value = str(rng.choice([0, -1, 1, 2, 2**31, 2**32, 10**12, 1048577]))
+                value = str(rng.choice([0, -1, 1, 2, 4096, 2**31, 2**32, 10**12, 2**64]))
             elif option == "--modes":
                 value = rng.choice(["flat,flat", "", ",", "tbn", "TBN", "flat,nope", "x" * 300])
             elif option == "--tolerance":
@@ -825,7 +825,8 @@ def save_reproducer(out: Path, key: str, case: dict, verdict: dict, seeds: dict)
     (folder / "argv.json").write_text(json.dumps(argv) + "\n")
     (folder / "repro.sh").write_text(
         "#!/bin/sh\n# rerun this case in a fresh process (from this folder)\n"
-        f'cd "$(dirname "$0")" && mkdir -p out && {sys.executable} -m nmcompare.cli '
+        f'cd "$(dirname "$0")" && mkdir -p out && PYTHONPATH="${{NMCOMPARE_REPO:-{REPO}}}" '
+        f"{sys.executable} -m nmcompare.cli "
         + " ".join("'" + a.replace("'", "'\\''") + "'" for a in argv)
         + "\n"
     )

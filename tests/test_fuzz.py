@@ -1,0 +1,115 @@
+"""The fuzzer's short fixed-seed pass (tools/fuzz.py): every case ends in exit 0 or a clean error.
+
+The long run is `python tools/fuzz.py --minutes 15`; this pass runs a fixed set of cases
+(seed 0) so a failure here is reproducible with the same command. The oracle itself is
+tested on hand-made outcomes first, so a fuzzer that sees nothing cannot pass silently.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+CASES, SEED = 400, 0  # about 50 s on 2 idle cores
+
+# Classes the long run found (tools/fuzz.py --minutes 15 --seed 20261212) before the fixes of
+# issue 7 sections 1-6 were merged: substring of the class key -> where it belongs ("NEW":
+# not in the issue). The failure message labels each class found; every one still fails.
+KNOWN = {
+    "RecursionError @ config.py": "issue 7 s3: excessive nesting in the scene file",
+    "RuntimeError @ render.py:render": "issue 7 s1/s3: spp above what Mitsuba supports",
+    "RuntimeError @ scene.py:build_scene": "issue 7 s3: spp >= 2^63 reaches Mitsuba as a float",
+    "OverflowError @ config.py": "issue 7 s3: origin/target 1e308 overflows the clip planes",
+    "OverflowError @ mesh_files.py:_view_elements": "issue 7 s7: glTF count/byteLength Inf",
+    "OverflowError @ mesh_files.py:_buffers": "NEW (sibling of s7): glTF buffers.byteLength Inf",
+    "OverflowError @ mesh_files.py:<listcomp>": "NEW: PLY number token inf/1e999 in _read_ply",
+    "@ textures.py:_is_16_bit_colour_png": "issue 7 s3: PNG truncated to ~20 bytes",
+    "ValueError @ textures.py:_read_png_16": "NEW: 16-bit PNG whose IHDR size disagrees",
+    "ValueError @ textures.py:read_image": "NEW: Pillow's ValueError (truncated IHDR) uncaught",
+    "@ tangents.py:_check_finite": "issue 7 s7: transform.scale -1e308 / 1e-320",
+    "RuntimeError @ scene.py:shading_for": "NEW: albedo [r, g, b] > 1 passes config.py",
+    "NaN/Inf in render EXR": "NEW (s7): OBJ UV 1e308 overflows float32 (scene.py)",
+    "error line over 2000 characters": "issue 7 s3: quoted values not cut to a readable length",
+    "a message of the OpenEXR C library": "NEW: textures._read_exr lets OpenEXR print",
+    "hidden output file written": "issue 7 s3: name '.' or '..' writes hidden files",
+    "timeout @ render.py:render": "large but valid work (spp 1048577 at 16x16), 60 s limit",
+}
+
+
+def _fuzz_module():
+    spec = importlib.util.spec_from_file_location("nmcompare_fuzz", REPO / "tools" / "fuzz.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+fuzz = _fuzz_module()
+
+
+def _case_folder(tmp_path: Path) -> Path:
+    fuzz.write_case_dir(tmp_path / "case", {"scene.yaml": b"name: fz\n"})
+    return tmp_path / "case"
+
+
+def test_oracle_flags_a_left_temporary_file(tmp_path):
+    folder = _case_folder(tmp_path)
+    before = fuzz._tree_hashes(folder)
+    (folder / "out" / ".fz.abc.exr.tmp").write_bytes(b"x")
+    symptoms = [s for s, _ in fuzz._check(folder, before, 0, "", "render")]
+    assert "temp-left" in symptoms
+
+
+def test_oracle_accepts_one_error_line_and_rejects_two(tmp_path):
+    folder = _case_folder(tmp_path)
+    before = fuzz._tree_hashes(folder)
+    clean = "fz: scene.yaml\nnmcompare: error: scene.yaml: camera.width: use 1..16384.\n"
+    assert fuzz._check(folder, before, 2, clean, "render") == []
+    noisy = clean + "scene.yaml: (EXR_ERR_CORRUPT_CHUNK) Decode pipeline unable\n"
+    assert [s for s, _ in fuzz._check(folder, before, 2, noisy, "render")] == ["error-format"]
+    assert [s for s, _ in fuzz._check(folder, before, 1, "", "render")] == ["exit-code"]
+
+
+def test_oracle_flags_a_failed_run_that_changed_the_output_folder(tmp_path):
+    folder = _case_folder(tmp_path)
+    before = fuzz._tree_hashes(folder)
+    (folder / "out" / "fz.exr").write_bytes(b"new exr")  # the PNG stays the old one
+    error = "nmcompare: error: out/fz.png: cannot be replaced.\n"
+    assert "mixed-output" in [s for s, _ in fuzz._check(folder, before, 2, error, "render")]
+    assert "partial-set" in [s for s, _ in fuzz._check(folder, before, 0, "", "render")]
+
+
+def test_a_case_is_rebuilt_byte_for_byte_from_its_description():
+    seeds = fuzz.make_seeds()
+    rng = fuzz.random.Random(7)
+    for index in range(40):
+        case = fuzz.draw_case(rng, index)
+        assert fuzz.build_case(case, seeds) == fuzz.build_case(case, seeds)
+
+
+def _label(key: str) -> str:
+    for pattern, where in KNOWN.items():
+        if pattern in key:
+            return where
+    return "not seen before: add it here once understood"
+
+
+def test_fixed_seed_pass_finds_no_failure(tmp_path):
+    args = argparse.Namespace(
+        minutes=10.0, cases=CASES, seed=SEED, jobs=1, timeout=60.0, memory_gib=4.0,
+        out=tmp_path / "repro", json=None, no_shrink=True, verbose=False,
+    )  # fmt: skip
+    args.out.mkdir()
+    result = fuzz.fuzz(args)
+    assert result["counts"]["cases"] == CASES
+    found = [
+        f"{entry['count']:>4} x {key} [{_label(key)}]: {'; '.join(entry['notes'])}"
+        for key, entry in sorted(result["classes"].items())
+    ]
+    assert not found, (
+        f"the fuzzer (seed {SEED}, {CASES} cases; rerun: python tools/fuzz.py --seed {SEED} "
+        f"--cases {CASES} --out DIR) found {len(found)} failure class(es):\n" + "\n".join(found)
+    )
