@@ -315,6 +315,177 @@ def _adopt_orientation(orient: np.ndarray, fa: np.ndarray, fb: np.ndarray) -> No
     orient[todo] = np.where(s[region[todo]] >= 0, 1, -1)
 
 
+# ------------------------------------------------------------ MikkTSpace's subgroups
+
+# At its default 180 degree threshold MikkTSpace keeps face t out of corner f's average
+# when their projected, normalised vOs (or vOt) have a float32 dot product <= cos(180) =
+# -1.0f. Float32 unit vectors can only reach that within ~1e-3 rad of exactly opposite;
+# candidates are searched within this window (radians) and then tested exactly.
+_OPPOSITE_WINDOW = 0.02
+
+
+def _f32_dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row dot products in float32, summed x, y, z in that order (as mikktspace.c)."""
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+
+
+def _f32_normalize(v: np.ndarray) -> np.ndarray:
+    """mikktspace.c's `if (VNotZero(v)) v = Normalize(v)` in float32."""
+    nz = (np.abs(v) > np.finfo(np.float32).tiny).any(axis=1)
+    length = np.sqrt(_f32_dot(v, v))
+    inv = np.float32(1.0) / np.where(nz & (length > 0), length, np.float32(1.0))
+    return np.where(nz[:, None], inv[:, None] * v, v)
+
+
+def _f32_face_dirs(p32: np.ndarray, uv32: np.ndarray, faces: np.ndarray):
+    """Per face the unit vOs and vOt of mikktspace.c's InitTriInfo, in float32."""
+    v1, v2, v3 = p32[faces[:, 0]], p32[faces[:, 1]], p32[faces[:, 2]]
+    t1, t2, t3 = uv32[faces[:, 0]], uv32[faces[:, 1]], uv32[faces[:, 2]]
+    t21x, t21y = (t2[:, 0] - t1[:, 0])[:, None], (t2[:, 1] - t1[:, 1])[:, None]
+    t31x, t31y = (t3[:, 0] - t1[:, 0])[:, None], (t3[:, 1] - t1[:, 1])[:, None]
+    d1, d2 = v2 - v1, v3 - v1
+    area = t21x[:, 0] * t31y[:, 0] - t21y[:, 0] * t31x[:, 0]
+    fs = np.where(area > 0, np.float32(1.0), np.float32(-1.0))
+    vos = t31y * d1 - t21y * d2
+    vot = (-t31x) * d1 + t21x * d2
+
+    def scaled(v):
+        length = np.sqrt(_f32_dot(v, v))
+        nz = length > np.finfo(np.float32).tiny
+        return np.where(nz[:, None], (fs / np.where(nz, length, 1))[:, None] * v, 0)
+
+    return scaled(vos).astype(np.float32), scaled(vot).astype(np.float32)
+
+
+def _f32_project(v: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """mikktspace.c's projection on the plane of n and normalisation, in float32."""
+    return _f32_normalize(v - _f32_dot(n, v)[:, None] * n)
+
+
+def _plane_angles(v: np.ndarray, n: np.ndarray):
+    """(row, bucket, angle) entries locating directions v round normals n (unit or zero).
+
+    With a normal, the angle is measured in its tangent plane (bucket 0). With a zero
+    normal nothing is projected, so a direction is located by its angle in the xy plane
+    (bucket 1, |z| < 0.95) and/or in the yz plane (bucket 2, |z| > 0.85): two nearly
+    opposite directions always share one of the two.
+    """
+    e1 = _fallback(n)
+    e2 = np.cross(n, e1)
+    has_n = _dot(n, n) > 0
+    rows = [np.flatnonzero(has_n)]
+    angles = [np.arctan2(_dot(v, e2)[rows[0]], _dot(v, e1)[rows[0]])]
+    buckets = [np.zeros(len(rows[0]), np.int64)]
+    for bucket, sel, (i, j) in (
+        (1, ~has_n & (np.abs(v[:, 2]) < 0.95), (0, 1)),
+        (2, ~has_n & (np.abs(v[:, 2]) > 0.85), (1, 2)),
+    ):
+        r = np.flatnonzero(sel)
+        rows.append(r)
+        angles.append(np.arctan2(v[r, j], v[r, i]))
+        buckets.append(np.full(len(r), bucket, np.int64))
+    return np.concatenate(rows), np.concatenate(buckets), np.concatenate(angles)
+
+
+def _near_opposite(group: np.ndarray, v: np.ndarray, n: np.ndarray, pairs: bool):
+    """Rows whose direction v has a nearly opposite one (within `_OPPOSITE_WINDOW`) in the
+    same group: a boolean mask, or with pairs=True the candidate pairs (i, j), i != j."""
+    rows, bucket, ang = _plane_angles(v, n)
+    gid = np.unique(group[rows] * 3 + bucket, return_inverse=True)[1].ravel()
+    # Entries near +-pi are repeated one turn away so a window never wraps.
+    w = _OPPOSITE_WINDOW
+    lo_wrap, hi_wrap = ang < -np.pi + w, ang > np.pi - w
+    rows = np.concatenate([rows, rows[lo_wrap], rows[hi_wrap]])
+    gid_all = np.concatenate([gid, gid[lo_wrap], gid[hi_wrap]])
+    ang_all = np.concatenate([ang, ang[lo_wrap] + 2 * np.pi, ang[hi_wrap] - 2 * np.pi])
+    key = gid_all * 16.0 + (ang_all + 4.0)
+    order = np.argsort(key, kind="stable")
+    skey = key[order]
+    opp = np.where(ang < 0, ang + np.pi, ang - np.pi)  # in [-pi, pi)
+    q = gid * 16.0 + (opp + 4.0)
+    lo = np.searchsorted(skey, q - w, side="left")
+    hi = np.searchsorted(skey, q + w, side="right")
+    count = hi - lo
+    base = rows[: len(gid)]
+    if not pairs:
+        mask = np.zeros(len(v), bool)
+        mask[base[count > 0]] = True
+        return mask
+    total = int(count.sum())
+    first = np.repeat(np.cumsum(count) - count, count)
+    i = np.repeat(base, count)
+    j = rows[order[np.repeat(lo, count) + np.arange(total) - first]]
+    keep = i != j
+    return i[keep], j[keep]
+
+
+def _subgroup_corrections(label, good_c, nc, n32c, vos32, vot32, contrib, wgt):
+    """What MikkTSpace's angular subgroups leave out of each corner's group average.
+
+    For each good corner c (a row of `good_c`), the sum of `contrib` and of `wgt` over the
+    good corners d of its group whose float32 projected vOs or vOt is exactly opposite to
+    c's (dot <= -1.0f): (sum (3F, 3), weight (3F,)), zero where nothing is left out. Only
+    corners with a nearly opposite partner are tested exactly; those with equal float32
+    directions are tested once, so the cost stays linear in practice.
+    """
+    nc3 = len(label)
+    sum_out = np.zeros((nc3, 3))
+    w_out = np.zeros(nc3)
+    gc = np.flatnonzero(good_c)
+    if len(gc) < 2:
+        return sum_out, w_out
+    face = gc // 3
+    n32 = n32c[gc]
+    a = _f32_project(vos32[face], n32)
+    b = _f32_project(vot32[face], n32)
+    nu = nc[gc]
+    lab = label[gc]
+    cand = _near_opposite(lab, a.astype(np.float64), nu, False)
+    cand |= _near_opposite(lab, b.astype(np.float64), nu, False)
+    if not cand.any():
+        return sum_out, w_out
+    # Representatives: candidate corners with equal group and float32 directions.
+    ci = np.flatnonzero(cand)
+    key = np.concatenate([lab[ci, None], a[ci].view(np.int32), b[ci].view(np.int32)], axis=1)
+    _, rep_first, rep_of = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    rep_of = rep_of.ravel()
+    ra, rb, rlab, rn = a[ci][rep_first], b[ci][rep_first], lab[ci][rep_first], nu[ci][rep_first]
+    nr = len(rep_first)
+    corners = gc[ci]
+    rep_sum = np.stack(
+        [np.bincount(rep_of, contrib[corners, k] * wgt[corners], minlength=nr) for k in range(3)],
+        axis=1,
+    )
+    rep_w = np.bincount(rep_of, wgt[corners], minlength=nr)
+    i1, j1 = _near_opposite(rlab, ra.astype(np.float64), rn, True)
+    i2, j2 = _near_opposite(rlab, rb.astype(np.float64), rn, True)
+    code = np.unique(np.concatenate([i1 * nr + j1, i2 * nr + j2]))
+    i, j = code // nr, code % nr
+    apart = (_f32_dot(ra[i], ra[j]) <= -1.0) | (_f32_dot(rb[i], rb[j]) <= -1.0)
+    i, j = i[apart], j[apart]
+    # The test is symmetric; make sure both directions are there exactly once.
+    code = np.unique(np.concatenate([i * nr + j, j * nr + i]))
+    i, j = code // nr, code % nr
+    corr_sum = np.stack([np.bincount(i, rep_sum[j, k], minlength=nr) for k in range(3)], axis=1)
+    corr_w = np.bincount(i, rep_w[j], minlength=nr)
+    sum_out[corners] = corr_sum[rep_of]
+    w_out[corners] = corr_w[rep_of]
+    return sum_out, w_out
+
+
+def _f32_inputs(p, uv, n_orig, n_unit):
+    """Positions, UVs and normals as mikktspace.c sees them: float32.
+
+    Positions and UVs are the power-of-two-rescaled ones (the same float32 arithmetic
+    up to that exact scale, without overflow); normals are the given ones where they are
+    unit to 1e-3 (mikktspace.c projects with them as given), the unit ones elsewhere.
+    """
+    length = _norm(n_orig)
+    as_given = np.abs(length - 1.0) < 1e-3
+    n32 = np.where(as_given[:, None], n_orig, n_unit).astype(np.float32)
+    return p.astype(np.float32), uv.astype(np.float32), n32
+
+
 def _tangents_mikktspace(p_orig, n_orig, uv_orig, p, n, uv, faces):
     """MikkTSpace's result, vectorised (see `compute_tangents` for what differs)."""
     nf = len(faces)
@@ -370,8 +541,15 @@ def _tangents_mikktspace(p_orig, n_orig, uv_orig, p, n, uv, faces):
     angle_sum = np.bincount(lg, wgt[good_c], minlength=3 * nf)
     has_good = np.bincount(lg, minlength=3 * nf) > 0
 
-    t = sums[label]
-    valid = has_good[label] & (_norm(t) > _REL_EPS * angle_sum[label])
+    # MikkTSpace's subgroups: a good corner leaves out the faces of its group whose
+    # float32 vOs or vOt is exactly opposite to its own.
+    f32 = _f32_inputs(p, uv, n_orig, n)
+    vos32, vot32 = _f32_face_dirs(f32[0], f32[1], faces)
+    left_sum, left_w = _subgroup_corrections(
+        label, good_c, nc, f32[2][corners], vos32, vot32, tproj, wgt
+    )
+    t = sums[label] - left_sum
+    valid = has_good[label] & (_norm(t) > _REL_EPS * (angle_sum[label] - left_w))
     w = np.repeat(orient, 3).astype(np.float64)
     frames = _finalize(t, nc, w, valid)
 

@@ -175,6 +175,108 @@ def test_matches_mikktspace_reference_values():
     np.testing.assert_array_equal(t[..., 3], ref[..., 3])
 
 
+def off_pole_uv_fan():
+    """The six triangles round vertex (1, 0, 0) of a 12 x 24 latitude-longitude sphere
+    about z, with UVs spherical about x (u = atan2(z, y), v = acos(x)): the UV pole sits on
+    that vertex, off the mesh's poles. Triangles facing each other across it are exact
+    mirror images in y and z, so after projection on N = (1, 0, 0) their vOs are exactly
+    opposite. Unwelded corners (18 vertices); u unwrapped per face, the pole at u = 0.5."""
+    c, s = np.cos(np.pi / 12), np.sin(np.pi / 12)
+    pole = [1.0, 0.0, 0.0]
+    down, up, east, west = [c, 0, -s], [c, 0, s], [c, s, 0], [c, -s, 0]
+    down_east, up_west = [c * c, c * s, -s], [c * c, -c * s, s]
+    tris = [
+        [pole, down, down_east],
+        [pole, down_east, east],
+        [west, down, pole],
+        [up, pole, east],
+        [up_west, west, pole],
+        [up_west, pole, up],
+    ]
+    p = np.array(tris, np.float64).reshape(-1, 3)
+    u = (np.arctan2(p[:, 2], p[:, 1]) / (2 * np.pi) + 0.5).reshape(-1, 3)
+    on_pole = (p[:, 1] == 0) & (p[:, 2] == 0)
+    u[on_pole.reshape(-1, 3)] = 0.5
+    wrap = (u.max(axis=1) - u.min(axis=1) > 0.5)[:, None] & (u < 0.5)
+    u = np.where(wrap, u + 1.0, u).ravel()
+    uv = np.stack([u, np.arccos(np.clip(p[:, 0], -1, 1)) / np.pi], 1)
+    p, uv = (a.astype(np.float32).astype(np.float64) for a in (p, uv))
+    return p, p.copy(), uv, np.arange(18).reshape(6, 3)
+
+
+def folded_strip():
+    """A bumpy 4 x 1 strip, x in [-1, 1], whose x > 0 half is folded back onto x < 0
+    (positions (-|x|, y, z(|x|))) while u keeps running along x. The third quad is
+    triangulated as the mirror image of the second, so at the crease their triangles have
+    exactly opposite vOs; the fourth quad is not, so nothing cancels completely."""
+    xs = np.linspace(-1, 1, 5)
+    x, y = np.tile(xs, 2), np.repeat([0.0, 1.0], 5)
+    col = np.abs(np.tile(np.arange(5), 2) - 2)  # 2, 1, 0, 1, 2: distance from the crease
+    row = np.repeat([0, 1], 5)
+    z = np.array([[0.287, -0.923, 0.548], [0.116, 0.395, 0.021]])[row, col]
+    nx = np.array([[-0.103, 0.006, 0.365], [0.144, -0.049, -0.071]])[row, col]
+    ny = np.array([[0.336, -0.361, -0.074], [0.307, 0.389, 0.083]])[row, col]
+    p = np.stack([-np.abs(x), y, z], 1)
+    n = np.stack([nx, ny, np.ones_like(x)], 1)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    uv = np.stack([(x + 1) / 2, y + 0.1 * x * x], 1)
+    a, b, c, d = np.arange(4), np.arange(1, 5), np.arange(6, 10), np.arange(5, 9)
+    f = [[a[i], b[i], c[i]] for i in range(4)] + [[a[i], c[i], d[i]] for i in range(4)]
+    f[2], f[6] = [a[2], b[2], d[2]], [b[2], c[2], d[2]]  # quad 2 mirrors quad 1
+    p, n, uv = (v.astype(np.float32).astype(np.float64) for v in (p, n, uv))
+    return p, n, uv, np.array(f)
+
+
+# Output of mmikk/MikkTSpace's genTangSpaceDefault (180 degree threshold), compiled from the
+# C source outside this repository with BuildNeighborsFast's last run of edges sorted (the
+# unfixed build gives the same values here), fed the float32 arrays these helpers return;
+# 6 decimals. In both meshes some corners of one group have exactly opposite projected vOs
+# (float32 dot <= -1), which MikkTSpace's subgroups keep apart: averaging them anyway
+# (nmcompare before it formed subgroups) was off by 22.8 to 157.2 degrees on the fan and
+# by 10.3 to 169.7 degrees on the strip.
+# fmt: off
+OFF_POLE_UV_FAN_REF = [
+        [0, 0.921863, 0.387516, -1], [0.093262, 0.932822, 0.34806, -1],
+        [0.002931, 0.713951, 0.700189, -1], [0, 0.402825, 0.915277, -1],
+        [0.002931, 0.713951, 0.700189, -1], [-0.004234, 0.0158, 0.999866, -1],
+        [-0.004234, -0.0158, -0.999866, -1], [-0.179814, 0.719254, -0.671074, -1],
+        [0, 0.707107, -0.707107, -1], [0.00257, -0.999951, -0.009591, -1],
+        [0, -0.707107, 0.707107, -1], [-0.004234, 0.0158, 0.999866, -1],
+        [0.002931, -0.713951, -0.700189, -1], [-0.004234, -0.0158, -0.999866, -1],
+        [0, -0.402825, -0.915277, -1], [0.002931, -0.713951, -0.700189, -1],
+        [0, -0.921863, -0.387516, -1], [0.00257, -0.999951, -0.009591, -1],
+]
+FOLDED_STRIP_REF = [
+        [0.939212, 0.056791, -0.33861, 1], [0.990245, -0.129053, -0.05253, 1],
+        [0.986335, 0.164024, -0.015475, 1], [0.990245, -0.129053, -0.05253, 1],
+        [0.856738, -0.455778, 0.241386, 1], [0.708001, -0.697256, 0.112105, 1],
+        [-0.856738, 0.455778, -0.241386, 1], [-0.991975, -0.120708, -0.037624, 1],
+        [-0.708001, 0.697256, -0.112105, 1], [-0.991975, -0.120708, -0.037624, 1],
+        [-0.939034, 0.01181, 0.343621, 1], [-0.9821, -0.180221, -0.054771, 1],
+        [0.939212, 0.056791, -0.33861, 1], [0.986335, 0.164024, -0.015475, 1],
+        [0.993485, 0.095206, 0.062635, 1], [0.990245, -0.129053, -0.05253, 1],
+        [0.974548, 0.132328, -0.18096, 1], [0.986335, 0.164024, -0.015475, 1],
+        [-0.991975, -0.120708, -0.037624, 1], [-0.998439, -0.046604, -0.030795, 1],
+        [-0.974548, -0.132328, 0.18096, 1], [-0.991975, -0.120708, -0.037624, 1],
+        [-0.9821, -0.180221, -0.054771, 1], [-0.998439, -0.046604, -0.030795, 1],
+]
+# fmt: on
+
+
+@pytest.mark.parametrize(
+    "mesh, ref",
+    [(off_pole_uv_fan, OFF_POLE_UV_FAN_REF), (folded_strip, FOLDED_STRIP_REF)],
+    ids=["off_pole_uv_fan", "folded_strip"],
+)
+def test_matches_mikktspace_where_tangents_are_exactly_opposite(mesh, ref):
+    p, n, uv, f = mesh()
+    ref = np.array(ref).reshape(-1, 3, 4)
+    t = compute_tangents(p, n, uv, f, "mikktspace")
+    assert_valid_frames(t, n, f)
+    np.testing.assert_allclose(t[..., :3], ref[..., :3], atol=2e-6)
+    np.testing.assert_array_equal(t[..., 3], ref[..., 3])
+
+
 # ---------------------------------------------------------------------------- hard cases
 
 
