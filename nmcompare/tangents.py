@@ -422,34 +422,53 @@ def _near_opposite(group: np.ndarray, v: np.ndarray, n: np.ndarray, pairs: bool)
 def _subgroup_corrections(label, good_c, nc, n32c, vos32, vot32, contrib, wgt):
     """What MikkTSpace's angular subgroups leave out of each corner's group average.
 
-    For each good corner c (a row of `good_c`), the sum of `contrib` and of `wgt` over the
-    good corners d of its group whose float32 projected vOs or vOt is exactly opposite to
-    c's (dot <= -1.0f): (sum (3F, 3), weight (3F,)), zero where nothing is left out. Only
-    corners with a nearly opposite partner are tested exactly; those with equal float32
-    directions are tested once, so the cost stays linear in practice.
+    For each good corner c (a row of `good_c`), the sum of `contrib * wgt` and of `wgt`
+    over the good corners d of its group whose float32 projected vOs or vOt is exactly
+    opposite to c's (dot <= -1.0f), as (corners, sums (m, 3), weights (m,)) for the m
+    corners where something is left out. `contrib` is the float64 unit projected vOs.
+    Only groups that fail a cheap test are searched, only nearly opposite corners are
+    tested exactly, and corners with equal float32 directions are tested once, so the
+    cost stays linear in practice.
     """
     nc3 = len(label)
-    sum_out = np.zeros((nc3, 3))
-    w_out = np.zeros(nc3)
+    nothing = np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0)
     gc = np.flatnonzero(good_c)
     if len(gc) < 2:
-        return sum_out, w_out
+        return nothing
+    root = np.zeros(nc3, bool)
+    root[label[gc]] = True
+    lab = (np.cumsum(root) - 1)[label[gc]]  # dense group number per good corner
+    ng = int(lab.max()) + 1
     face = gc // 3
     n32 = n32c[gc]
-    a = _f32_project(vos32[face], n32)
     b = _f32_project(vot32[face], n32)
+    # Cheap first cut: if every direction of a group has a dot product > 0.01 with the
+    # direction of the group's sum, no two of them are opposite (a float32 dot <= -1
+    # needs |a + a'| < 2e-3). Tested on vOs (float64 here) and vOt.
+    box = np.zeros(len(gc), bool)
+    for v in (contrib[gc], b):
+        total = np.stack([np.bincount(lab, v[:, k], minlength=ng) for k in range(3)], axis=1)
+        along = np.einsum("ij,ij->i", v, total[lab])
+        worst = np.full(ng, np.inf)
+        np.minimum.at(worst, lab, along / np.maximum(_norm(total), 1e-300)[lab])
+        box |= worst[lab] <= 0.01
+        del total, along, worst
+    if not box.any():
+        return nothing
+    gc, lab, face, n32, b = gc[box], lab[box], face[box], n32[box], b[box]
+    a = _f32_project(vos32[face], n32)
     nu = nc[gc]
-    lab = label[gc]
     cand = _near_opposite(lab, a.astype(np.float64), nu, False)
     cand |= _near_opposite(lab, b.astype(np.float64), nu, False)
     if not cand.any():
-        return sum_out, w_out
+        return nothing
     # Representatives: candidate corners with equal group and float32 directions.
     ci = np.flatnonzero(cand)
     key = np.concatenate([lab[ci, None], a[ci].view(np.int32), b[ci].view(np.int32)], axis=1)
     _, rep_first, rep_of = np.unique(key, axis=0, return_index=True, return_inverse=True)
     rep_of = rep_of.ravel()
-    ra, rb, rlab, rn = a[ci][rep_first], b[ci][rep_first], lab[ci][rep_first], nu[ci][rep_first]
+    ra, rb, rlab = a[ci][rep_first], b[ci][rep_first], lab[ci][rep_first]
+    rn = nu[ci][rep_first]
     nr = len(rep_first)
     corners = gc[ci]
     rep_sum = np.stack(
@@ -468,9 +487,7 @@ def _subgroup_corrections(label, good_c, nc, n32c, vos32, vot32, contrib, wgt):
     i, j = code // nr, code % nr
     corr_sum = np.stack([np.bincount(i, rep_sum[j, k], minlength=nr) for k in range(3)], axis=1)
     corr_w = np.bincount(i, rep_w[j], minlength=nr)
-    sum_out[corners] = corr_sum[rep_of]
-    w_out[corners] = corr_w[rep_of]
-    return sum_out, w_out
+    return corners, corr_sum[rep_of], corr_w[rep_of]
 
 
 def _f32_inputs(p, uv, n_orig, n_unit):
@@ -545,11 +562,14 @@ def _tangents_mikktspace(p_orig, n_orig, uv_orig, p, n, uv, faces):
     # float32 vOs or vOt is exactly opposite to its own.
     f32 = _f32_inputs(p, uv, n_orig, n)
     vos32, vot32 = _f32_face_dirs(f32[0], f32[1], faces)
-    left_sum, left_w = _subgroup_corrections(
+    # (astype: bincount of nothing is an integer array)
+    t, weight = sums[label].astype(np.float64), angle_sum[label].astype(np.float64)
+    c, left_sum, left_w = _subgroup_corrections(
         label, good_c, nc, f32[2][corners], vos32, vot32, tproj, wgt
     )
-    t = sums[label] - left_sum
-    valid = has_good[label] & (_norm(t) > _REL_EPS * (angle_sum[label] - left_w))
+    t[c] -= left_sum
+    weight[c] -= left_w
+    valid = has_good[label] & (_norm(t) > _REL_EPS * weight)
     w = np.repeat(orient, 3).astype(np.float64)
     frames = _finalize(t, nc, w, valid)
 
