@@ -2,7 +2,7 @@
 
 The comparison needs the frame the lab's shader implies (`face`), the classic per-vertex
 average (`vertex`, Lengyel 2001) and the frame baking tools and glTF viewers use
-(`mikktspace`, written here from the algorithm of mmikk/MikkTSpace, not from its code).
+(`mikktspace`, the results of mmikk/MikkTSpace, vectorised here; its C code is not copied).
 All three return per-corner tangents (F, 3, 4) float32 following `nmcompare.conventions`:
 xyz is unit length and orthogonal to the corner's normal, w is exactly +1 or -1 and the
 bitangent is `w * cross(N, T)`.
@@ -631,16 +631,26 @@ def compute_tangents(positions, normals, uvs, faces, method: str = "mikktspace")
         edge-neighbours, breadth first from the good faces, +1 on ties, so the result does
         not depend on face order. (2) Corners that MikkTSpace leaves at its default
         ((1, 0, 0), w = -1, not orthogonal to N) or at a zero vector (every tangent in
-        the group projects to zero) get the fallback frame with w = +1. (3) Subgroups by
-        the angular threshold are not formed: at 180 degrees MikkTSpace only splits
-        tangents that are exactly opposite after projection, inside one orientation group.
-        (4) Zero tests are relative (1e-9) where MikkTSpace compares with FLT_MIN, and
-        the arithmetic is float64, so near-degenerate slivers whose float32 tangent is
-        rounding noise can differ. (5) MikkTSpace's BuildNeighborsFast never sub-sorts the
-        last run of edges (those with the largest first welded index), so it can miss an
-        adjacency there and split a vertex into two groups; every edge is paired here.
-        Checked against mikktspace.c compiled with that fix: equal to float32 rounding
-        (1.2e-7) on meshes without zero-UV-area faces.
+        the group projects to zero, or the tangents left in its subgroup cancel exactly)
+        get the fallback frame with w = +1. (3) Subgroups by the angular threshold are
+        formed as MikkTSpace forms them at 180 degrees: a good corner's average leaves out
+        the good faces of its group whose projected, normalised vOs or vOt has a float32
+        dot product <= -1 with its own (mikktspace.c: `fCosS > fThresCos && fCosT >
+        fThresCos` with fThresCos = (float)cos(pi) = -1.0f). Only that test follows
+        mikktspace.c's float32 arithmetic step by step (on the float32 inputs, positions
+        and UVs rescaled by a power of two, normals as given where they are unit to
+        1e-3), so, as there, whether two nearly opposite tangents split can depend on
+        which corner a face lists first. Exactly opposite tangents come from an off-pole
+        UV pole or a fold; where the tangents left nearly cancel, MikkTSpace's float32
+        sum keeps fewer digits than this float64 one. (4) Zero tests are relative (1e-9)
+        where MikkTSpace compares with FLT_MIN, and the arithmetic is float64, so
+        near-degenerate slivers whose float32 tangent is rounding noise can differ (a
+        UV sphere's pole rows, whose positions differ by sin(pi)). (5) MikkTSpace's
+        BuildNeighborsFast never sub-sorts the last run of edges (those with the largest
+        first welded index), so it can miss an adjacency there and split a vertex into two
+        groups; every edge is paired here. Checked against mikktspace.c compiled with that
+        fix: equal to float32 rounding (1.6e-7) on meshes without zero-UV-area faces,
+        slivers or cancelling tangents, exactly opposite ones included.
         Non-manifold edges are paired like MikkTSpace (k-th with k-th in face order), so
         there, as in MikkTSpace, face order matters.
     """
