@@ -29,7 +29,7 @@ from pydantic import (
 from . import inputs
 from .conventions import NORMAL_CONVENTIONS
 from .errors import UserError, cut, quote
-from .modes import NAMES
+from .modes import DEFAULT_MODES, NAMES
 
 MODES = NAMES
 """Shading modes, in the order they are shown: see `nmcompare.shaders`."""
@@ -249,7 +249,7 @@ class Scene(Strict):
     render: Render = Render()
     objects: Annotated[list[Object], Field(min_length=1)]
     lights: list[Light] = []
-    modes: Annotated[list[Literal[MODES]], Field(min_length=1)] = list(MODES)  # type: ignore[valid-type]
+    modes: Annotated[list[Literal[MODES]], Field(min_length=1)] = list(DEFAULT_MODES)  # type: ignore[valid-type]
     mitsuba: MitsubaNormalmap = MitsubaNormalmap()
 
     @field_validator("name")

@@ -20,6 +20,8 @@ REGISTRY: dict[str, Mode] = {
 }
 NAMES: tuple[str, ...] = tuple(REGISTRY)
 """Every mode name, in display order (the YAML `modes` list and `--modes` accept these)."""
+DEFAULT_MODES: tuple[str, ...] = tuple(n for n, m in REGISTRY.items() if m.in_default)
+"""The modes a scene file without a `modes` list renders."""
 TANGENT_MODES: tuple[str, ...] = tuple(n for n, m in REGISTRY.items() if m.tangent_frame)
 """Modes whose mapped normal goes through a tangent frame (`validate` checks these)."""
 
@@ -28,4 +30,4 @@ def get(name: str) -> Mode:
     return REGISTRY[name]
 
 
-__all__ = ["NAMES", "REGISTRY", "TANGENT_MODES", "Mode", "Shading", "get"]
+__all__ = ["DEFAULT_MODES", "NAMES", "REGISTRY", "TANGENT_MODES", "Mode", "Shading", "get"]

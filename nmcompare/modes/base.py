@@ -47,6 +47,9 @@ class Mode:
     changes_geometry: bool = False
     """It renders other geometry than the mesh (e.g. displaced relief): the effect plan
     cannot take the mesh's convexity for the rendered surface's."""
+    in_default: bool = True
+    """Rendered when a scene file lists no `modes`. Costly modes (a relief of millions of
+    triangles, say) are False: a user asks for them by name."""
 
 
 def nested_bsdf(mi, obj):
