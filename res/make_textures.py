@@ -116,6 +116,12 @@ def geometry() -> tuple[dict[str, np.ndarray], np.ndarray]:
     return lay, height_field(lay, np.random.Generator(np.random.PCG64([SEED, 0])))
 
 
+def height() -> np.ndarray:
+    """The height field (SIZE, SIZE) in texels, float64, row 0 at the top, that
+    `cube_normal.png` was made from (`nmcompare.relief` integrates the map back to it)."""
+    return geometry()[1]
+
+
 def textures() -> tuple[np.ndarray, np.ndarray]:
     """(diffuse, normal) as uint8 (H, W, 3) arrays, the same on every run."""
     lay, h = geometry()
