@@ -135,8 +135,10 @@ def cmd_render(args: argparse.Namespace) -> None:
         title=f"{name}: {result.spp} spp, plan {result.plan.name} "
         f"({result.plan.integrator}), max_depth {result.max_depth}"
     )
-    for column in ("mode", "seconds", "mean radiance", "non-finite px"):
-        table.add_column(column, justify="left" if column == "mode" else "right")
+    geometry = any(image.geometry for image in result.modes.values())
+    columns = ("mode", "seconds", "mean radiance", "non-finite px") + ("geometry",) * geometry
+    for column in columns:
+        table.add_column(column, justify="left" if column in ("mode", "geometry") else "right")
     for image in result.modes.values():
         finite = np.isfinite(image.radiance).all(-1)
         table.add_row(
@@ -144,6 +146,7 @@ def cmd_render(args: argparse.Namespace) -> None:
             f"{image.seconds:.3f}",
             f"{float(image.radiance[finite].mean()) if finite.any() else float('nan'):.4f}",
             str(int((~finite).sum())),
+            *((image.geometry or "the mesh",) if geometry else ()),
         )
     out_console.print(table)
     out_console.print("\n".join(f"wrote {path}" for path in written))

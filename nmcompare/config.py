@@ -199,6 +199,16 @@ class Transform(Strict):
         return value
 
 
+class Relief(Strict):
+    """The `displaced` mode's relief of this object (see `nmcompare.relief`)."""
+
+    height_scale: Annotated[float, StrictType(), Field(gt=0, le=1e6)] | None = None
+    """Multiplies the height the slopes imply (unset: 1, and the mesh's texels must all have
+    one world size; set: the median texel size is used)."""
+    resolution: Annotated[int, StrictType(), Field(ge=1, le=4096)] = 1
+    """Texels per lattice step of the displaced mesh (1: one quad per texel)."""
+
+
 class Object(Strict):
     mesh: str = "cube"
     """`cube` (built in) or a mesh file."""
@@ -213,6 +223,7 @@ class Object(Strict):
     filter: Literal["bilinear", "nearest"] = "bilinear"
     """Texture filter for albedo and normal map (wrap mode: repeat)."""
     transform: Transform = Transform()
+    relief: Relief = Relief()
 
 
 class PointLight(Strict):

@@ -2,9 +2,10 @@
 
 `make_plan` looks at a prepared scene and decides, with a reason for each decision:
 
-- **visibility**: one convex object (and no mode that renders other geometry) is
-  unoccluded in direction w exactly when dot(n_g, w) > 0, so no shadow ray and no
-  secondary ray is needed (`convex_integrator`); anything else gets Mitsuba's `path`;
+- **visibility**: one convex object is unoccluded in direction w exactly when
+  dot(n_g, w) > 0, so no shadow ray and no secondary ray is needed (`convex_integrator`);
+  anything else gets Mitsuba's `path`, and so, per mode, does a mode that renders other
+  geometry (`displaced`: its relief is concave);
 - **depth**: direct light only where nothing can be reflected onto the object, else
   `render.max_depth` (auto: `scene.GENERAL_DEPTH`) with Mitsuba's Russian roulette;
 - **lights**: delta lights evaluated at every sample (convex case); the environment by
@@ -57,8 +58,13 @@ class Plan:
     same_as: dict[str, str] = field(default_factory=dict)  # mode -> earlier identical mode
     outputs: tuple[str, ...] = ("radiance",)
     decisions: tuple[Decision, ...] = ()
+    mode_depths: dict[str, int] = field(default_factory=dict)
+    """Modes that render other geometry (the relief): Mitsuba's `path` at this depth, while
+    the other modes keep `integrator` (the visibility decision is per mode)."""
 
-    def integrator_dict(self, mi):
+    def integrator_dict(self, mi, mode: str | None = None):
+        if mode in self.mode_depths:
+            return {"type": "path", "max_depth": self.mode_depths[mode]}
         if self.integrator == "convex":
             from .convex_integrator import convex_integrator
 
@@ -79,6 +85,7 @@ class Plan:
             f"sampler {self.sampler}, lights {','.join(map(str, self.lights)) or 'none'}, "
             f"dropped {','.join(map(str, self.dropped)) or 'none'}, same {same}, "
             f"outputs {','.join(self.outputs)}"
+            + "".join(f", {m}: path max_depth {d}" for m, d in self.mode_depths.items())
         )
 
 
@@ -163,9 +170,7 @@ def make_plan(
     depth_setting = config.scene.render.max_depth
     geometry_modes = [m for m in mode_list if modes_registry.get(m).changes_geometry]
     lone_convex = len(objects) == 1 and objects[0].convex
-    if geometry_modes:
-        analytic, why = False, f"mode {geometry_modes[0]} renders other geometry than the mesh"
-    elif len(objects) > 1:
+    if len(objects) > 1:
         analytic, why = False, f"{len(objects)} objects: one can shadow or reflect onto another"
     elif not lone_convex:
         analytic, why = False, "object 0 is not convex: it can shadow and reflect onto itself"
@@ -193,6 +198,17 @@ def make_plan(
             Decision("depth", f"{depth}", f"{source}; Mitsuba's path, Russian roulette from 5")
         )
 
+    mode_depths = {}
+    for mode in geometry_modes:  # the relief is concave: it shadows and lights itself
+        mode_depths[mode] = FULL_DEPTH if depth_setting == "auto" else int(depth_setting)
+        decisions.append(
+            Decision(
+                f"visibility ({mode})",
+                f"traced (shadow rays), Mitsuba's path, depth {mode_depths[mode]}",
+                f"mode {mode} renders other geometry than the mesh (a concave relief: it "
+                "shadows and reflects onto itself)",
+            )
+        )
     kept, dropped = [], {}
     if analytic:
         normals, points = _face_planes(objects[0].mesh)
@@ -202,6 +218,7 @@ def make_plan(
             dropped[i] = "zero power"
         elif (
             analytic
+            and not geometry_modes  # a relief rises above the faces' planes
             and light.type != "constant"
             and not np.any(seen & _lit_faces(light, normals, points))
         ):
@@ -244,4 +261,5 @@ def make_plan(
         same,
         outputs,
         tuple(decisions),
+        mode_depths,
     )

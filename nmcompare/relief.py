@@ -222,6 +222,7 @@ class ReliefMesh:
     subdivisions: int  # segments per original edge
     scale: float  # world units per texel of height
     seconds: float  # build time (integration included when built by `relief_for`)
+    residual_deg: float = float("nan")  # the integration's slope residual (`relief_for`)
 
     @property
     def nbytes(self) -> int:
@@ -265,12 +266,9 @@ def displace(
     the tests use it to show the watertightness test can fail).
     """
     start = time.perf_counter()
-    hh, ww = height.shape
     faces = mesh.faces
     f_count = len(faces)
-    duv = mesh.uvs[faces[:, [1, 2, 0]]] - mesh.uvs[faces]
-    extent = np.abs(duv) * np.array([ww, hh], float)
-    n = max(1, int(np.ceil(extent.max() / resolution - 1e-9)))
+    n = subdivisions(mesh, height.shape, resolution)
 
     key = np.concatenate([mesh.positions, mesh.uvs, mesh.normals], axis=1)
     _, first_of, island = np.unique(key, axis=0, return_index=True, return_inverse=True)
@@ -366,3 +364,46 @@ def _vertex_normals(positions: np.ndarray, tri: np.ndarray) -> np.ndarray:
         axis=1,
     )
     return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-300)
+
+
+# -- per object ----------------------------------------------------------------------------
+
+MAX_TRIANGLES = 50_000_000
+"""Largest relief built (about 1.6 GiB of float32 mesh, several times that while building)."""
+
+
+def relief_for(config, obj) -> ReliefMesh | None:
+    """The displaced mesh of a prepared object (`scene.PreparedObject`), built once and
+    kept on it; None without a normal map (the object's own mesh is rendered)."""
+    if obj.normal_map is None:
+        return None
+    cached = getattr(obj, "_relief", None)
+    if cached is not None:
+        return cached
+    where = f"{config.path}: objects[{obj.index}]"
+    settings = obj.config.relief
+    start = time.perf_counter()
+    field = integrate_normal_map(obj.normal_map)
+    hh, ww = field.height.shape
+    scale = world_scale(obj.mesh, ww, hh, settings.height_scale, where)
+    n = subdivisions(obj.mesh, field.height.shape, settings.resolution)
+    triangles = len(obj.mesh.faces) * n * n
+    if triangles > MAX_TRIANGLES:
+        raise UserError(
+            f"{where}.relief.resolution: the relief would have {triangles:,} triangles (more "
+            f"than {MAX_TRIANGLES:,}); raise relief.resolution (texels per quad)."
+        )
+    mesh = displace(obj.mesh, field.height, scale, settings.resolution)
+    mesh.residual_deg = field.residual_deg
+    mesh.seconds = time.perf_counter() - start
+    obj._relief = mesh
+    return mesh
+
+
+def subdivisions(mesh: Mesh, shape: tuple[int, int], resolution: int) -> int:
+    """Segments per triangle edge: the largest UV extent of an edge along u or v, in
+    texels, over `resolution` (one n for the whole mesh, so shared edges match)."""
+    hh, ww = shape
+    duv = mesh.uvs[mesh.faces[:, [1, 2, 0]]] - mesh.uvs[mesh.faces]
+    extent = np.abs(duv) * np.array([ww, hh], float)
+    return max(1, int(np.ceil(extent.max() / resolution - 1e-9)))

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import modes as modes_registry
 from .backend import load_mitsuba
 from .config import SceneConfig
 from .conventions import uv_to_mitsuba
@@ -42,6 +43,7 @@ class ModeImage:
     seconds: float  # wall time of the radiance render, kernel compilation included
     nonfinite_normals: int = 0  # pixels whose normal was NaN/Inf, written as 0
     same_as: str | None = None  # the plan rendered it once, as this earlier mode
+    geometry: str = ""  # a mode's own geometry and its cost (`displaced`: the relief)
 
 
 def finite_normals(normals: np.ndarray) -> tuple[np.ndarray, int]:
@@ -187,18 +189,25 @@ def render(
                 on_mode_done(image)
             continue
         scene, parts = build_scene(mi, config, objects, mode, plan=plan)
+        own_geometry = modes_registry.get(mode).changes_geometry
         start = time.perf_counter()
         radiance = mi.render(scene, spp=spp, seed=settings.seed)
         dr.eval(radiance)
         dr.sync_thread()
         radiance = np.array(radiance, dtype=np.float32)
         seconds = time.perf_counter() - start
-        hit, normals = first_hit(mi, scene, parts)
+        mode_hit, normals = first_hit(mi, scene, parts)
+        if not own_geometry:  # the shared layers (position, uv, ids) are the meshes' own
+            hit = mode_hit
         normal, bad = finite_normals(normals(parts))
         image = ModeImage(mode, np.ascontiguousarray(radiance[..., :3]), normal, seconds, bad)
+        if own_geometry:
+            image.geometry = geometry_cost(objects)
         images[mode] = image
         if on_mode_done:
             on_mode_done(image)
+    if hit is None:  # only modes with their own geometry: the meshes' layers, traced here
+        hit, _ = first_hit(mi, *build_scene(mi, config, objects, "flat"))
     return RenderResult(
         config=config,
         objects=objects,
@@ -211,6 +220,17 @@ def render(
         versions=package_versions(),
         plan=plan,
     )
+
+
+def geometry_cost(objects: list[PreparedObject]) -> str:
+    """Triangles, build seconds and memory of the relief meshes built for `objects`."""
+    built = [r for r in (getattr(obj, "_relief", None) for obj in objects) if r is not None]
+    if not built:
+        return "no normal map: the mesh"
+    tris = sum(len(r.faces) for r in built)
+    seconds = sum(r.seconds for r in built)
+    mib = sum(r.nbytes for r in built) / 2**20
+    return f"{tris / 1e6:.2f}M tris, built in {seconds:.2f} s, {mib:.0f} MiB"
 
 
 def _first_hit_layers(si, masks, h: int, w: int) -> FirstHit:

@@ -217,9 +217,11 @@ def shading_for(mi, config: SceneConfig, obj: PreparedObject, mode: str) -> Shad
     return entry.shading(mi, config, obj)
 
 
-def mitsuba_mesh(mi, obj: PreparedObject, bsdf):
-    """A Mitsuba mesh with our positions, normals, Mitsuba-convention UVs and tangents."""
-    mesh = obj.mesh
+def mitsuba_mesh(mi, obj: PreparedObject, bsdf, mesh=None):
+    """A Mitsuba mesh with our positions, normals, Mitsuba-convention UVs and tangents;
+    given `mesh` (a mode's own geometry, `relief.ReliefMesh`), that mesh without tangents."""
+    own = mesh is None
+    mesh = obj.mesh if own else mesh
     props = mi.Properties()
     props["bsdf"] = bsdf
     m = mi.Mesh(
@@ -236,6 +238,8 @@ def mitsuba_mesh(mi, obj: PreparedObject, bsdf):
     params["vertex_texcoords"] = mi.Float(uv_to_mitsuba(mesh.uvs).astype(np.float32).ravel())
     params["faces"] = mi.UInt32(mesh.faces.astype(np.uint32).ravel())
     params.update()
+    if not own:
+        return m
     m.add_attribute(TANGENT_ATTRIBUTE, 3, mi.Float(obj.tangents[:, :3].ravel()))
     m.add_attribute(SIGN_ATTRIBUTE, 1, mi.Float(obj.tangents[:, 3].copy()))
     return m
@@ -259,7 +263,7 @@ def build_scene(
     """
     lights = None
     if plan is not None:
-        integrator = integrator or plan.integrator_dict(mi)
+        integrator = integrator or plan.integrator_dict(mi, mode)
         sampler = sampler or plan.sampler_dict(config.scene.render.spp)
         lights = plan.lights
     scene = {
@@ -269,9 +273,11 @@ def build_scene(
         **emitter_dicts(config, lights),
     }
     parts = []
+    entry = modes_registry.get(mode)
     for obj in objects:
         shading = shading_for(mi, config, obj, mode)
-        shape = mitsuba_mesh(mi, obj, shading.bsdf)
+        geometry = entry.geometry(config, obj) if entry.geometry else None
+        shape = mitsuba_mesh(mi, obj, shading.bsdf, geometry)
         shading.bind(shape)
         scene[f"object_{obj.index}"] = shape
         parts.append((shape, shading))

@@ -47,6 +47,9 @@ class Mode:
     changes_geometry: bool = False
     """It renders other geometry than the mesh (e.g. displaced relief): the effect plan
     cannot take the mesh's convexity for the rendered surface's."""
+    geometry: Callable | None = None
+    """(config, obj) -> the mesh rendered instead of the object's (`relief.ReliefMesh`), or
+    None for the object's own; only for `changes_geometry` modes."""
     in_default: bool = True
     """Rendered when a scene file lists no `modes`. Costly modes (a relief of millions of
     triangles, say) are False: a user asks for them by name."""
