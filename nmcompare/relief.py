@@ -17,9 +17,10 @@ Height (`integrate_normal_map`)
 World scale (`texel_world_size`)
     A texel's world size on a triangle is |dp/du| / width along u and |dp/dv| / height
     along v (dp/du, dp/dv from the triangle's positions and UVs). The height, in texels,
-    becomes world units through the mean of the two (texels are assumed square in the
-    world; slopes in texel units only mean an angle then). One height scale must fit the
-    whole mesh: when the sizes over all triangles spread by more than
+    becomes world units through their geometric mean, the square root of the texel's world
+    area (where texels are not square in the world, the slopes' angles differ along u and
+    v from the map's; the relief keeps the map's height). One height scale must fit the
+    whole mesh: when that size over all triangles spreads by more than
     `MAX_SCALE_SPREAD` (max / min), the mesh is refused unless `relief.height_scale` is
     set; then the area-weighted median size is used and `height_scale` multiplies it.
 
@@ -194,8 +195,8 @@ def world_scale(
             f"{where}: no triangle of the mesh has a UV area, so its relief has no scale; "
             "give the mesh UVs or drop the normal map."
         )
-    spread = float(sizes.max() / max(sizes.min(), 1e-300))
-    mean = sizes.mean(axis=1)
+    mean = np.sqrt(sizes[:, 0] * sizes[:, 1])  # the square root of a texel's world area
+    spread = float(mean.max() / max(mean.min(), 1e-300))
     if height_scale is None:
         if spread > MAX_SCALE_SPREAD:
             raise UserError(

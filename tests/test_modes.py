@@ -18,15 +18,15 @@ mi = load_mitsuba()
 
 
 def test_registry_is_what_every_command_reads():
-    assert modes.NAMES == ("flat", "no_tangent", "mitsuba", "tbn")
+    assert modes.NAMES == ("flat", "no_tangent", "mitsuba", "tbn", "displaced")
     assert config.MODES == modes.NAMES
     assert validate.TANGENT_MODES == ("mitsuba", "tbn")
     for name, mode in modes.REGISTRY.items():
         assert mode.name == name
         assert mode.summary and not mode.summary.endswith(".")
         assert cli.parse_modes(name, Path("x.yaml")) == [name]
-    with pytest.raises(UserError, match="unknown mode 'displaced'"):
-        cli.parse_modes("flat,displaced", Path("x.yaml"))
+    with pytest.raises(UserError, match="unknown mode 'bogus'"):
+        cli.parse_modes("flat,bogus", Path("x.yaml"))
 
 
 def test_one_module_per_mode():

@@ -115,10 +115,10 @@ def test_stretched_uvs_are_refused_unless_height_scale_is_set():
     with pytest.raises(UserError) as error:
         relief.world_scale(stretched, 64, 64, None, "s.yaml: objects[0]")
     text = str(error.value)
-    assert "s.yaml: objects[0].relief.height_scale" in text and "3x" in text
+    assert "s.yaml: objects[0].relief.height_scale" in text and "1.73x" in text
     assert text.count(".") >= 1 and "\n" not in text
-    # set: the area-weighted median size (faces 2 x 6 or 2 x 2 units), times the factor
-    assert relief.world_scale(stretched, 64, 64, 1.0, "x") == pytest.approx(4.0 / 64)
+    # set: the area-weighted median of sqrt(texel area): the four 2 x 6 faces' sqrt(12) / 64
+    assert relief.world_scale(stretched, 64, 64, 2.0, "x") == pytest.approx(2 * 12**0.5 / 64)
 
 
 # -- displaced geometry ----------------------------------------------------------------------
