@@ -109,22 +109,28 @@ def height_slopes(height: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def slope_residual_deg(du, drow, height) -> float:
-    """RMS angle (degrees) between the normals of slopes (du, drow) and the height's."""
+    """RMS angle (degrees) between the normals of slopes (du, drow) and the height's,
+    in chunks of rows (bounded float64 temporaries)."""
     hc, hr = height_slopes(height)
-    # normals up to scale: (-d/du, -d/dv, 1) with d/dv = -d/drow
-    a = np.stack([-du, drow, np.ones_like(du)], axis=-1, dtype=np.float64)
-    b = np.stack([-hc, hr, np.ones_like(hc)], axis=-1)
-    angle = np.degrees(  # atan2(|a x b|, a . b): exact near 0, where arccos is not
-        np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.einsum("...i,...i", a, b))
-    )
-    return float(np.sqrt(np.mean(angle**2)))
+    total = 0.0
+    for r0 in range(0, len(du), _ROWS_PER_CHUNK):
+        rows = slice(r0, r0 + _ROWS_PER_CHUNK)
+        # normals up to scale: a = (-du, drow, 1), b = (-hc, hr, 1)
+        ax, ay = -du[rows].astype(np.float64), drow[rows].astype(np.float64)
+        bx, by = -hc[rows], hr[rows]
+        cross = np.sqrt((ay - by) ** 2 + (bx - ax) ** 2 + (ax * by - ay * bx) ** 2)
+        angle = np.arctan2(cross, ax * bx + ay * by + 1.0)  # exact near 0, unlike arccos
+        total += float(np.sum(np.degrees(angle) ** 2))
+    return float(np.sqrt(total / du.size))
 
 
 def integrate_normal_map(texels: np.ndarray) -> HeightField:
     """The least-squares height (texels, min 0) of OpenGL-green encoded normal texels.
 
     Memory: two float32 slope images, two complex128 half spectra (16 bytes x H x (W/2+1)
-    each) and float64 temporaries of one image: about 40 bytes per texel at the peak.
+    each), the float64 height and its two slope images: measured peak 36 bytes per texel
+    above the input (576 MiB at 4096^2, so about 2.3 GiB at 8192^2;
+    `benchmarks/bench_relief.py integrate`).
     """
     start = time.perf_counter()
     if texels.shape[:2] == (1, 1):  # a constant map: a plane, flat in texel terms
