@@ -151,7 +151,8 @@ def compare(args) -> None:
         flip_evaluator = None
     tilt = np.radians(80.0)
     grazing = [DirectionalLight(type="directional", direction=(-np.sin(tilt), 0.0, -np.cos(tilt)))]
-    for label, lights in (("scene's lights", None), ("80 deg from +z's normal", grazing)):
+    cases = (("scene's lights", "default", None), ("80 deg from +z's normal", "grazing", grazing))
+    for label, slug, lights in cases:
         config = _config(args.size, args.spp, 1, lights)
         modes = ["flat", "no_tangent", "mitsuba", "tbn", "displaced"]
         result = render(config, modes=modes)
@@ -171,11 +172,45 @@ def compare(args) -> None:
                 flip = flip_evaluator.evaluate(truth, result.modes[mode].radiance, "HDR")[1]
                 line += f"  {flip:6.4f}"
             print(line)
+        print(f"{'mean/truth':<11} {'overall':>8}  {heads}   (per-face mean radiance ratio)")
+        for mode in modes[:-1]:
+            img, ratio = result.modes[mode].radiance, []
+            for f in [None, *seen]:
+                where = face >= 0 if f is None else face == f
+                ratio.append(img[where].mean() / truth[where].mean())
+            print(f"{mode:<11} " + "  ".join(f"{v:8.3f}" for v in ratio))
+        config.scene.render.seed = 1  # the truth's own noise: a second seed
+        again = render(config, modes=["displaced"]).modes["displaced"].radiance
+        noise = np.sqrt(((again - truth)[face >= 0] ** 2).mean() / 2)
+        print(f"displaced's own noise (RMSE of one render, from 2 seeds): {noise:.4f}")
+        if args.out:
+            _save_sheet(result, modes, Path(args.out) / f"relief_{slug}.png")
         print(
             "mean radiance: "
             + ", ".join(f"{m} {result.modes[m].radiance.mean():.4f}" for m in modes)
             + f"; displaced {result.modes['displaced'].geometry}"
         )
+
+
+def _save_sheet(result, modes, path: Path) -> None:
+    """Radiance of every mode (top, sRGB, exposure x4) and |mode - displaced| (bottom,
+    mean of RGB, white at 0.1)."""
+    from PIL import Image
+
+    from nmcompare.conventions import linear_to_srgb
+
+    truth = result.modes["displaced"].radiance
+    top = [linear_to_srgb(4.0 * result.modes[m].radiance) for m in modes]
+    bottom = [
+        np.repeat(
+            np.clip(np.abs(result.modes[m].radiance - truth).mean(-1) / 0.1, 0, 1), 3
+        ).reshape(truth.shape)
+        for m in modes
+    ]
+    sheet = np.concatenate([np.concatenate(top, 1), np.concatenate(bottom, 1)], 0)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(np.rint(sheet * 255).astype(np.uint8)).save(path)
+    print(f"wrote {path} (columns: {', '.join(modes)})")
 
 
 def main(argv=None) -> None:
@@ -188,6 +223,7 @@ def main(argv=None) -> None:
     parser.add_argument("--size", type=int, default=128)
     parser.add_argument("--spp", type=int, default=16)
     parser.add_argument("--texels", type=int, default=4096)
+    parser.add_argument("--out", help="compare: folder for the picture sheets")
     args = parser.parse_args(argv)
     {"build": build, "integrate": integrate, "compare": compare}[args.what](args)
 

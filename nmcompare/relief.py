@@ -317,13 +317,12 @@ def displace(
             -1, x.shape[-1]
         )
 
-    i_pos, i_uv, i_nrm = bary(fp), bary(fu), bary(fn)
-
-    base = np.concatenate([vpos, e_pos, i_pos])
-    uv_all = np.concatenate([vuv, e_uv, i_uv])
-    n_all = np.concatenate([vnrm, e_nrm, i_nrm])
+    base = np.concatenate([vpos, e_pos, bary(fp)])
+    uv_all = np.concatenate([vuv, e_uv, bary(fu)])
+    n_all = np.concatenate([vnrm, e_nrm, bary(fn)])
+    i_count = len(base) - u_count - len(e_pos)
     n_all /= np.maximum(np.linalg.norm(n_all, axis=1, keepdims=True), 1e-300)
-    fixed = np.concatenate([on_border, e_border, np.zeros(len(i_pos), bool)])
+    fixed = np.concatenate([on_border, e_border, np.zeros(i_count, bool)])
     h = np.where(fixed, 0.0, sample_height(height, uv_all).astype(np.float64) * scale)
     positions = np.where(fixed[:, None], base, base + h[:, None] * n_all)
     del base, n_all, h
@@ -359,17 +358,17 @@ def displace(
     )
 
 
-def _vertex_normals(positions: np.ndarray, tri: np.ndarray) -> np.ndarray:
-    """Area-weighted vertex normals (the sum of the faces' cross products), unit."""
-    p = positions[tri]
-    cross = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-    out = np.stack(
-        [
-            sum(np.bincount(tri[:, c], cross[:, k], len(positions)) for c in range(3))
-            for k in range(3)
-        ],
-        axis=1,
-    )
+def _vertex_normals(positions: np.ndarray, tri: np.ndarray, chunk: int = 1 << 20) -> np.ndarray:
+    """Area-weighted vertex normals (the sum of the faces' cross products), unit; in
+    chunks of triangles so the temporaries stay small."""
+    out = np.zeros((len(positions), 3))
+    for t0 in range(0, len(tri), chunk):
+        t = tri[t0 : t0 + chunk]
+        p0, p1, p2 = (positions[t[:, c]] for c in range(3))
+        cross = np.cross(p1 - p0, p2 - p0)
+        for c in range(3):
+            for k in range(3):
+                out[:, k] += np.bincount(t[:, c], cross[:, k], len(positions))
     return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-300)
 
 
