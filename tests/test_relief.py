@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import scene_dict
 from PIL import Image
 
 from nmcompare import relief
@@ -319,3 +320,20 @@ def test_grazing_light_shadows_the_joints(head_on_renders, small_map):
     lit = _vertical_joints(normal, small_map[2])
     ratio = normal.modes["displaced"].radiance.mean(-1)[lit].mean()
     assert ratio / normal.modes["tbn"].radiance.mean(-1)[lit].mean() > 0.95
+
+
+def test_cli_refuses_a_stretched_mesh_in_one_sentence(write_scene, tmp_path, capsys):
+    from nmcompare.cli import main
+
+    scene = scene_dict(modes=["displaced"])
+    scene["objects"][0]["normal_map"] = [0.6, 0.5, 0.9]
+    scene["objects"][0]["transform"] = {"scale": [1.0, 1.0, 3.0]}
+    path = write_scene(scene)
+    out = tmp_path / "out"
+    assert main(["render", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"{path}: objects[0].relief.height_scale" in err and "Traceback" not in err
+    assert not out.exists() or not any(p.suffix in (".exr", ".png") for p in out.iterdir())
+    scene["objects"][0]["relief"] = {"height_scale": 1.0, "resolution": 1}
+    scene["camera"].update(width=16, height=16)
+    assert main(["render", str(write_scene(scene)), "--out", str(out)]) == 0
