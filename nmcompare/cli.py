@@ -20,6 +20,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from . import outputs
 from .config import MODES, load_config
 from .errors import UserError
 from .validate import DEFAULT_TOLERANCE
@@ -286,9 +287,11 @@ def main(argv: list[str] | None = None) -> int:
         previous = {signum: signal.signal(signum, on_signal) for signum in handled}
     except ValueError:  # not the main thread: leave signals to the caller
         previous = {}
+    outputs.forget_created_dirs()  # what an earlier in-process run created is not ours
     try:
         code = args.run(args)
     except UserError as err:
+        outputs.remove_created_dirs()
         console.print(f"nmcompare: error: {err}", markup=False, soft_wrap=True)
         return err.exit_code
     except (Interrupted, KeyboardInterrupt) as stop:
@@ -301,6 +304,7 @@ def main(argv: list[str] | None = None) -> int:
                 soft_wrap=True,
             )
         else:
+            outputs.remove_created_dirs()
             console.print(
                 f"nmcompare: interrupted; {args.out} was left as it was.",
                 markup=False,

@@ -83,8 +83,10 @@ def ensure_output_dir(path: str | Path) -> Path:
     if str(path) == "":
         raise UserError("--out is empty; name an output folder, for example --out out.")
     path = Path(path)
+    missing = [p for p in (path, *path.parents) if not p.exists()]
     try:
         path.mkdir(parents=True, exist_ok=True)
+        _created.extend(missing)  # deepest first
     except (FileExistsError, NotADirectoryError):
         raise UserError(
             f"Output folder '{path}' cannot be created because a file is in the way; "
@@ -97,6 +99,23 @@ def ensure_output_dir(path: str | Path) -> Path:
     if not os.access(path, os.W_OK):
         raise UserError(f"Output folder '{path}' is not writable; choose another --out.")
     return path
+
+
+_created: list[Path] = []
+"""Folders `ensure_output_dir` created in this process, deepest first."""
+
+
+def forget_created_dirs() -> None:
+    _created.clear()
+
+
+def remove_created_dirs() -> None:
+    """Remove the output folders this run created, if they are still empty: a run that
+    failed or was interrupted before its commit leaves the file system as it found it."""
+    while _created:
+        with contextlib.suppress(OSError):
+            _created[0].rmdir()
+        _created.pop(0)
 
 
 @contextlib.contextmanager

@@ -261,3 +261,18 @@ def test_sigterm_in_a_real_process(tiny_scene, tmp_path):
     )
     assert "Traceback" not in proc.stderr
     assert digests(out) == before
+
+
+def test_an_interrupted_run_removes_the_folders_it_created(
+    tiny_scene, tmp_path, monkeypatch, capsys
+):
+    """ "Left as it was" holds for the folder too: a run that created OUT (and a parent)
+    and was interrupted before its commit removes them again; one that committed keeps them."""
+    out = tmp_path / "new" / "out"
+    monkeypatch.setenv(TEST_HOOK, "staged:SIGINT")
+    code, _, err = run_main(["render", tiny_scene, "--out", out], capsys)
+    assert code == 130 and err.strip().endswith("was left as it was.")
+    assert not (tmp_path / "new").exists()
+    monkeypatch.setenv(TEST_HOOK, "committed:SIGINT")
+    code, _, err = run_main(["render", tiny_scene, "--out", out], capsys)
+    assert code == 130 and sorted(p.name for p in out.iterdir()) == ["test.exr", "test.png"]
