@@ -15,6 +15,18 @@ the light transport is the camera ray plus, at its hit,
 
 It only calls the BSDF's `eval`, `sample` and `pdf`, so it works for every shading mode,
 Mitsuba's `normalmap` included. `nmcompare.plan` decides when it applies.
+
+Cost: the four BSDF calls of a sample (two delta lights, `eval_pdf` and `sample`) see the
+same surface point, so their frame and texture work is the same. Three choices let Dr.Jit's
+value numbering (`dr.JitFlag.ValueNumbering`, on by default) merge it into one copy in the
+kernel: with one shape the concrete BSDF (`shape.bsdf()`) is called instead of the
+`BSDFPtr`, so the calls are traced inline rather than as four virtual calls; every call
+gets the same mask (`front`; the per-direction masks are applied afterwards with
+`dr.select`), because a gather under another mask is another operation; and the modes'
+textures look up under the hit mask whatever finer mask a BSDF passes
+(`shaders.HitMaskedTexture`). Camera rays are traced as coherent (Embree's coherent
+mode). Fields of the SurfaceInteraction that no call reads are dead code and never reach
+the kernel, so `RayFlags` need not be narrowed. Measured in benchmarks/bench_plan.py.
 """
 
 from __future__ import annotations
@@ -41,10 +53,11 @@ def convex_integrator_class(variant: str):
             super().__init__(props if props is not None else mi.Properties())
 
         def sample(self, scene, sampler, ray, medium=None, active=True):
-            si = scene.ray_intersect(ray, active)
+            si = scene.ray_intersect(ray, mi.RayFlags.All, True, active)  # coherent
             hit = active & si.is_valid()
             ctx = mi.BSDFContext()
-            bsdf = si.bsdf(ray)
+            shapes = scene.shapes()
+            bsdf = shapes[0].bsdf() if len(shapes) == 1 else si.bsdf(ray)  # inline: see above
             n_g = si.n
             front = hit & (dr.dot(n_g, -ray.d) > 0)  # the back of an open mesh: black
             result = mi.Spectrum(0.0)
@@ -56,7 +69,7 @@ def convex_integrator_class(variant: str):
                 if mi.has_flag(emitter.flags(), mi.EmitterFlags.Delta):
                     ds, weight = emitter.sample_direction(si, mi.Point2f(0.5), front)
                     ok = front & (dr.dot(n_g, ds.d) > 0) & (ds.pdf > 0)
-                    value = bsdf.eval(ctx, si, si.to_local(ds.d), ok)
+                    value = bsdf.eval(ctx, si, si.to_local(ds.d), front)  # one mask: see above
                     result += dr.select(ok, value * weight, 0.0)
             if env is not None:
                 result += self._environment(scene, env, sampler, si, bsdf, ctx, front)
@@ -68,10 +81,12 @@ def convex_integrator_class(variant: str):
             # Emitter sampling.
             ds, weight = env.sample_direction(si, sampler.next_2d(front), front)
             ok = front & (dr.dot(n_g, ds.d) > 0) & (ds.pdf > 0)
-            value, bsdf_pdf = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), ok)
+            value, bsdf_pdf = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), front)
             out = dr.select(ok, value * weight * power_heuristic(ds.pdf, bsdf_pdf), 0.0)
             # BSDF sampling.
-            bs, bsdf_weight = bsdf.sample(ctx, si, sampler.next_1d(front), sampler.next_2d(front))
+            bs, bsdf_weight = bsdf.sample(
+                ctx, si, sampler.next_1d(front), sampler.next_2d(front), front
+            )
             wo = si.to_world(bs.wo)
             ok = front & (dr.dot(n_g, wo) > 0) & (bs.pdf > 0)
             esc = dr.zeros(mi.SurfaceInteraction3f)

@@ -151,8 +151,10 @@ def shader_classes(variant: str) -> SimpleNamespace:
                     raise ValueError(f"mesh {mesh.id()} has no '{key}' attribute")
             self.faces = mi.UInt32(params["faces"])
             self.positions = mi.Float(params["vertex_positions"])
-            self.tangent = mi.Float(params[TANGENT_ATTRIBUTE])
-            self.sign = mi.Float(params[SIGN_ATTRIBUTE])
+            # T and sign interleaved, 4 floats a vertex: one packet gather per corner.
+            tangent = dr.unravel(mi.Vector3f, mi.Float(params[TANGENT_ATTRIBUTE]))
+            sign = mi.Float(params[SIGN_ATTRIBUTE])
+            self.tangent_sign = dr.ravel(mi.Vector4f(tangent.x, tangent.y, tangent.z, sign))
 
         def interpolated_tangent(self, si, active):
             """(T, sign) at the hit, as Mesh::eval_attribute_3 / _1 interpolate them."""
@@ -172,8 +174,9 @@ def shader_classes(variant: str) -> SimpleNamespace:
             t = mi.Vector3f(0.0)
             sign = mi.Float(0.0)
             for c, w in zip(corner, weights, strict=True):
-                t += w * dr.gather(mi.Vector3f, self.tangent, c, active)
-                sign += w * dr.gather(mi.Float, self.sign, c, active)
+                ts = dr.gather(mi.Vector4f, self.tangent_sign, c, active)
+                t += w * mi.Vector3f(ts.x, ts.y, ts.z)
+                sign += w * ts.w
             return t, sign
 
         def world_normal(self, si, active):
@@ -204,7 +207,50 @@ def shader_classes(variant: str) -> SimpleNamespace:
             n = dr.select(flip, mi.Vector3f(-n.x, -n.y, n.z), n)
         return si.to_world(dr.normalize(n))
 
+    class HitMaskedTexture(mi.Texture):
+        """A texture that looks up under the hit mask (`si.is_valid()`), whatever mask the
+        caller passes.
+
+        A BSDF masks its texture lookup by its own direction test (Mitsuba's `diffuse`
+        by `cos_theta_o > 0`), so the lookups of several BSDF calls at one surface point
+        are gathers under different masks, which Dr.Jit's value numbering cannot merge.
+        Under one mask they are identical and the kernel does them once. The values on
+        the lanes the caller masked off are discarded by the caller, as before.
+        """
+
+        def __init__(self, inner):
+            super().__init__(mi.Properties())
+            self.inner = inner
+
+        def eval(self, si, active=True):
+            return self.inner.eval(si, si.is_valid())
+
+        def eval_1(self, si, active=True):
+            return self.inner.eval_1(si, si.is_valid())
+
+        def eval_3(self, si, active=True):
+            return self.inner.eval_3(si, si.is_valid())
+
+        def mean(self):
+            return self.inner.mean()
+
+        def max(self):
+            return self.inner.max()
+
+        def is_spatially_varying(self):
+            return self.inner.is_spatially_varying()
+
+        def resolution(self):
+            return self.inner.resolution()
+
+        def traverse(self, callback):
+            pass  # nothing differentiable is exposed
+
+        def to_string(self):
+            return f"HitMaskedTexture[{self.inner}]"
+
     return SimpleNamespace(
+        HitMaskedTexture=HitMaskedTexture,
         PerturbedNormalBSDF=PerturbedNormalBSDF,
         TangentSpaceBSDF=TangentSpaceBSDF,
         WorldSpaceBSDF=WorldSpaceBSDF,

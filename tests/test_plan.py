@@ -286,3 +286,24 @@ def test_render_records_the_plan_in_the_exr(write_scene, tmp_path, name):
     integrator = "convex" if name == "auto" else "path"
     assert meta["plan"].startswith(f"{name}: integrator {integrator}, max_depth ")
     assert meta["max_depth"] == (2 if name == "auto" else 8)
+
+
+def test_hit_masked_texture_looks_up_under_the_hit_mask():
+    """The modes' textures: the inner bitmap's values on every hit lane, whatever mask the
+    caller passes (so the lookups of several BSDF calls are one), nothing on a miss."""
+    import drjit as dr
+
+    from nmcompare.modes.base import texture
+
+    texels = np.random.default_rng(3).random((4, 8, 3)).astype(np.float32)
+    wrapped = texture(mi, texels, "bilinear")
+    inner = wrapped.inner
+    si = dr.zeros(mi.SurfaceInteraction3f, 6)
+    si.uv = mi.Point2f([0.1, 0.3, 0.5, 0.7, 0.9, 0.2], [0.2, 0.4, 0.6, 0.8, 0.1, 0.5])
+    si.t = mi.Float([1.0, 2.0, 3.0, 4.0, dr.inf, dr.inf])
+    caller_mask = mi.Bool([True, False, True, False, True, False])
+    got = np.array(wrapped.eval(si, caller_mask))
+    want = np.array(inner.eval(si, True))
+    np.testing.assert_allclose(got[:, :4], want[:, :4], rtol=1e-6)
+    assert np.all(got[:, :4] > 0) and np.all(got[:, 4:] == 0)
+    assert texture(mi, texels[:1, :1], "bilinear") is not None  # 1x1: a constant, unwrapped

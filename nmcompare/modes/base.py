@@ -49,16 +49,22 @@ class Mode:
     cannot take the mesh's convexity for the rendered surface's."""
 
 
+def texture(mi, texels, filter_type):
+    """A texture of raw texels; a bitmap looks up under the hit mask
+    (`shaders.HitMaskedTexture`: one lookup serves all BSDF calls at a point)."""
+    from ..scene import texture_dict
+    from ..shaders import shader_classes
+
+    loaded = mi.load_dict(texture_dict(mi, texels, filter_type))
+    if texels.shape[:2] == (1, 1):
+        return loaded
+    return shader_classes(mi.variant()).HitMaskedTexture(loaded)
+
+
 def nested_bsdf(mi, obj):
     """The material under every mode: Mitsuba's `diffuse` with the object's albedo."""
-    from ..scene import texture_dict
-
-    return mi.load_dict(
-        {"type": "diffuse", "reflectance": texture_dict(mi, obj.albedo, obj.filter)}
-    )
+    return mi.load_dict({"type": "diffuse", "reflectance": texture(mi, obj.albedo, obj.filter)})
 
 
 def normal_texture(mi, obj):
-    from ..scene import texture_dict
-
-    return mi.load_dict(texture_dict(mi, obj.normal_map, obj.filter))
+    return texture(mi, obj.normal_map, obj.filter)
