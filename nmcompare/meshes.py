@@ -110,13 +110,122 @@ def transformed_tangents(tangents: np.ndarray, matrix: np.ndarray) -> np.ndarray
 
 
 def is_convex(mesh: Mesh, rel_tol: float = 1e-6) -> bool:
-    """True when every vertex lies on or behind every face's plane (a closed convex shell)."""
-    p = mesh.corner_positions
+    """True when every vertex lies on or behind every face's plane (a convex shell, open or
+    closed; a flat panel counts), within `rel_tol` times the mesh's largest extent.
+
+    The highest vertex above a face's plane is the maximum of a linear function, which is
+    reached at a vertex of the convex hull (scipy's Qhull). It is found by climbing the hull's
+    vertex graph from the hull facet whose normal is nearest the face's (a k-d tree), so the
+    cost is O(n log n) rather than vertices x faces, and the answer is the brute-force one.
+    """
+    positions = np.asarray(mesh.positions, dtype=np.float64)
+    p = positions[mesh.faces]
     n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
     lengths = np.linalg.norm(n, axis=1)
-    keep = lengths > 0
+    keep = lengths > 0  # zero-area faces have no plane
     n = n[keep] / lengths[keep, None]
     offsets = np.einsum("fi,fi->f", n, p[keep, 0])
-    extent = np.ptp(mesh.positions, axis=0).max() or 1.0
-    heights = mesh.positions @ n.T - offsets[None, :]
-    return bool(np.all(heights <= rel_tol * extent))
+    del p
+    if len(n) == 0:
+        return True
+    tol = rel_tol * (np.ptp(positions, axis=0).max() or 1.0)
+    hull = _hull(positions)  # over every vertex, used by a face or not, as the rule says
+    if hull is None:  # too few points or flat: the hull has no volume
+        return _flat_is_convex(positions, n, offsets, tol)
+    simplices, normals = hull
+    return _climb_is_convex(positions, simplices, normals, n, offsets, tol)
+
+
+_CHUNK = 1 << 22  # entries per brute-force block: bounded memory whatever the mesh
+
+
+def _brute_heights_ok(points: np.ndarray, n: np.ndarray, offsets: np.ndarray, tol) -> bool:
+    """Every point on or behind every plane, in blocks of faces (points x faces, bounded)."""
+    step = max(1, _CHUNK // max(len(points), 1))
+    for s in range(0, len(n), step):
+        heights = points @ n[s : s + step].T - offsets[None, s : s + step]
+        if np.any(heights > tol):
+            return False
+    return True
+
+
+def _hull(positions: np.ndarray):
+    """(hull triangles, outward unit facet normals), or None when the hull has no volume."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    if len(positions) < 4:
+        return None
+    try:  # without pre-merging first: twice as fast on dense spheres, all points on the hull
+        hull = ConvexHull(positions, qhull_options="Qt Q0")
+    except QhullError:
+        try:
+            hull = ConvexHull(positions)  # Qhull's defaults, merging nearly coplanar facets
+        except QhullError:  # coplanar or collinear input (rank < 3)
+            return None
+    return hull.simplices, hull.equations[:, :3]
+
+
+def _flat_is_convex(positions, n, offsets, tol) -> bool:
+    """The rule on a point set with no volume: heights are bounded by the face normal's tilt
+    out of the set's plane, so only faces whose bound exceeds `tol` need the exact test."""
+    centre = positions.mean(axis=0)
+    _, _, axes = np.linalg.svd(positions - centre, full_matrices=False)
+    plane = axes[-1]  # a non-degenerate face needs three points, so there are three axes
+    off = (positions - centre) @ plane
+    spread = off.max() - off.min()
+    radius = np.linalg.norm(positions - centre, axis=1).max()
+    along = n @ plane
+    tilt = np.sqrt(np.maximum(0.0, 1.0 - along**2))
+    bound = np.abs(along) * spread + tilt * 2.0 * radius
+    unsure = bound > tol
+    if not unsure.any():
+        return True
+    return _brute_heights_ok(positions, n[unsure], offsets[unsure], tol)
+
+
+def _climb_is_convex(positions, simplices, normals, n, offsets, tol, max_steps=1000) -> bool:
+    """Hill-climb n . v over the hull's vertex graph for every face at once.
+
+    A hull vertex no neighbour beats is the maximum over the hull (a linear function on a
+    convex polytope has no other local maxima), hence over all vertices.
+    """
+    from scipy.spatial import cKDTree
+
+    v = np.int64(len(positions))
+    a, b = simplices.astype(np.int64).T[[0, 1, 2]], simplices.astype(np.int64).T[[1, 2, 0]]
+    keys = np.unique(np.concatenate([(a * v + b).ravel(), (b * v + a).ravel()]))
+    edges = np.stack([keys // v, keys % v], axis=1)  # (source, target), sorted by source
+    del keys
+    starts = np.searchsorted(edges[:, 0], np.arange(len(positions) + 1))
+    degree = np.diff(starts)
+
+    _, facet = cKDTree(normals).query(n, k=1)
+    corners = simplices[facet]  # (F, 3): start at the best corner of the nearest facet
+    values = np.einsum("fci,fi->fc", positions[corners], n)
+    best = np.argmax(values, axis=1)
+    current = corners[np.arange(len(n)), best]
+    value = values[np.arange(len(n)), best]
+    del corners, values
+    active = np.arange(len(n))
+    for _ in range(max_steps):
+        if np.any(value[active] - offsets[active] > tol):
+            return False  # a real vertex already stands above this face's plane
+        cur = current[active]
+        deg = degree[cur]
+        segment = np.repeat(np.arange(len(active)), deg)
+        first = np.cumsum(deg) - deg
+        neighbour = edges[starts[cur][segment] + (np.arange(deg.sum()) - first[segment]), 1]
+        vals = np.einsum("ei,ei->e", positions[neighbour], n[active[segment]])
+        top = np.maximum.reduceat(vals, first)  # hull vertices have neighbours: deg > 0
+        better = top > value[active]
+        if not better.any():
+            return True
+        hit = vals == top[segment]
+        faces_hit, pick = np.unique(segment[hit], return_index=True)
+        step_to = np.empty(len(active), np.int64)
+        step_to[faces_hit] = neighbour[hit][pick]
+        moved = active[better]
+        current[moved] = step_to[better]
+        value[moved] = top[better]
+        active = moved
+    return _brute_heights_ok(positions, n[active], offsets[active], tol)
