@@ -22,11 +22,14 @@ Handedness
     The lab's shader writes `B = cross(T, N)`, which is -cross(N, T) and drops w.
 
 Colour
-    Albedo images in 8-bit formats are sRGB-encoded and linearised here once
-    (`srgb_to_linear`); EXR images are linear. Normal maps are never linearised.
+    Albedo images in 8- and 16-bit formats are sRGB-encoded and linearised once
+    (`srgb_to_linear`, applied through the per-code table `texel_table`); EXR images are
+    linear. Normal maps are never linearised.
 """
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 
@@ -47,19 +50,23 @@ def uv_to_pixel(uv: np.ndarray, width: int, height: int) -> np.ndarray:
 
 
 def adjust_encoded_normals(
-    texels: np.ndarray, convention: str = "opengl", scale: float = 1.0
+    texels: np.ndarray, convention: str = "opengl", scale: float = 1.0, copy: bool = True
 ) -> np.ndarray:
     """Stored normal-map values turned into OpenGL-convention values with `scale` applied.
 
     The result still decodes with `decode_normals`; it may leave [0, 1] when scale > 1.
+    With `copy=False` a float32 array is changed in place (no second full-size image).
     """
     if convention not in NORMAL_CONVENTIONS:
         raise ValueError(f"unknown normal convention {convention!r}")
-    out = np.array(texels, dtype=np.float32, copy=True)
+    out = np.array(texels, dtype=np.float32, copy=True) if copy else np.asarray(texels, np.float32)
     if convention == "directx":
-        out[..., 1] = 1.0 - out[..., 1]
+        green = out[..., 1]
+        np.subtract(1.0, green, out=green)
     if scale != 1.0:
-        out[..., :2] = (out[..., :2] * 2.0 - 1.0) * scale * 0.5 + 0.5
+        xy = out[..., :2]  # (v * 2 - 1) * scale * 0.5 + 0.5, in place
+        xy *= np.float32(scale)
+        xy += np.float32(0.5 * (1.0 - scale))
     return out
 
 
@@ -92,6 +99,16 @@ def srgb_to_linear(values: np.ndarray) -> np.ndarray:
     """The sRGB transfer function inverted (IEC 61966-2-1), for albedo textures."""
     v = np.asarray(values, dtype=np.float64)
     return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
+
+
+@functools.cache
+def texel_table(bits: int, srgb: bool) -> np.ndarray:
+    """float32 value of every `bits`-bit code (256 or 65536 entries): c / (2^bits - 1),
+    linearised by `srgb_to_linear` when `srgb`. Decoding is then one lookup per texel."""
+    codes = np.arange(2**bits, dtype=np.float64) / (2**bits - 1)
+    table = (srgb_to_linear(codes) if srgb else codes).astype(np.float32)
+    table.flags.writeable = False
+    return table
 
 
 def linear_to_srgb(values: np.ndarray) -> np.ndarray:
