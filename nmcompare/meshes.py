@@ -129,6 +129,8 @@ def is_convex(mesh: Mesh, rel_tol: float = 1e-6) -> bool:
     if len(n) == 0:
         return True
     tol = rel_tol * (np.ptp(positions, axis=0).max() or 1.0)
+    if _quick_refutation(positions, mesh.faces[keep], n, offsets, tol):
+        return False  # most concave meshes end here, before the hull is built
     hull = _hull(positions)  # over every vertex, used by a face or not, as the rule says
     if hull is None:  # too few points or flat: the hull has no volume
         return _flat_is_convex(positions, n, offsets, tol)
@@ -147,6 +149,18 @@ def _brute_heights_ok(points: np.ndarray, n: np.ndarray, offsets: np.ndarray, to
         if np.any(heights > tol):
             return False
     return True
+
+
+def _quick_refutation(positions, faces, n, offsets, tol, samples: int = 64) -> bool:
+    """True when a vertex is found above some face's plane by a cheap, linear search: the
+    corners of the faces stored next to each face (files keep neighbours close) and a few
+    vertices spread over the index range against every face. Sound, not complete."""
+    for shift in (1, -1):
+        near = positions[np.roll(faces, shift, axis=0)]  # (F, 3, 3)
+        if np.any(np.einsum("fci,fi->fc", near, n) - offsets[:, None] > tol):
+            return True
+    picks = np.unique(np.linspace(0, len(positions) - 1, samples).astype(np.int64))
+    return not _brute_heights_ok(positions[picks], n, offsets, tol)
 
 
 def _hull(positions: np.ndarray):

@@ -141,14 +141,16 @@ def test_flat_set_with_a_bent_triangle_is_not_convex():
     assert not is_convex(bent) and not brute_force_is_convex(bent)
 
 
-def test_200k_triangle_sphere_is_convex_and_a_dent_is_found():
+def test_200k_triangle_sphere_is_convex_and_a_dent_is_found(monkeypatch):
     m = trimesh.creation.uv_sphere(count=[320, 320])
     assert len(m.faces) > 200_000
     mesh = from_trimesh(m)
     assert is_convex(mesh)
     positions = mesh.positions.copy()
-    positions[len(positions) // 3] *= 0.99  # one vertex pushed 1% inward
-    assert not is_convex(make_mesh(positions, mesh.faces))
+    positions[len(positions) // 3 + 7] *= 0.99  # one vertex pushed 1% inward
+    assert not is_convex(make_mesh(positions, mesh.faces))  # found by the quick search
+    monkeypatch.setattr(meshes, "_quick_refutation", lambda *args, **kwargs: False)
+    assert not is_convex(make_mesh(positions, mesh.faces))  # found by the hull climb alone
 
 
 def random_meshes(count=300, seed=7):
@@ -174,7 +176,10 @@ def random_meshes(count=300, seed=7):
         yield make_mesh(positions, faces)
 
 
-def test_hull_version_agrees_with_brute_force_on_random_meshes():
+@pytest.mark.parametrize("quick", [True, False], ids=["with quick refutation", "hull only"])
+def test_hull_version_agrees_with_brute_force_on_random_meshes(quick, monkeypatch):
+    if not quick:  # every verdict from the hull climb alone
+        monkeypatch.setattr(meshes, "_quick_refutation", lambda *args, **kwargs: False)
     results = [(is_convex(m), brute_force_is_convex(m)) for m in random_meshes()]
     assert all(a == b for a, b in results)
     verdicts = [a for a, _ in results]
