@@ -151,7 +151,7 @@ def _brute_heights_ok(points: np.ndarray, n: np.ndarray, offsets: np.ndarray, to
     return True
 
 
-def _quick_refutation(positions, faces, n, offsets, tol, samples: int = 64) -> bool:
+def _quick_refutation(positions, faces, n, offsets, tol, samples: int = 32) -> bool:
     """True when a vertex is found above some face's plane by a cheap, linear search: the
     corners of the faces stored next to each face (files keep neighbours close) and a few
     vertices spread over the index range against every face. Sound, not complete."""
@@ -205,11 +205,12 @@ def _climb_is_convex(positions, simplices, normals, n, offsets, tol, max_steps=1
     """
     from scipy.spatial import cKDTree
 
-    v = np.int64(len(positions))
-    a, b = simplices.astype(np.int64).T[[0, 1, 2]], simplices.astype(np.int64).T[[1, 2, 0]]
-    keys = np.unique(np.concatenate([(a * v + b).ravel(), (b * v + a).ravel()]))
-    edges = np.stack([keys // v, keys % v], axis=1)  # (source, target), sorted by source
-    del keys
+    a = simplices[:, [0, 1, 2]].ravel()
+    b = simplices[:, [1, 2, 0]].ravel()
+    source, target = np.concatenate([a, b]), np.concatenate([b, a])  # repeats are harmless
+    order = np.argsort(source, kind="stable")
+    edges = np.stack([source[order], target[order]], axis=1)  # (source, target) by source
+    del a, b, source, target, order
     starts = np.searchsorted(edges[:, 0], np.arange(len(positions) + 1))
     degree = np.diff(starts)
 
