@@ -115,8 +115,8 @@ def is_convex(mesh: Mesh, rel_tol: float = 1e-6) -> bool:
 
     The highest vertex above a face's plane is the maximum of a linear function, which is
     reached at a vertex of the convex hull (scipy's Qhull). It is found by climbing the hull's
-    vertex graph from the hull facet whose normal is nearest the face's (a k-d tree), so the
-    cost is O(n log n) rather than vertices x faces, and the answer is the brute-force one.
+    vertex graph from the face's own corners (or the hull facet whose normal is nearest), so
+    the cost is O(n log n) rather than vertices x faces, and the answer is the brute-force one.
     """
     positions = np.asarray(mesh.positions, dtype=np.float64)
     p = positions[mesh.faces]
@@ -135,7 +135,7 @@ def is_convex(mesh: Mesh, rel_tol: float = 1e-6) -> bool:
     if hull is None:  # too few points or flat: the hull has no volume
         return _flat_is_convex(positions, n, offsets, tol)
     simplices, normals = hull
-    return _climb_is_convex(positions, simplices, normals, n, offsets, tol)
+    return _climb_is_convex(positions, mesh.faces[keep], simplices, normals, n, offsets, tol)
 
 
 _CHUNK = 1 << 22  # entries per brute-force block: bounded memory whatever the mesh
@@ -197,8 +197,9 @@ def _flat_is_convex(positions, n, offsets, tol) -> bool:
     return _brute_heights_ok(positions, n[unsure], offsets[unsure], tol)
 
 
-def _climb_is_convex(positions, simplices, normals, n, offsets, tol, max_steps=1000) -> bool:
-    """Hill-climb n . v over the hull's vertex graph for every face at once.
+def _climb_is_convex(positions, faces, simplices, normals, n, offsets, tol, max_steps=1000):
+    """Hill-climb n . v over the hull's vertex graph for every face (rows of `faces`, the
+    non-degenerate ones) at once; True when no vertex stands above any face's plane.
 
     A hull vertex no neighbour beats is the maximum over the hull (a linear function on a
     convex polytope has no other local maxima), hence over all vertices.
@@ -214,13 +215,23 @@ def _climb_is_convex(positions, simplices, normals, n, offsets, tol, max_steps=1
     starts = np.searchsorted(edges[:, 0], np.arange(len(positions) + 1))
     degree = np.diff(starts)
 
-    _, facet = cKDTree(normals).query(n, k=1)
-    corners = simplices[facet]  # (F, 3): start at the best corner of the nearest facet
-    values = np.einsum("fci,fi->fc", positions[corners], n)
+    # Start at the face's own highest corner that is a hull vertex: on a convex mesh it is
+    # already the maximum (one step confirms it). Faces with no corner on the hull start at
+    # the best corner of the hull facet whose normal is nearest theirs (k-d tree).
+    values = np.einsum("fci,fi->fc", positions[faces], n)
+    values[degree[faces] == 0] = -np.inf
     best = np.argmax(values, axis=1)
-    current = corners[np.arange(len(n)), best]
-    value = values[np.arange(len(n)), best]
-    del corners, values
+    rows = np.arange(len(n))
+    current, value = faces[rows, best], values[rows, best]
+    lost = np.flatnonzero(~np.isfinite(value))
+    if len(lost):
+        _, facet = cKDTree(normals).query(n[lost], k=1)
+        corners = simplices[facet]
+        values = np.einsum("fci,fi->fc", positions[corners], n[lost])
+        best = np.argmax(values, axis=1)
+        current[lost] = corners[np.arange(len(lost)), best]
+        value[lost] = values[np.arange(len(lost)), best]
+    del values, rows, best
     active = np.arange(len(n))
     for _ in range(max_steps):
         if np.any(value[active] - offsets[active] > tol):
