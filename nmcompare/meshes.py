@@ -109,6 +109,10 @@ def transformed_tangents(tangents: np.ndarray, matrix: np.ndarray) -> np.ndarray
     return out
 
 
+NEEDLE_AREA = 2e-12
+"""Twice the area, relative to the squared extent, below which a face has no usable plane."""
+
+
 def is_convex(mesh: Mesh, rel_tol: float = 1e-6) -> bool:
     """True when every vertex lies on or behind every face's plane (a convex shell, open or
     closed; a flat panel counts), within `rel_tol` times the mesh's largest extent.
@@ -122,13 +126,18 @@ def is_convex(mesh: Mesh, rel_tol: float = 1e-6) -> bool:
     p = positions[mesh.faces]
     n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
     lengths = np.linalg.norm(n, axis=1)
-    keep = lengths > 0  # zero-area faces have no plane
+    extent = np.ptp(positions, axis=0).max() if len(positions) else 0.0
+    extent = extent or 1.0
+    # Faces with no area have no plane, and a needle of area 1e-12 extent^2 (a UV sphere's
+    # pole row, collapsed by rounding) has a plane that is rounding noise: neither is asked.
+    # Their corners are still checked against every other face.
+    keep = lengths > NEEDLE_AREA * extent * extent
     n = n[keep] / lengths[keep, None]
     offsets = np.einsum("fi,fi->f", n, p[keep, 0])
     del p
     if len(n) == 0:
         return True
-    tol = rel_tol * (np.ptp(positions, axis=0).max() or 1.0)
+    tol = rel_tol * extent
     if _quick_refutation(positions, mesh.faces[keep], n, offsets, tol):
         return False  # most concave meshes end here, before the hull is built
     hull = _hull(positions)  # over every vertex, used by a face or not, as the rule says

@@ -30,10 +30,10 @@ def brute_force_is_convex(mesh: Mesh, rel_tol: float = 1e-6) -> bool:
     p = mesh.corner_positions
     n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
     lengths = np.linalg.norm(n, axis=1)
-    keep = lengths > 0
+    extent = np.ptp(mesh.positions, axis=0).max() or 1.0
+    keep = lengths > meshes.NEEDLE_AREA * extent**2
     n = n[keep] / lengths[keep, None]
     offsets = np.einsum("fi,fi->f", n, p[keep, 0])
-    extent = np.ptp(mesh.positions, axis=0).max() or 1.0
     heights = mesh.positions @ n.T - offsets[None, :]
     return bool(np.all(heights <= rel_tol * extent))
 
@@ -124,6 +124,29 @@ def test_degenerate_triangles_are_skipped():
     assert is_convex(mesh)
     collinear = make_mesh([[0, 0, 0], [1, 0, 0], [2, 0, 0]], [[0, 1, 2]])
     assert is_convex(collinear) and brute_force_is_convex(collinear)
+
+
+def test_a_uv_sphere_with_needle_pole_rows_is_convex(monkeypatch):
+    """A UV sphere keeps one vertex per segment at each pole. At the south pole they differ
+    by rounding (sin(pi) = 1.2e-16), so the pole row's faces are needles whose normals are
+    noise. They take part as corners only, and the sphere is convex."""
+    rings, segments = 60, 80
+    theta = np.linspace(0.0, np.pi, rings + 1)
+    phi = np.linspace(0.0, 2.0 * np.pi, segments + 1)
+    t, f = np.meshgrid(theta, phi, indexing="ij")
+    points = np.stack([np.sin(t) * np.cos(f), np.sin(t) * np.sin(f), np.cos(t)], -1)
+    idx = np.arange((rings + 1) * (segments + 1)).reshape(rings + 1, segments + 1)
+    a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
+    c, d = idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    faces = np.concatenate([np.stack([a, d, c], 1), np.stack([a, c, b], 1)])
+    mesh = make_mesh(points.reshape(-1, 3), faces)
+    assert is_convex(mesh) and brute_force_is_convex(mesh)
+    monkeypatch.setattr(meshes, "NEEDLE_AREA", 0.0)  # asking the needles' noisy planes
+    assert not is_convex(mesh)
+    monkeypatch.undo()
+    dented = mesh.positions.copy()
+    dented[idx[rings // 2, 5]] *= 0.9  # one equator vertex pushed in
+    assert not is_convex(make_mesh(dented, faces))
 
 
 def test_fewer_than_four_points_and_a_single_triangle():
