@@ -11,9 +11,13 @@ environment variable `NMCOMPARE_ALLOW_OUTSIDE_URIS=1` allows it explicitly.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import stat
+import sys
+import tempfile
 import urllib.parse
+from collections.abc import Iterator
 from pathlib import Path
 
 ALLOW_OUTSIDE_ENV = "NMCOMPARE_ALLOW_OUTSIDE_URIS"
@@ -111,3 +115,45 @@ def confined(folder: Path, uri: str) -> Path:
             f"(set {ALLOW_OUTSIDE_ENV}=1 to allow that)"
         )
     return resolved
+
+
+class CapturedOutput:
+    """What a C library printed on the process's stdout and stderr inside `quiet()`."""
+
+    text = ""
+
+    @property
+    def first_line(self) -> str:
+        lines = [line.strip() for line in self.text.splitlines() if line.strip()]
+        return lines[0] if lines else ""
+
+
+@contextlib.contextmanager
+def quiet() -> Iterator[CapturedOutput]:
+    """Capture file descriptors 1 and 2 for the block.
+
+    OpenEXR's C library prints its own complaints about a corrupt file straight to the
+    process's stdout and stderr, around the one sentence nmcompare prints; the caller
+    folds the first captured line into that sentence instead.
+    """
+    captured = CapturedOutput()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    try:
+        saved = [os.dup(1), os.dup(2)]
+    except OSError:  # no such descriptors (an embedding host): nothing to capture
+        yield captured
+        return
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 1)
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield captured
+        finally:
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            for fd in saved:
+                os.close(fd)
+            sink.seek(0)
+            captured.text = sink.read(4096).decode("utf-8", errors="replace")

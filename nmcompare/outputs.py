@@ -83,7 +83,7 @@ def ensure_output_dir(path: str | Path) -> Path:
     if str(path) == "":
         raise UserError("--out is empty; name an output folder, for example --out out.")
     path = Path(path)
-    missing = [p for p in (path, *path.parents) if not p.exists()]
+    missing = [p for p in (path, *path.parents) if not _exists(p)]
     try:
         path.mkdir(parents=True, exist_ok=True)
         _created.extend(missing)  # deepest first
@@ -99,6 +99,13 @@ def ensure_output_dir(path: str | Path) -> Path:
     if not os.access(path, os.W_OK):
         raise UserError(f"Output folder '{path}' is not writable; choose another --out.")
     return path
+
+
+def _exists(path: Path) -> bool:
+    try:
+        return path.exists()
+    except OSError:  # a name too long, say: mkdir below says so in one sentence
+        return True
 
 
 _created: list[Path] = []

@@ -158,11 +158,14 @@ def _read_png_16(path: Path, where: str) -> np.ndarray:
 def _read_exr(path: Path, where: str) -> np.ndarray:
     import OpenEXR
 
+    from .errors import cut
+    from .inputs import quiet
+
     try:
-        with OpenEXR.File(str(path), header_only=True) as file:
+        with quiet() as printed, OpenEXR.File(str(path), header_only=True) as file:
             low, high = file.header()["dataWindow"]
         _check_pixels(int(high[0] - low[0] + 1), int(high[1] - low[1] + 1), path, where)
-        with OpenEXR.File(str(path), separate_channels=True) as file:
+        with quiet() as printed, OpenEXR.File(str(path), separate_channels=True) as file:
             channels = file.parts[0].channels
             names = list(channels)
             picked = [n for n in ("R", "G", "B") if n in channels] or names[:3]
@@ -175,7 +178,8 @@ def _read_exr(path: Path, where: str) -> np.ndarray:
     except UserError:
         raise
     except Exception as err:  # OpenEXR raises plain RuntimeError/ValueError on bad files
-        raise UserError(f"{where}: cannot read EXR '{path}' ({err}); re-save it.") from None
+        reason = cut(printed.first_line.removeprefix(f"{path}: ") or str(err), 120)
+        raise UserError(f"{where}: cannot read EXR '{path}' ({reason}); re-save it.") from None
     return pixels
 
 
