@@ -18,9 +18,9 @@ mi = load_mitsuba()
 
 
 def test_registry_is_what_every_command_reads():
-    assert modes.NAMES == ("flat", "no_tangent", "mitsuba", "tbn")
+    assert modes.NAMES == ("flat", "no_tangent", "mitsuba", "tbn", "microfacet")
     assert config.MODES == modes.NAMES
-    assert validate.TANGENT_MODES == ("mitsuba", "tbn")
+    assert validate.TANGENT_MODES == ("mitsuba", "tbn", "microfacet")
     for name, mode in modes.REGISTRY.items():
         assert mode.name == name
         assert mode.summary and not mode.summary.endswith(".")

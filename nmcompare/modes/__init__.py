@@ -13,7 +13,7 @@ from importlib import import_module
 
 from .base import Mode, Shading
 
-_MODULES = ("flat", "no_tangent", "mitsuba", "tbn")  # the order modes are shown in
+_MODULES = ("flat", "no_tangent", "mitsuba", "tbn", "microfacet")  # the order modes are shown in
 
 REGISTRY: dict[str, Mode] = {
     mode.name: mode for mode in (import_module(f".{m}", __name__).MODE for m in _MODULES)
