@@ -189,7 +189,9 @@ def microfacet_class(variant: str):
         def sample(self, ctx, si, sample1, sample2, active=True):
             front = self._front(si, active)
             wo, weight, events, escaped = self.walk(ctx, si, sample1, sample2, front)
-            if self.walk_statistics is not None:
+            # Counting needs evaluated values: only in direct (test) calls, not in a
+            # symbolic vcall, which traces every live BSDF instance.
+            if self.walk_statistics is not None and not dr.flag(dr.JitFlag.SymbolicScope):
                 capped = front & ~escaped & (events >= MAX_EVENTS)
                 stats = self.walk_statistics
                 stats["walks"] = stats.get("walks", 0) + int(dr.count(front)[0])
