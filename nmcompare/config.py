@@ -29,6 +29,9 @@ MODES = ("flat", "no_tangent", "mitsuba", "tbn")
 """Shading modes, in the order they are shown: see `nmcompare.shaders`."""
 
 MAX_IMAGE_SIZE = 16384  # OpenGL's renderbuffer limit on llvmpipe (the raster reference)
+MAX_SPP = 2**31 - 1
+"""Samples per pixel: the EXR header stores spp as a 32-bit signed int, and Mitsuba takes
+one pass's spp as uint32; more are rendered in passes (`nmcompare.budget`) up to this."""
 TANGENT_METHODS = ("face", "vertex", "mikktspace", "supplied")
 """`supplied`: the tangents a mesh file carries (glTF TANGENT); the rest are computed."""
 BUILTIN_MESHES = ("cube",)
@@ -86,7 +89,7 @@ class Camera(Strict):
 
 
 class Render(Strict):
-    spp: PositiveInt = 64
+    spp: Annotated[int, Field(gt=0, le=MAX_SPP)] = 64
     seed: Annotated[int, Field(ge=0)] = 0
     max_depth: Literal["auto"] | PositiveInt = "auto"
     variant: Literal["llvm_ad_rgb", "cuda_ad_rgb"] = "llvm_ad_rgb"

@@ -15,9 +15,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import budget
 from .backend import load_mitsuba
-from .config import SceneConfig
+from .config import MAX_SPP, SceneConfig
 from .conventions import uv_to_mitsuba
+from .errors import UserError
 from .scene import PreparedObject, build_scene, plan_max_depth, prepare_objects, shading_for
 
 
@@ -144,6 +146,36 @@ def mode_normals(
     return hit, out
 
 
+def render_passes(mi, scene, spp: int, seed: int, max_pass_samples: int | None = None):
+    """Radiance of `scene` at `spp`, rendered in the passes `budget.pass_spp` plans, as
+    float32 (H, W, C). One pass is exactly `mi.render(scene, spp=spp, seed=seed)`; several
+    are averaged in float64, weighted by their spp, each with its `budget.pass_seeds` seed.
+    """
+    import drjit as dr
+
+    size = scene.sensors()[0].film().crop_size()
+    pixels = int(size[0]) * int(size[1])
+    limit = budget.MAX_PASS_SAMPLES if max_pass_samples is None else max_pass_samples
+    sizes = budget.pass_spp(pixels, spp, limit)
+    total = None
+    for pass_seed, n in zip(budget.pass_seeds(seed, len(sizes)), sizes, strict=True):
+        image = mi.render(scene, spp=n, seed=pass_seed)
+        dr.eval(image)
+        dr.sync_thread()
+        if len(sizes) == 1:
+            return np.array(image, dtype=np.float32)
+        weighted = np.array(image, dtype=np.float64)
+        del image
+        weighted *= n
+        if total is None:
+            total = weighted
+        else:
+            total += weighted
+            del weighted
+    total /= spp
+    return total.astype(np.float32)
+
+
 def render(
     config: SceneConfig,
     modes: list[str] | None = None,
@@ -151,18 +183,27 @@ def render(
     on_mode_start: Callable[[str], None] | None = None,
     on_mode_done: Callable[[ModeImage], None] | None = None,
     objects: list[PreparedObject] | None = None,
+    max_pass_samples: int | None = None,
 ) -> RenderResult:
     """Render `modes` (default: the config's) and their first-hit normals.
 
     `objects` may be passed in when the caller already prepared (and so validated) them.
+    The job's memory is estimated first (`budget`) and refused, before any Mitsuba work,
+    when it cannot fit. `max_pass_samples` overrides `budget.MAX_PASS_SAMPLES` (tests).
     """
     settings = config.scene.render
-    mi = load_mitsuba(settings.variant)
-    import drjit as dr
-
     modes = list(modes or config.scene.modes)
     spp = int(spp or settings.spp)
-    objects = objects if objects is not None else prepare_objects(config)
+    if spp > MAX_SPP:
+        raise UserError(
+            f"{config.path}: spp {spp} is more than the supported {MAX_SPP}; "
+            "use fewer samples per pixel."
+        )
+    budget.check_fits(budget.estimate_job(config, modes, spp, objects), str(config.path))
+    if objects is None:
+        objects = prepare_objects(config)
+        budget.check_fits(budget.estimate_job(config, modes, spp, objects), str(config.path))
+    mi = load_mitsuba(settings.variant)
     images: dict[str, ModeImage] = {}
     hit = None
     for mode in modes:
@@ -170,14 +211,12 @@ def render(
             on_mode_start(mode)
         scene, parts = build_scene(mi, config, objects, mode)
         start = time.perf_counter()
-        radiance = mi.render(scene, spp=spp, seed=settings.seed)
-        dr.eval(radiance)
-        dr.sync_thread()
-        radiance = np.array(radiance, dtype=np.float32)
+        radiance = render_passes(mi, scene, spp, settings.seed, max_pass_samples)
         seconds = time.perf_counter() - start
         hit, normals = first_hit(mi, scene, parts)
         normal, bad = finite_normals(normals(parts))
         image = ModeImage(mode, np.ascontiguousarray(radiance[..., :3]), normal, seconds, bad)
+        del radiance
         images[mode] = image
         if on_mode_done:
             on_mode_done(image)

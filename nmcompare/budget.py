@@ -1,0 +1,224 @@
+"""How a render is split into passes, and whether the whole job fits in memory.
+
+Passes. One `mi.render` call traces `pixels x spp` samples as one wavefront. Mitsuba 3.9.1
+(`SamplingIntegrator::render`, src/render/integrator.cpp) splits a wavefront above 2^32 - 1
+into its own passes, but then materialises the sampler's state per sample (`schedule_state`)
+and silently drops the remainder of `spp / spp_per_pass`; past 2^31 samples one call crashes
+(`--spp 1100000` on 512x512) or runs out of memory. nmcompare never lets Mitsuba split: each
+pass has at most `MAX_PASS_SAMPLES` samples, and the passes are averaged in float64,
+weighted by their spp. Within one call the LLVM wavefront is one fused kernel whose sample
+state lives in registers: peak RSS does not grow with spp (see `WAVEFRONT_BYTES_PER_SAMPLE`),
+so the wavefront limit, not memory, sets the pass size on the CPU.
+
+Seeds. Pass k of a render with seed s uses `(s + k * SEED_STRIDE) mod 2^32`. Pass 0 is s
+itself, so a render that needs one pass is exactly one `mi.render(scene, spp, seed=s)`.
+SEED_STRIDE is odd, so k -> k * SEED_STRIDE is a bijection of the integers mod 2^32: the
+passes of one render (at most 2^32 of them) never share a seed. Mitsuba hashes the seed with
+the sample index (`sample_tea_32`), so distinct seeds give unrelated streams.
+
+Memory model (bytes; P = pixels, M = modes, T = texels of each texture, V/F = vertices/faces
+of each mesh), the peak of two phases, plus what the process holds before rendering:
+
+    base       BASE_BYTES (Python, Mitsuba, Dr.Jit, libLLVM, kernels)
+    render     P * (RENDER_WORKING + FIRST_HIT_KEPT + KEPT_PER_MODE * M
+                    [+ PASS_ACCUMULATOR when passes > 1])
+               + pass samples * WAVEFRONT_BYTES_PER_SAMPLE
+    write      P * (FIRST_HIT_KEPT + KEPT_PER_MODE * M + EXR_PER_CHANNEL * (6 M + 7)
+                    + PNG_PER_MODE * M)
+    textures   T * TEXEL_BYTES (the float32 array, Mitsuba's tensor and bitmap copies, twice
+               while one mode's scene is built beside the last one's)
+    mesh       V * VERTEX_BYTES + F * FACE_BYTES (numpy float64 arrays, Mitsuba's float32
+               buffers and Embree's BVH, twice for the same reason)
+    validate   P * RASTER_PER_PIXEL (eight RGBA float32 targets, read back and flipped)
+
+Calibrated with `/usr/bin/time -f %M nmcompare render` of the lab cube (512x512 textures) at
+spp 1: 1024x1024 flat 394 MiB, all four modes 521 MiB; 2048x2048 flat 1036 MiB, all four
+modes 1408 MiB. The fit gives 214 B/px for one mode, 27 B/px per further mode and 189 MB
+of base; RENDER_WORKING is what is left of the 214 after the images kept.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import UserError
+
+UINT32 = 2**32
+MAX_PASS_SAMPLES = 2**31 - 1
+"""Samples in one `mi.render` call: below 2^31, where one call stops working (see above)."""
+SEED_STRIDE = 0x9E3779B9  # odd (2^32 / golden ratio): k -> k * stride is a bijection mod 2^32
+PASS_MEMORY_BYTES = 2 * 2**30
+"""Memory one pass's wavefront may take (binds only where a sample costs memory)."""
+
+# Measured: peak RSS of one pass minus RSS before it, llvm_ad_rgb, cube, 2 cores
+# (`resource.getrusage` in a fresh process after a warm-up render): 256x256 at 64, 256 and
+# 1024 spp in flat, and 1024 spp in tbn and mitsuba: 0 KiB each time, i.e. below
+# 1 KiB / 67M samples = 1.5e-5 B/sample. Sample state stays in registers of one kernel.
+WAVEFRONT_BYTES_PER_SAMPLE = 0.0
+
+BASE_BYTES = 200 * 2**20
+KEPT_PER_MODE = 24  # radiance + shading normal, float32 RGB each
+FIRST_HIT_KEPT = 41  # valid (1), position (12), uv (8), geo_normal (12), object/prim id (8)
+RENDER_WORKING = 149  # calibrated: 214 B/px for one mode, less the images kept above
+PASS_ACCUMULATOR = 48  # float64 RGB sum and the float64 copy of one pass
+EXR_PER_CHANNEL = 4  # a contiguous float32 copy of each channel (written one by one)
+PNG_PER_MODE = 8  # uint8 radiance and normal tiles (6) and a share of the tonemap
+TEXEL_BYTES = 12 * 5  # float32 RGB: the array, Mitsuba's tensor and bitmap, x2 scenes
+VERTEX_BYTES = 80 + 2 * 96  # numpy float64 p, n, uv + float32 tangents; Mitsuba's, x2
+FACE_BYTES = 24 + 2 * (24 + 128)  # int64 faces; Mitsuba's uint32 faces and Embree's BVH, x2
+RASTER_PER_PIXEL = 8 * 16 * 3  # eight RGBA float32 targets: GL, read back, flipped copy
+
+
+def pass_spp(
+    pixels: int,
+    spp: int,
+    max_samples: int = MAX_PASS_SAMPLES,
+    memory_bytes: int = PASS_MEMORY_BYTES,
+) -> list[int]:
+    """The spp of each pass: as few passes as the wavefront limit and the memory budget
+    allow, of equal size (differing by at most one), and either all powers of two or none,
+    because Mitsuba compiles one kernel for each (it shifts by log2(spp) where it can)."""
+    cap = max(1, max_samples // pixels)
+    if WAVEFRONT_BYTES_PER_SAMPLE > 0:
+        cap = min(cap, max(1, int(memory_bytes // (pixels * WAVEFRONT_BYTES_PER_SAMPLE))))
+    count = -(-spp // cap)
+    while True:
+        base, extra = divmod(spp, count)
+        sizes = [base + 1] * extra + [base] * (count - extra)
+        if len({_is_pow2(n) for n in sizes}) == 1:
+            return sizes
+        count += 1  # base and base + 1 straddle a power of two: one more, smaller pass
+
+
+def _is_pow2(n: int) -> bool:
+    return n & (n - 1) == 0
+
+
+def pass_seeds(seed: int, count: int) -> list[int]:
+    """The seed of each pass (see the module docstring): pass 0 keeps `seed`."""
+    if count > UINT32:
+        raise ValueError("more passes than distinct 32-bit seeds")
+    return [(seed + k * SEED_STRIDE) % UINT32 for k in range(count)]
+
+
+@dataclass
+class Estimate:
+    """Peak memory of a job in bytes, by part (see the module docstring)."""
+
+    base: int
+    images: int  # the larger of the render and the write phase
+    textures: int
+    mesh: int
+    validate: int = 0
+
+    @property
+    def total(self) -> int:
+        return self.base + self.images + self.textures + self.mesh + self.validate
+
+
+def estimate(
+    width: int,
+    height: int,
+    modes: int,
+    spp: int = 1,
+    texels: int = 0,
+    vertices: int = 0,
+    faces: int = 0,
+    validate: bool = False,
+) -> Estimate:
+    """Peak bytes of rendering `modes` modes at width x height (and validating, if asked)."""
+    pixels = width * height
+    passes = pass_spp(pixels, spp)
+    render = pixels * (RENDER_WORKING + FIRST_HIT_KEPT + KEPT_PER_MODE * modes)
+    if len(passes) > 1:
+        render += pixels * PASS_ACCUMULATOR
+    render += int(pixels * passes[0] * WAVEFRONT_BYTES_PER_SAMPLE)
+    write = pixels * (
+        FIRST_HIT_KEPT
+        + KEPT_PER_MODE * modes
+        + EXR_PER_CHANNEL * (6 * modes + 7)
+        + PNG_PER_MODE * modes
+    )
+    return Estimate(
+        base=BASE_BYTES,
+        images=max(render, write),
+        textures=texels * TEXEL_BYTES,
+        mesh=vertices * VERTEX_BYTES + faces * FACE_BYTES,
+        validate=pixels * RASTER_PER_PIXEL if validate else 0,
+    )
+
+
+def estimate_job(config, modes: list[str], spp: int, objects=None, validate=False) -> Estimate:
+    """`estimate` for a scene; without prepared `objects` textures and meshes count 0."""
+    cam = config.scene.camera
+    texels = vertices = faces = 0
+    for obj in objects or ():
+        for image in (obj.albedo, obj.normal_map):
+            if image is not None and image.shape[:2] != (1, 1):
+                texels += image.shape[0] * image.shape[1]
+        vertices += len(obj.mesh.positions)
+        faces += len(obj.mesh.faces)
+    return estimate(cam.width, cam.height, len(modes), spp, texels, vertices, faces, validate)
+
+
+def available_bytes() -> int | None:
+    """Memory this process may still take: the smallest of MemAvailable and the cgroup's
+    limit less its usage (cgroup v2, else v1); None where neither can be read."""
+    found = []
+    meminfo = _read("/proc/meminfo")
+    for line in (meminfo or "").splitlines():
+        if line.startswith("MemAvailable:"):
+            found.append(int(line.split()[1]) * 1024)
+    for limit_path, usage_path in (
+        ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
+        (
+            "/sys/fs/cgroup/memory/memory.limit_in_bytes",
+            "/sys/fs/cgroup/memory/memory.usage_in_bytes",
+        ),
+    ):
+        limit, usage = _read(limit_path), _read(usage_path)
+        if limit and usage and limit.strip().isdigit() and usage.strip().isdigit():
+            if int(limit) < 2**60:  # v1 writes a huge number for "no limit", v2 "max"
+                found.append(max(0, int(limit) - int(usage)))
+            break
+    return min(found) if found else None
+
+
+def _read(path: str) -> str | None:
+    try:
+        return Path(path).read_text()
+    except OSError:
+        return None
+
+
+def _rss_bytes() -> int:
+    """Resident memory of this process now (already counted by `available_bytes`' kernel)."""
+    status = _read("/proc/self/status") or ""
+    for line in status.splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) * 1024
+    return 0
+
+
+def check_fits(job: Estimate, where: str, available: int | None = None) -> None:
+    """Refuse a job whose estimate exceeds what is available, in one sentence.
+
+    What the process already holds (its RSS: interpreter, loaded textures) is part of the
+    estimate but not of what is available, so it is added to the latter."""
+    available = available_bytes() if available is None else available
+    if available is None:
+        return  # no figure to compare with (not Linux): render and see
+    room = available + min(_rss_bytes(), job.total)
+    if job.total <= room:
+        return
+    raise UserError(
+        f"{where}: this job needs about {_gib(job.total)} of memory at its peak "
+        f"(images {_gib(job.images)}, textures {_gib(job.textures)}, mesh {_gib(job.mesh)}) "
+        f"but only {_gib(room)} is available; lower camera.width and camera.height, render "
+        "fewer modes (--modes) or use smaller textures."
+    )
+
+
+def _gib(n: int) -> str:
+    return f"{n / 2**30:.1f} GiB"
