@@ -2,13 +2,14 @@
 
 Passes. One `mi.render` call traces `pixels x spp` samples as one wavefront. Mitsuba 3.9.1
 (`SamplingIntegrator::render`, src/render/integrator.cpp) splits a wavefront above 2^32 - 1
-into its own passes, but then materialises the sampler's state per sample (`schedule_state`)
-and silently drops the remainder of `spp / spp_per_pass`; past 2^31 samples one call crashes
-(`--spp 1100000` on 512x512) or runs out of memory. nmcompare never lets Mitsuba split: each
-pass has at most `MAX_PASS_SAMPLES` samples, and the passes are averaged in float64,
-weighted by their spp. Within one call the LLVM wavefront is one fused kernel whose sample
-state lives in registers: peak RSS does not grow with spp (see `WAVEFRONT_BYTES_PER_SAMPLE`),
-so the wavefront limit, not memory, sets the pass size on the CPU.
+into passes of its own, which drop the remainder of `spp / spp_per_pass`, keep wavefronts
+of nearly 2^32 samples and store the sampler's state per sample between passes
+(`schedule_state`: PCG32 state and increment, 16 B/sample, 68 GB at 512x512 and spp
+1100000). nmcompare never lets Mitsuba split: each pass has at most `MAX_PASS_SAMPLES`
+samples, and the passes are averaged in float64, weighted by their spp. Within one call the
+LLVM wavefront is one fused kernel whose sample state lives in registers: peak RSS does not
+grow with spp (see `WAVEFRONT_BYTES_PER_SAMPLE`), so the wavefront limit, not memory, sets
+the pass size on the CPU.
 
 Seeds. Pass k of a render with seed s uses `(s + k * SEED_STRIDE) mod 2^32`. Pass 0 is s
 itself, so a render that needs one pass is exactly one `mi.render(scene, spp, seed=s)`.
@@ -31,10 +32,14 @@ of each mesh), the peak of two phases, plus what the process holds before render
                buffers and Embree's BVH, twice for the same reason)
     validate   P * RASTER_PER_PIXEL (eight RGBA float32 targets, read back and flipped)
 
-Calibrated with `/usr/bin/time -f %M nmcompare render` of the lab cube (512x512 textures) at
-spp 1: 1024x1024 flat 394 MiB, all four modes 521 MiB; 2048x2048 flat 1036 MiB, all four
-modes 1408 MiB. The fit gives 214 B/px for one mode, 27 B/px per further mode and 189 MB
-of base; RENDER_WORKING is what is left of the 214 after the images kept.
+Calibrated with `/usr/bin/time -f %M nmcompare render X.yaml --spp 1 --modes ...` of the
+lab cube (two 512x512 textures, 2 cores): 1024x1024 flat 394 MiB, all four modes 521 MiB;
+2048x2048 flat 1036 MiB, all four 1408 MiB. The fit gives 214 B/px for one mode, 27 B/px
+per further mode and 189 MB of base; RENDER_WORKING is what is left of the 214 after the
+images kept. Estimate / measured: 1.13, 1.00, 1.05, 1.00 at those four; 1.03 at 3072x3072
+in flat and tbn (2309 MiB, not used in the fit); 1.18 at 256x256 with two 4096x4096 8-bit
+textures (1811 MiB: 51 B/texel measured, 60 modelled). So 16384x16384 (2^28 px) needs about
+54 GiB in one mode and 73 GiB in four: more than a 24 GiB machine has.
 """
 
 from __future__ import annotations
@@ -45,8 +50,11 @@ from pathlib import Path
 from .errors import UserError
 
 UINT32 = 2**32
-MAX_PASS_SAMPLES = 2**31 - 1
-"""Samples in one `mi.render` call: below 2^31, where one call stops working (see above)."""
+MAX_PASS_SAMPLES = 2**30
+"""Samples in one `mi.render` call. Measured to work: 1.07e9 (32x32 at 1048577 spp, one
+call, 42 s) and 1.43e9 (1024x1024 at 1366 spp, three passes). 2^31 + 2^26 did not finish in
+400 s on shared cores, so that boundary is untested; passes cost ~nothing extra, so stay in
+what was measured, half of the 2^31 the issue names."""
 SEED_STRIDE = 0x9E3779B9  # odd (2^32 / golden ratio): k -> k * stride is a bijection mod 2^32
 PASS_MEMORY_BYTES = 2 * 2**30
 """Memory one pass's wavefront may take (binds only where a sample costs memory)."""

@@ -43,8 +43,11 @@ def flat_scene(write_scene):
 
 def test_pass_plan_covers_spp_with_equal_passes_and_distinct_seeds():
     sizes = budget.pass_spp(1024 * 1024, 4096)
+    assert budget.pass_spp(1000, 10_000, max_samples=1000 * 3000) == [2500] * 4
+    odd = budget.pass_spp(1000, 10_001, max_samples=1000 * 3000)
+    assert sum(odd) == 10_001 and max(odd) - min(odd) == 1
     assert sum(sizes) == 4096 and max(sizes) * 1024 * 1024 <= budget.MAX_PASS_SAMPLES
-    assert max(sizes) - min(sizes) <= 1 and len(sizes) == 3
+    assert sizes == [1024] * 4  # 2^30 samples each
     assert budget.pass_spp(512 * 512, 64) == [64]  # fits: one pass
     many = budget.pass_spp(100, 1000, max_samples=100 * 7)
     assert sum(many) == 1000 and max(many) <= 7
