@@ -78,36 +78,58 @@ FACE_BYTES = 24 + 2 * (24 + 128)  # int64 faces; Mitsuba's uint32 faces and Embr
 RASTER_PER_PIXEL = 8 * 16 * 3  # eight RGBA float32 targets: GL, read back, flipped copy
 
 
+@dataclass(frozen=True)
+class PassPlan:
+    """`count` passes: the first `extra` of `base + 1` spp, the rest of `base` (no list, so
+    a plan of 10^9 passes costs nothing to hold)."""
+
+    count: int
+    base: int
+    extra: int
+
+    def __len__(self) -> int:
+        return self.count
+
+    def __iter__(self):
+        for k in range(self.count):
+            yield self.base + 1 if k < self.extra else self.base
+
+    @property
+    def largest(self) -> int:
+        return self.base + 1 if self.extra else self.base
+
+
 def pass_spp(
     pixels: int,
     spp: int,
     max_samples: int = MAX_PASS_SAMPLES,
     memory_bytes: int = PASS_MEMORY_BYTES,
-) -> list[int]:
+) -> PassPlan:
     """The spp of each pass: as few passes as the wavefront limit and the memory budget
-    allow, of equal size (differing by at most one), and either all powers of two or none,
-    because Mitsuba compiles one kernel for each (it shifts by log2(spp) where it can)."""
+    allow, of equal size (differing by at most one). Mitsuba compiles one kernel for a
+    power-of-two spp (it shifts by log2(spp)) and one for any other, so up to 16 more
+    passes are tried to keep every pass in one class; failing that (small passes such as
+    {3, 4}), the second class costs one more kernel, once."""
     cap = max(1, max_samples // pixels)
     if WAVEFRONT_BYTES_PER_SAMPLE > 0:
         cap = min(cap, max(1, int(memory_bytes // (pixels * WAVEFRONT_BYTES_PER_SAMPLE))))
-    count = -(-spp // cap)
-    while True:
+    fewest = -(-spp // cap)
+    for count in range(fewest, min(fewest + 16, spp) + 1):
         base, extra = divmod(spp, count)
-        sizes = [base + 1] * extra + [base] * (count - extra)
-        if len({_is_pow2(n) for n in sizes}) == 1:
-            return sizes
-        count += 1  # base and base + 1 straddle a power of two: one more, smaller pass
+        if not extra or _is_pow2(base) == _is_pow2(base + 1):
+            return PassPlan(count, base, extra)
+    return PassPlan(fewest, *divmod(spp, fewest))
 
 
 def _is_pow2(n: int) -> bool:
     return n & (n - 1) == 0
 
 
-def pass_seeds(seed: int, count: int) -> list[int]:
-    """The seed of each pass (see the module docstring): pass 0 keeps `seed`."""
-    if count > UINT32:
+def pass_seed(seed: int, k: int) -> int:
+    """The seed of pass k (see the module docstring): pass 0 keeps `seed`."""
+    if not 0 <= k < UINT32:
         raise ValueError("more passes than distinct 32-bit seeds")
-    return [(seed + k * SEED_STRIDE) % UINT32 for k in range(count)]
+    return (seed + k * SEED_STRIDE) % UINT32
 
 
 @dataclass
@@ -141,7 +163,7 @@ def estimate(
     render = pixels * (RENDER_WORKING + FIRST_HIT_KEPT + KEPT_PER_MODE * modes)
     if len(passes) > 1:
         render += pixels * PASS_ACCUMULATOR
-    render += int(pixels * passes[0] * WAVEFRONT_BYTES_PER_SAMPLE)
+    render += int(pixels * passes.largest * WAVEFRONT_BYTES_PER_SAMPLE)
     write = pixels * (
         FIRST_HIT_KEPT
         + KEPT_PER_MODE * modes

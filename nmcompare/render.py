@@ -149,20 +149,20 @@ def mode_normals(
 def render_passes(mi, scene, spp: int, seed: int, max_pass_samples: int | None = None):
     """Radiance of `scene` at `spp`, rendered in the passes `budget.pass_spp` plans, as
     float32 (H, W, C). One pass is exactly `mi.render(scene, spp=spp, seed=seed)`; several
-    are averaged in float64, weighted by their spp, each with its `budget.pass_seeds` seed.
+    are averaged in float64, weighted by their spp, each with its `budget.pass_seed`.
     """
     import drjit as dr
 
     size = scene.sensors()[0].film().crop_size()
     pixels = int(size[0]) * int(size[1])
     limit = budget.MAX_PASS_SAMPLES if max_pass_samples is None else max_pass_samples
-    sizes = budget.pass_spp(pixels, spp, limit)
+    plan = budget.pass_spp(pixels, spp, limit)
     total = None
-    for pass_seed, n in zip(budget.pass_seeds(seed, len(sizes)), sizes, strict=True):
-        image = mi.render(scene, spp=n, seed=pass_seed)
+    for k, n in enumerate(plan):
+        image = mi.render(scene, spp=n, seed=budget.pass_seed(seed, k))
         dr.eval(image)
         dr.sync_thread()
-        if len(sizes) == 1:
+        if len(plan) == 1:
             return np.array(image, dtype=np.float32)
         weighted = np.array(image, dtype=np.float64)
         del image
