@@ -21,8 +21,8 @@ from rich.console import Console
 from rich.table import Table
 
 from . import outputs
-from .config import MODES, load_config
-from .errors import UserError
+from .config import MAX_SPP, MODES, load_config
+from .errors import UserError, cut
 from .validate import DEFAULT_TOLERANCE
 
 console = Console(stderr=True, highlight=False)
@@ -88,8 +88,11 @@ def cmd_render(args: argparse.Namespace) -> None:
     cfg = load_config(config)
     print_notes(cfg)
     mode_list = parse_modes(args.modes, config)
-    if spp is not None and spp <= 0:
-        raise UserError(f"--spp {spp} is not valid; use a positive number of samples per pixel.")
+    if spp is not None and not 0 < spp <= MAX_SPP:
+        raise UserError(
+            f"--spp {cut(spp, 40)} is not valid; use a number of samples per pixel from 1 to "
+            f"{MAX_SPP}."
+        )
     objects = prepare_objects(cfg)  # reads and checks every mesh and texture first
     start_backend(cfg)  # a missing LLVM or GPU is reported before any output
     out_dir = outputs.ensure_output_dir(args.out)
