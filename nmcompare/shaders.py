@@ -42,6 +42,35 @@ SIGN_ATTRIBUTE = "vertex_tangent_sign"  # 1 float: w = +1 or -1, B = w * cross(N
 BEND_EPSILON = 1e-2
 
 
+def affine_interpolants(positions, values, faces):
+    """Per triangle, the affine map p -> value that interpolates `values` (V, 4) linearly.
+
+    Returns (F, 5, 4) float32: rows 0-3 are (g_k, c_k) with value_k(p) = c_k + g_k . (p - p0),
+    row 4 is (p0, 0). g_k = (v1 - v0)_k w_u + (v2 - v0)_k w_v, where w_u, w_v are the
+    gradients of the barycentric coordinates u, v in the triangle's plane (from the inverse
+    Gram matrix of its edges). A degenerate triangle gets g = 0 (the value at corner 0).
+    """
+    import numpy as np
+
+    p0, p1, p2 = (positions[faces[:, k]] for k in range(3))
+    v0, v1, v2 = (values[faces[:, k]] for k in range(3))
+    du, dv = p1 - p0, p2 - p0
+    a11 = np.einsum("ij,ij->i", du, du)
+    a12 = np.einsum("ij,ij->i", du, dv)
+    a22 = np.einsum("ij,ij->i", dv, dv)
+    det = a11 * a22 - a12 * a12
+    ok = det > 1e-30 * np.maximum(a11 * a22, 1e-300)
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)[:, None]
+    w_u = (a22[:, None] * du - a12[:, None] * dv) * inv
+    w_v = (a11[:, None] * dv - a12[:, None] * du) * inv
+    g = (v1 - v0)[:, :, None] * w_u[:, None, :] + (v2 - v0)[:, :, None] * w_v[:, None, :]
+    out = np.zeros((len(faces), 5, 4))
+    out[:, :4, :3] = g
+    out[:, :4, 3] = v0
+    out[:, 4, :3] = p0
+    return out.astype(np.float32)
+
+
 @functools.cache
 def shader_classes(variant: str) -> SimpleNamespace:
     """The Python BSDF classes for a Mitsuba variant (a BSDF subclasses that variant's type)."""
@@ -137,47 +166,46 @@ def shader_classes(variant: str) -> SimpleNamespace:
         """The `tbn` mode: n = normalize(T x + B y + N z), B = sign * cross(N, T).
 
         T and sign are the mesh's `TANGENT_ATTRIBUTE` and `SIGN_ATTRIBUTE` vertex
-        attributes, interpolated with the hit's barycentric coordinates. `bind(mesh)`
-        takes the mesh's own attribute buffers: one barycentric computation and one set of
-        gathers serve both attributes, where two `eval_attribute` calls through
-        `si.shape` would each pay a virtual call and repeat that work (about 10% of
-        the render time of the lab's cube).
+        attributes, interpolated linearly over each triangle as Mesh::eval_attribute_3 /
+        _1 do. A linear interpolant over a triangle is an affine function of the point:
+        (T, sign)(p) = c + G (p - p0), so `bind(mesh)` stores, per triangle, p0, c and the
+        4x3 matrix G (20 floats, computed in float64), and a hit costs five 4-float
+        gathers by `si.prim_index` and 12 multiply-adds. Recomputing the barycentric
+        coordinates from the corner positions at every hit cost twelve gathers and about
+        50 operations more, and two `eval_attribute` calls through `si.shape` would each
+        pay a virtual call and repeat that work.
         """
 
         def bind(self, mesh):
+            import numpy as np
+
             params = mi.traverse(mesh)
             for key in (TANGENT_ATTRIBUTE, SIGN_ATTRIBUTE):
                 if key not in params:
                     raise ValueError(f"mesh {mesh.id()} has no '{key}' attribute")
-            self.faces = mi.UInt32(params["faces"])
-            self.positions = mi.Float(params["vertex_positions"])
-            # T and sign interleaved, 4 floats a vertex: one packet gather per corner.
-            tangent = dr.unravel(mi.Vector3f, mi.Float(params[TANGENT_ATTRIBUTE]))
-            sign = mi.Float(params[SIGN_ATTRIBUTE])
-            self.tangent_sign = dr.ravel(mi.Vector4f(tangent.x, tangent.y, tangent.z, sign))
+            faces = np.asarray(params["faces"], dtype=np.int64).reshape(-1, 3)
+            positions = np.asarray(params["vertex_positions"], dtype=np.float64).reshape(-1, 3)
+            values = np.concatenate(
+                [
+                    np.asarray(params[TANGENT_ATTRIBUTE], dtype=np.float64).reshape(-1, 3),
+                    np.asarray(params[SIGN_ATTRIBUTE], dtype=np.float64).reshape(-1, 1),
+                ],
+                axis=1,
+            )
+            self.tangent_plane = mi.Float(affine_interpolants(positions, values, faces).ravel())
 
         def interpolated_tangent(self, si, active):
             """(T, sign) at the hit, as Mesh::eval_attribute_3 / _1 interpolate them."""
-            if not hasattr(self, "faces"):
+            if not hasattr(self, "tangent_plane"):
                 raise RuntimeError("TangentSpaceBSDF.bind(mesh) must be called before rendering")
-            corner = [
-                dr.gather(mi.UInt32, self.faces, si.prim_index * 3 + k, active) for k in range(3)
-            ]
-            p0, p1, p2 = (dr.gather(mi.Point3f, self.positions, c, active) for c in corner)
-            rel, du, dv = si.p - p0, p1 - p0, p2 - p0
-            b1, b2 = dr.dot(du, rel), dr.dot(dv, rel)
-            a11, a12, a22 = dr.dot(du, du), dr.dot(du, dv), dr.dot(dv, dv)
-            inv_det = dr.rcp(a11 * a22 - a12 * a12)
-            u = (a22 * b1 - a12 * b2) * inv_det
-            v = (a11 * b2 - a12 * b1) * inv_det
-            weights = (1.0 - u - v, u, v)
-            t = mi.Vector3f(0.0)
-            sign = mi.Float(0.0)
-            for c, w in zip(corner, weights, strict=True):
-                ts = dr.gather(mi.Vector4f, self.tangent_sign, c, active)
-                t += w * mi.Vector3f(ts.x, ts.y, ts.z)
-                sign += w * ts.w
-            return t, sign
+            base = si.prim_index * 5
+            p0 = dr.gather(mi.Vector4f, self.tangent_plane, base + 4, active)
+            rel = si.p - mi.Point3f(p0.x, p0.y, p0.z)
+            out = []
+            for k in range(4):
+                row = dr.gather(mi.Vector4f, self.tangent_plane, base + k, active)
+                out.append(dr.fma(row.x, rel.x, dr.fma(row.y, rel.y, dr.fma(row.z, rel.z, row.w))))
+            return mi.Vector3f(out[0], out[1], out[2]), out[3]
 
         def world_normal(self, si, active):
             n = si.sh_frame.n

@@ -307,3 +307,45 @@ def test_hit_masked_texture_looks_up_under_the_hit_mask():
     np.testing.assert_allclose(got[:, :4], want[:, :4], rtol=1e-6)
     assert np.all(got[:, :4] > 0) and np.all(got[:, 4:] == 0)
     assert texture(mi, texels[:1, :1], "bilinear") is not None  # 1x1: a constant, unwrapped
+
+
+def test_tbn_tangent_interpolant_matches_eval_attribute():
+    """The tbn shader's per-triangle affine (T, sign) equals Mitsuba's barycentric
+    interpolation (`Mesh.eval_attribute_3` / `_1`) at random hits of a random mesh whose
+    tangents vary over every triangle."""
+    import drjit as dr
+
+    from nmcompare.shaders import SIGN_ATTRIBUTE, TANGENT_ATTRIBUTE, shader_classes
+
+    rng = np.random.default_rng(7)
+    positions = rng.normal(size=(30, 3)) + np.array([0.0, 0.0, 5.0])
+    faces = np.array([rng.choice(30, 3, replace=False) for _ in range(10)])
+    mesh = mi.Mesh("m", 30, 10)
+    params = mi.traverse(mesh)
+    params["vertex_positions"] = mi.Float(positions.astype(np.float32).ravel())
+    params["faces"] = mi.UInt32(faces.astype(np.uint32).ravel())
+    params.update()
+    tangents = rng.normal(size=(30, 3)).astype(np.float32)
+    signs = rng.choice([-1.0, 1.0], size=30).astype(np.float32)
+    mesh.add_attribute(TANGENT_ATTRIBUTE, 3, mi.Float(tangents.ravel()))
+    mesh.add_attribute(SIGN_ATTRIBUTE, 1, mi.Float(signs))
+    classes = shader_classes(mi.variant())
+    bsdf = classes.TangentSpaceBSDF(
+        mi.load_dict({"type": "diffuse"}), mi.load_dict({"type": "uniform", "value": 0.5})
+    )
+    bsdf.bind(mesh)
+    prim = rng.integers(0, 10, 200)
+    b = rng.dirichlet([1, 1, 1], 200)
+    corners = positions[faces[prim]]
+    points = np.einsum("ik,ikj->ij", b, corners)
+    si = dr.zeros(mi.SurfaceInteraction3f, 200)
+    si.p = mi.Point3f(*points.T.astype(np.float32))
+    si.prim_index = mi.UInt32(prim.astype(np.uint32))
+    si.uv = mi.Point2f(*b[:, 1:].T.astype(np.float32))  # eval_attribute reads barycentrics here
+    si.shape = mi.ShapePtr(mesh)
+    t, sign = bsdf.interpolated_tangent(si, True)
+    want_t = np.array(mesh.eval_attribute_3(TANGENT_ATTRIBUTE, si)).T
+    want_sign = np.array(mesh.eval_attribute_1(SIGN_ATTRIBUTE, si))
+    np.testing.assert_allclose(np.array(t).T, want_t, atol=2e-5)
+    np.testing.assert_allclose(np.array(sign), want_sign, atol=2e-5)
+    assert np.abs(want_t - want_t[:1]).max() > 0.5  # the tangents do vary
