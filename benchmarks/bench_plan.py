@@ -6,9 +6,10 @@ against a converged reference (`full` at --ref-spp, independent seeds); and from
 the ratio of seconds to reach the same RMSE (RMSE^2 falls like 1/spp, so the time to a
 target error is seconds x RMSE^2 up to a constant; the reference's own noise adds to both
 RMSEs, which makes the measured ratio an underestimate). Also the camera-rays-only cost
-(Mitsuba's `aov` integrator) for scale. `--samplers` compares samplers for `auto` at
-equal spp on the scene without its environment, where the integrand left is the pixel
-footprint.
+(Mitsuba's `aov` integrator) for scale. `x CPU s` is the equal-spp ratio of process CPU
+seconds (all Dr.Jit threads), which waits on a shared machine do not inflate.
+`--samplers` compares samplers for `auto` at equal spp on the scene without its
+environment, where the integrand left is the pixel footprint.
 
     .venv/bin/python benchmarks/bench_plan.py [scenes/cube.yaml] [--size 256] [--spp 64]
 """
@@ -33,16 +34,18 @@ from nmcompare.plan import make_plan  # noqa: E402
 from nmcompare.scene import build_scene, prepare_objects  # noqa: E402
 
 FLOORS = {"equal spp": 2.0, "equal RMSE": 3.0}
+CPU_SECONDS: list[float] = []  # process CPU seconds of each `render`, in call order
 
 
 def render(mi, scene, spp, seed):
     import drjit as dr
 
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     image = mi.render(scene, spp=spp, seed=seed)
     dr.eval(image)
     dr.sync_thread()
     seconds = time.perf_counter() - start
+    CPU_SECONDS.append(time.process_time() - cpu)
     return np.array(image, dtype=np.float64)[..., :3], seconds
 
 
@@ -105,6 +108,7 @@ def main(argv=None):
     for scene in [*scenes.values(), aov]:
         render(mi, scene, args.spp, 0)  # compile (or load) kernels
     times = {key: [] for key in scenes}
+    cpu_times = {key: [] for key in scenes}
     errors = {key: [] for key in scenes}
     aov_times = []
     references = {}
@@ -118,11 +122,12 @@ def main(argv=None):
         for key, scene in scenes.items():
             image, seconds = render(mi, scene, args.spp, 100 + r)
             times[key].append(seconds)
+            cpu_times[key].append(CPU_SECONDS[-1])
             errors[key].append(rmse(image, references[key[0]]))
         aov_times.append(render(mi, aov, args.spp, 100 + r)[1])
     print(
         f"{'mode':<11} {'auto (s)':>9} {'full (s)':>9} {'x at spp':>9} {'auto RMSE':>10} "
-        f"{'full RMSE':>10} {'x at RMSE':>10} {'auto/aov':>9}"
+        f"{'full RMSE':>10} {'x at RMSE':>10} {'auto/aov':>9} {'x CPU s':>8}"
     )
     aov_median = statistics.median(aov_times)
     worst = {"equal spp": np.inf, "equal RMSE": np.inf}
@@ -130,12 +135,15 @@ def main(argv=None):
         ta, tf = (statistics.median(times[(mode, n)]) for n in ("auto", "full"))
         ea, ef = (statistics.mean(errors[(mode, n)]) for n in ("auto", "full"))
         at_spp = tf / ta
+        at_cpu = statistics.median(cpu_times[(mode, "full")]) / statistics.median(
+            cpu_times[(mode, "auto")]
+        )
         at_rmse = (tf * ef**2) / (ta * ea**2)
         worst["equal spp"] = min(worst["equal spp"], at_spp)
         worst["equal RMSE"] = min(worst["equal RMSE"], at_rmse)
         print(
             f"{mode:<11} {ta:9.3f} {tf:9.3f} {at_spp:9.2f} {ea:10.5f} {ef:10.5f} "
-            f"{at_rmse:10.2f} {ta / aov_median:9.2f}"
+            f"{at_rmse:10.2f} {ta / aov_median:9.2f} {at_cpu:8.2f}"
         )
     print(f"camera rays only (aov integrator): {aov_median:.3f} s")
     failed = False
