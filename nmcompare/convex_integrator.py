@@ -84,9 +84,8 @@ def convex_integrator_class(variant: str):
             value, bsdf_pdf = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), front)
             out = dr.select(ok, value * weight * power_heuristic(ds.pdf, bsdf_pdf), 0.0)
             # BSDF sampling.
-            bs, bsdf_weight = bsdf.sample(
-                ctx, si, sampler.next_1d(front), sampler.next_2d(front), front
-            )
+            sample2 = sampler.next_2d(front)
+            bs, bsdf_weight = bsdf.sample(ctx, si, sampler.next_1d(front), sample2, front)
             wo = si.to_world(bs.wo)
             ok = front & (dr.dot(n_g, wo) > 0) & (bs.pdf > 0)
             esc = dr.zeros(mi.SurfaceInteraction3f)
