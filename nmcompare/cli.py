@@ -216,6 +216,27 @@ def cmd_validate(args: argparse.Namespace) -> int:
     return report.exit_code
 
 
+def cmd_stress(args: argparse.Namespace) -> int:
+    """Render the built-in hard cases in every mode; exit 1 on any NaN, Inf or negative."""
+    from . import stress
+
+    modes = stress.select_modes(args.modes, args.quick)
+    out_dir = outputs.ensure_output_dir(args.out)
+    outputs.check_targets(out_dir, stress.OUTPUT_FILES)
+    with outputs.output_lock(out_dir), outputs.OutputSet(out_dir) as outs:
+        args.outputs = outs
+        with console.status("stress ...") as status:
+            report = stress.run_stress(
+                args.quick, modes, on_case=lambda c: status.update(f"stress: {c.name} done")
+            )
+        written = stress.write_outputs(report, outs)
+    out_console.print(stress.table(report))
+    for problem in report.problems:
+        console.print(f"nmcompare: {problem}", markup=False, soft_wrap=True)
+    out_console.print("\n".join(f"wrote {path}" for path in written))
+    return report.exit_code
+
+
 PLAN_OPTION = {
     "choices": ("auto", "full"),
     "default": "auto",
@@ -277,6 +298,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--verbose", action="store_true", help="print every UV island's figures and likely cause"
     )
+    p = sub.add_parser(
+        "stress",
+        help="render built-in hard cases in every mode and check they stay finite",
+        description="Render the built-in hard cases (grazing angles, extreme normal maps, "
+        "scenes/hard, tiny distances, huge lights) in every mode; write OUT/stress.json and "
+        "OUT/stress.png. Exit 0: every value finite and non-negative; 1: some are not.",
+    )
+    p.add_argument("--out", default="out", help="output folder (default: out)")
+    p.add_argument("--quick", action="store_true", help="32x32 at 4 spp, no long run")
+    p.add_argument("--modes", help=f"comma-separated subset of: {', '.join(MODES)}")
+    p.set_defaults(run=cmd_stress)
     return parser
 
 
