@@ -10,8 +10,8 @@ mode through `nmcompare.render.render`, and measured (`measure`, on plain arrays
   when the ray through its centre hits an object whose geometric normal n_g faces at
   least one delta light: dot(n_g, -d) > 0 for a directional light travelling along d,
   dot(n_g, x_light - x) > 0 for a point light (both as cosines above 1e-6, so that a
-  light in the plane of a face does not light it by rounding), and the light is not zero. It is black
-  when every channel is exactly 0 over all its samples. Cast shadows count too (on a
+  light in the plane of a face does not light it by rounding), and the light is not zero.
+  It is black when every channel is exactly 0 over all its samples. Cast shadows count too (on a
   non-convex scene `flat` shows that baseline); above it, black lit pixels are normal
   mapping's fringes (a mapped normal facing away from the light, a cut lobe).
 - **max / bound**: the largest value against a per-sample analytic bound (`bound`) that
@@ -70,7 +70,7 @@ GRAZING_QUICK = (80.0, 85.0, 89.0, 89.9)
 GRAZING_FULL = (80.0, 82.5, 85.0, 87.5, 89.0, 89.5, 89.9)
 QUICK = {"size": 32, "spp": 4}
 FULL = {"size": 128, "spp": 32}
-LONG = {"size": 1024, "spp": 4096, "short_spp": 64}
+LONG = {"size": 1024, "spp": 4096, "spp_ratio": 64}
 MEAN_Z = 4.0
 MIN_COS = 1e-6  # a light in the surface's plane (to float32 rounding) lights nothing
 SCHEMA_VERSION = 1
@@ -263,27 +263,42 @@ def build_cases(quick: bool, folder: Path) -> list[Case]:
         cases.append(Case(name, description, _parse(_scene(name, size, spp, **parts), folder)))
 
     cube = {"mesh": "cube", "albedo": [0.8, 0.8, 0.8]}
-    add("slope x50", "brick map, normal_scale 50", objects=[{**cube, "normal_map": BRICK,
-        "normal_scale": 50.0}])  # fmt: skip
+    add(
+        "slope x50",
+        "brick map, normal_scale 50",
+        objects=[{**cube, "normal_map": BRICK, "normal_scale": 50.0}],
+    )
     rng = np.random.default_rng(0)
     phi = rng.uniform(0, 2 * np.pi, (16, 16))
     z = rng.choice([128, 129], (16, 16))  # decodes to z = 0.0039 or 0.0118: at the horizon
     horizon = np.stack([127.5 + 127 * np.cos(phi), 127.5 + 127 * np.sin(phi), z], -1)
-    add("horizon texels", "texels 89.3-89.8° from n", objects=[{**cube, "normal_map": _png(
-        folder, "horizon.png", np.round(horizon))}])  # fmt: skip
+    add(
+        "horizon texels",
+        "texels 89.3-89.8° from n",
+        objects=[{**cube, "normal_map": _png(folder, "horizon.png", np.round(horizon))}],
+    )
     away = np.radians(88.0)
     texel = [0.5 - 0.5 * math.sin(away), 0.5, 0.5 + 0.5 * math.cos(away)]
-    add("away from viewer", "tilt 88° toward -u, camera grazing +x face", objects=[{**cube,
-        "normal_map": texel}], camera={"origin": [6.0, 0.6, 0.3], "target": [0.0, 0.0, 0.0],
-        "fov": 40})  # fmt: skip
+    add(
+        "away from viewer",
+        "tilt 88° toward -u, camera grazing +x face",
+        objects=[{**cube, "normal_map": texel}],
+        camera={"origin": [6.0, 0.6, 0.3], "target": [0.0, 0.0, 0.0], "fov": 40},
+    )
     flat8 = np.full((8, 8, 3), (128, 128, 255))
-    add("8-bit 128", "8-bit map of 128,128,255 (0.3° tilt)", objects=[{**cube, "normal_map":
-        _png(folder, "flat128.png", flat8)}])  # fmt: skip
+    add(
+        "8-bit 128",
+        "8-bit map of 128,128,255 (0.3° tilt)",
+        objects=[{**cube, "normal_map": _png(folder, "flat128.png", flat8)}],
+    )
     below = np.full((16, 16, 3), (128, 128, 255))
     below[2::5, 3::5] = (128, 128, 0)  # straight down
     below[4::5, 1::5] = (255, 128, 40)  # 41° below the surface
-    add("texels below", "isolated texels pointing below the surface", objects=[{**cube,
-        "normal_map": _png(folder, "below.png", below)}])  # fmt: skip
+    add(
+        "texels below",
+        "isolated texels pointing below the surface",
+        objects=[{**cube, "normal_map": _png(folder, "below.png", below)}],
+    )
     for path in sorted(HARD_SCENES.glob("*.yaml")):
         from .config import load_config
 
@@ -291,18 +306,35 @@ def build_cases(quick: bool, folder: Path) -> list[Case]:
         config.scene.camera.width = config.scene.camera.height = size
         config.scene.render.spp = spp
         cases.append(Case(f"hard/{path.stem}", "scenes/hard", config))
-    add("camera 1e-4", "camera 2e-4 from the +z face (1e-4 of the size)", camera={"origin":
-        [0.3, 0.2, 1.0002], "target": [0.3, 0.2, 1.0], "fov": 40})  # fmt: skip
-    add("light on surface", "point lights on and 1e-4 above the top face", lights=[
-        {"type": "point", "position": [0.3, 1.0, 0.2], "intensity": [10.0, 10.0, 10.0]},
-        {"type": "point", "position": [-0.4, 1.0001, 0.5], "intensity": [1e-8, 1e-8, 1e-8]}])  # fmt: skip
+    add(
+        "camera 1e-4",
+        "camera 2e-4 from the +z face (1e-4 of the size)",
+        camera={"origin": [0.3, 0.2, 1.0002], "target": [0.3, 0.2, 1.0], "fov": 40},
+    )
+    add(
+        "light on surface",
+        "point lights on and 1e-4 above the top face",
+        lights=[
+            {"type": "point", "position": [0.3, 1.0, 0.2], "intensity": [10.0, 10.0, 10.0]},
+            {"type": "point", "position": [-0.4, 1.0001, 0.5], "intensity": [1e-8, 1e-8, 1e-8]},
+        ],
+    )
     big = [1e30] * 3
-    add("light 1e30", "point, directional and environment at 1e30", lights=[
-        {"type": "point", "position": [2.0, 3.0, 2.0], "intensity": big},
-        {"type": "directional", "direction": [-1.0, -1.0, -0.5], "irradiance": big},
-        {"type": "constant", "radiance": big}])  # fmt: skip
-    refused = _scene("light_1e31", size, spp, lights=[{"type": "point", "position": [2.0, 3.0,
-        2.0], "intensity": [1e31] * 3}])  # fmt: skip
+    add(
+        "light 1e30",
+        "point, directional and environment at 1e30",
+        lights=[
+            {"type": "point", "position": [2.0, 3.0, 2.0], "intensity": big},
+            {"type": "directional", "direction": [-1.0, -1.0, -0.5], "irradiance": big},
+            {"type": "constant", "radiance": big},
+        ],
+    )
+    refused = _scene(
+        "light_1e31",
+        size,
+        spp,
+        lights=[{"type": "point", "position": [2.0, 3.0, 2.0], "intensity": [1e31] * 3}],
+    )
     try:
         case = Case("light 1e31", "point light of 1e31: refused", _parse(refused, folder))
     except UserError as err:
@@ -384,22 +416,23 @@ def run_case(case: Case, modes: list[str]) -> CaseResult:
 
 
 def long_check(case: Case, modes: list[str], rendered) -> dict:
-    """The long run's mean per mode against two short runs with other seeds."""
+    """The long run's mean per mode against two short runs (1/64 of its spp) with other
+    seeds, which also give the per-pixel variance (`compare_means`)."""
     from .render import render
 
     config = case.config
     seed, spp = config.scene.render.seed, config.scene.render.spp
+    short_spp = max(1, spp // LONG["spp_ratio"])
     short = {}
     for k in (1, 2):
         config.scene.render.seed = seed + k
-        short[k] = render(config, modes, LONG["short_spp"] if spp > LONG["short_spp"] else 1)
+        short[k] = render(config, modes, short_spp)
     config.scene.render.seed = seed
     out, problems = {}, []
     for mode, image in rendered.modes.items():
         a, b = short[1].modes[mode].radiance, short[2].modes[mode].radiance
-        ratio = spp / (LONG["short_spp"] if spp > LONG["short_spp"] else 1)
-        mean, short_mean, z = compare_means(image.radiance, a, b, ratio)
-        out[mode] = {"mean": mean, "short_mean": short_mean, "z": z}
+        mean, short_mean, z = compare_means(image.radiance, a, b, spp / short_spp)
+        out[mode] = {"mean": mean, "short_mean": short_mean, "short_spp": short_spp, "z": z}
         if not abs(z) <= MEAN_Z:
             problems.append(f"{case.name}/{mode}: mean {mean:.6g} vs {short_mean:.6g} (z {z:.1f})")
     return {**out, "problems": problems}
@@ -492,8 +525,13 @@ def contact_sheet(report: StressReport):
             x = LABEL_WIDTH + GAP + c * (TILE + GAP)
             image = case.thumbnails.get(mode)
             if image is None:
-                draw.text((x + TILE / 2, y + TILE / 2), "refused" if case.refusal else "-",
-                          fill=(160, 160, 160), font=font, anchor="mm")  # fmt: skip
+                draw.text(
+                    (x + TILE / 2, y + TILE / 2),
+                    "refused" if case.refusal else "-",
+                    fill=(160, 160, 160),
+                    font=font,
+                    anchor="mm",
+                )
                 continue
             bad = ~np.isfinite(image).all(-1)
             tile = tonemap(np.clip(0.5 * image / (scale if scale > 0 else 1.0), 0, None))
@@ -523,8 +561,9 @@ OUTPUT_FILES = ["stress.json", "stress.png"]
 def table(report: StressReport):
     from rich.table import Table
 
-    out = Table(title=f"nmcompare stress{' --quick' if report.quick else ''}: "
-                f"{report.seconds:.0f} s")  # fmt: skip
+    out = Table(
+        title=f"nmcompare stress{' --quick' if report.quick else ''}: {report.seconds:.0f} s"
+    )
     for column in ("case", "mode", "NaN", "Inf", "neg", "fringe", "max", "max/bound", "s"):
         out.add_column(column, justify="left" if column in ("case", "mode") else "right")
     for case in report.cases:
