@@ -215,6 +215,13 @@ def cmd_validate(args: argparse.Namespace) -> int:
     return report.exit_code
 
 
+def cmd_bench(args: argparse.Namespace) -> None:
+    """Error against seconds for every mode and plan (see `nmcompare.bench`)."""
+    from . import bench
+
+    bench.command(args, console, out_console, parse_modes)
+
+
 PLAN_OPTION = {
     "choices": ("auto", "full"),
     "default": "auto",
@@ -276,6 +283,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--verbose", action="store_true", help="print every UV island's figures and likely cause"
     )
+    p = command(
+        "bench",
+        cmd_bench,
+        "error against seconds for every mode and plan",
+        "Sweep spp (powers of 4, 1 to 1024; --quick: to 64 at a reduced size) with several "
+        "seeds per point; write OUT/bench.csv, bench.json and bench.png; print equal-time and "
+        "equal-error tables.",
+    )
+    p.add_argument("--modes", help=f"comma-separated subset of: {', '.join(MODES)}")
+    p.add_argument("--plans", default="auto,full", help="comma-separated plans (default: both)")
+    p.add_argument("--quick", action="store_true", help="spp to 64, image at most 96 px")
+    p.add_argument("--cache", help="reference cache folder (default: the user's cache dir)")
+    p.add_argument("--seeds", type=int, default=4, help="independent seeds per point (>= 4)")
     return parser
 
 
