@@ -370,8 +370,10 @@ def run_bench(
         )
 
     def build(mode, plan_name):
-        plan = make_plan(config, objects, modes, plan_name, command="bench")
-        return plan, build_scene(mi, config, objects, mode, plan=plan)[0]
+        """Each mode gets the plan of its own scene (a geometry-changing mode elsewhere in
+        the list must not take the analytic visibility from the others)."""
+        plan = make_plan(config, objects, [mode], plan_name, command="bench")
+        return build_scene(mi, config, objects, mode, plan=plan)[0]
 
     def point_images(scene, spp, stream, label):
         per = pass_spp(spp, pixels)
@@ -422,13 +424,11 @@ def run_bench(
     series: list[Series] = []
     for mode in modes:
         for plan_name in plans:
-            plan, scene = build(mode, plan_name)
-            if mode in plan.same_as:
-                skipped[f"{mode}/{plan_name}"] = (
-                    f"same as {plan.same_as[mode]} (no normal map): rendered once"
-                )
+            same = make_plan(config, objects, modes, plan_name, command="bench").same_as
+            if mode in same:
+                skipped[f"{mode}/{plan_name}"] = f"same as {same[mode]} (no normal map)"
                 continue
-            series.append(Series(mode, plan_name, scene))
+            series.append(Series(mode, plan_name, build(mode, plan_name)))
     sweep_units = sum(spps) * seeds
     guess_ref = 25 * REF_MARGIN**2 * spps[-1]
     progress.add(len(series) * (sweep_units + guess_ref))
@@ -441,7 +441,7 @@ def run_bench(
     elif not any(obj.normal_map is not None for obj in objects):
         skipped["truth"] = "the scene has no normal map: there is no relief to be true to"
     else:
-        _, truth_scene = build(TRUTH_MODE, TRUTH_PLAN)
+        truth_scene = build(TRUTH_MODE, TRUTH_PLAN)
         timed_render(mi, truth_scene, 1, [WARM_SEED])
         ones = point_images(truth_scene, 1, 254, f"{TRUTH_MODE} 1 spp")
         truth_var1 = metrics.seed_variance([im for im, _ in ones])
@@ -589,26 +589,41 @@ def _curves(points, key):
     return {k: (np.array(x), np.array(y)) for k, (x, y) in out.items()}
 
 
+def _floors(points, key) -> dict[str, float]:
+    """Each series' bias at its highest spp (the floor its error cannot go under)."""
+    bias_key = key.replace("rmse", "bias")
+    return {f"{p['mode']}/{p['plan']}": p[bias_key] for p in points if p.get(bias_key) is not None}
+
+
+def error_at(x, y, bias_floor, seconds) -> tuple[float | None, str]:
+    """A curve's error at `seconds`: log-log interpolation where measured, extrapolated
+    past its last point by MSE = bias^2 + c / seconds ("~"), None before its first."""
+    order = np.argsort(x)
+    x, y = x[order], y[order]
+    if seconds < x[0]:
+        return None, "-"
+    if seconds <= x[-1]:
+        ly = np.interp(math.log(seconds), np.log(x), np.log(np.maximum(y, 1e-30)))
+        return float(math.exp(ly)), ""
+    floor = bias_floor or 0.0
+    c = max(y[-1] ** 2 - floor**2, 0.0) * x[-1]
+    return float(math.sqrt(floor**2 + c / seconds)), "~"
+
+
 def equal_time(points, key="rmse", n=4) -> dict:
-    """Each series' error at common seconds (log-log interpolation; None outside its
-    measured range)."""
+    """Each series' error at common seconds, from the latest first point of any series
+    (where every one has been measured) to the largest seconds measured."""
     curves = _curves(points, key)
     if not curves:
         return {"seconds": [], "errors": {}}
     lo = max(float(x.min()) for x, _ in curves.values())
-    hi = min(float(x.max()) for x, _ in curves.values())
-    if hi <= lo:  # no common range: span all of them
-        lo = min(float(x.min()) for x, _ in curves.values())
-        hi = max(float(x.max()) for x, _ in curves.values())
+    hi = max(float(x.max()) for x, _ in curves.values())
     grid = np.geomspace(lo, hi, n) if hi > lo else np.array([lo])
-    errors = {}
-    for label, (x, y) in curves.items():
-        order = np.argsort(x)
-        lx, ly = np.log(x[order]), np.log(np.maximum(y[order], 1e-30))
-        errors[label] = [
-            float(np.exp(np.interp(np.log(t), lx, ly))) if lx[0] <= np.log(t) <= lx[-1] else None
-            for t in grid
-        ]
+    floors = _floors(points, key)
+    errors = {
+        label: [error_at(x, y, floors.get(label), float(t)) for t in grid]
+        for label, (x, y) in curves.items()
+    }
     return {"seconds": [float(t) for t in grid], "errors": errors}
 
 
@@ -637,12 +652,7 @@ def equal_error(points, key="rmse", targets=None) -> dict:
     curves = _curves(points, key)
     if not curves:
         return {"targets": [], "seconds": {}}
-    bias_key = key.replace("rmse", "bias")
-    floors = {}
-    for p in points:
-        label = f"{p['mode']}/{p['plan']}"
-        if p.get(bias_key) is not None:
-            floors[label] = p[bias_key]  # the last (highest spp) point's bias
+    floors = _floors(points, key)
     if targets is None:
         smallest = sorted(float(y.min()) for _, y in curves.values())
         lo, hi = smallest[0] / 2, smallest[-1]
@@ -830,12 +840,12 @@ def terminal_tables(result: BenchResult) -> list:
         et = result.tables.get(f"equal_time{suffix}")
         if not et:
             continue
-        t = Table(title=f"equal time: RMSE {what} (log-log interpolation)")
+        t = Table(title=f"equal time: RMSE {what} (~ extrapolated)")
         t.add_column("mode/plan")
         for s in et["seconds"]:
             t.add_column(f"{s:.3g} s", justify="right")
         for label, errors in et["errors"].items():
-            t.add_row(label, *(_fmt(e) for e in errors))
+            t.add_row(label, *(f"{m if m != '-' else ''}{_fmt(e)}" for e, m in errors))
         out.append(t)
         ee = result.tables[f"equal_error{suffix}"]
         t = Table(title=f"equal error: seconds to reach RMSE {what} (~ extrapolated)")

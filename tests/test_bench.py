@@ -211,15 +211,18 @@ def test_cli_writes_schema_and_tables_and_hits_the_cache(
 
 
 def test_cache_key_follows_what_changes_the_image(write_scene, tmp_path):
-    """Same scene: no reference rendered; another albedo: every reference rendered."""
+    """Same scene: no reference rendered; another albedo: every reference rendered. (No
+    normal map: tbn cannot differ from flat and is skipped with that reason.)"""
 
     def run(albedo):
         path = environment_scene(write_scene, albedo=albedo)
         cache = bench.ReferenceCache(tmp_path / "cache")
-        bench.run_bench(
-            load_config(path), ["flat"], ("auto",), cache=cache, spps=[1, 4],
+        result = bench.run_bench(
+            load_config(path), ["flat", "tbn"], ("auto",), cache=cache, spps=[1, 4],
             flip=False, tangents=False,
         )  # fmt: skip
+        assert result.skipped["tbn/auto"] == "same as flat (no normal map)"
+        assert {p["mode"] for p in result.points} == {"flat"}
         return cache
 
     assert run([0.5, 0.5, 0.5]).rendered == 1
@@ -238,8 +241,12 @@ def test_equal_time_and_equal_error_on_a_known_curve():
         e = math.sqrt(0.05**2 + 0.01 / s)
         points.append({"mode": "b", "plan": "auto", "seconds": s, "rmse": e, "bias": 0.05})
     et = bench.equal_time(points, n=3)
-    for t, err in zip(et["seconds"], et["errors"]["a/auto"], strict=True):
-        assert err == pytest.approx(0.1 / t**0.5, rel=1e-9)
+    for t, (err, mark) in zip(et["seconds"], et["errors"]["a/auto"], strict=True):
+        assert (err, mark) == (pytest.approx(0.1 / t**0.5, rel=1e-9), "")
+    assert bench.error_at(np.array([1.0, 4.0]), np.array([0.1, 0.05]), 0.0, 16.0) == (
+        pytest.approx(0.025),
+        "~",
+    )  # past the last point: MSE falls like 1/seconds
     ee = bench.equal_error(points, targets=[0.05, 0.01])
     (s1, m1), (s2, m2) = ee["seconds"]["a/auto"]
     assert (s1, m1) == (pytest.approx(4.0), "")  # measured: interpolated
