@@ -54,6 +54,7 @@ REF_RATIO = 0.2  # a reference's RMSE must be under this share of the smallest e
 REF_MARGIN = 1.5  # aim this much lower, since the 1-spp variance is itself an estimate
 REF_MIN_PASSES = 4  # independent passes of a reference, so its own variance is measured
 MAX_LANES = 1 << 21  # samples per render pass (memory: Dr.Jit's wavefront holds all)
+BIAS_SIGNIFICANT = 0.5  # a bias floor counts (equal-error "never") from this share of RMSE
 WARM_SEED = 0xFFFF0000
 REPO = Path(__file__).resolve().parents[1]
 
@@ -590,9 +591,17 @@ def _curves(points, key):
 
 
 def _floors(points, key) -> dict[str, float]:
-    """Each series' bias at its highest spp (the floor its error cannot go under)."""
+    """Each series' bias at its highest spp: the floor its error cannot go under, where it
+    is at least BIAS_SIGNIFICANT of the RMSE there. A smaller bias estimate is not told
+    apart from the estimate's own noise (pure noise measured under 0.4 x RMSE with 8 seeds,
+    tests/test_bench.py) and is taken as 0."""
     bias_key = key.replace("rmse", "bias")
-    return {f"{p['mode']}/{p['plan']}": p[bias_key] for p in points if p.get(bias_key) is not None}
+    out = {}
+    for p in points:  # in spp order: the last one per series stays
+        if p.get(bias_key) is not None:
+            significant = p[bias_key] >= BIAS_SIGNIFICANT * p[key]
+            out[f"{p['mode']}/{p['plan']}"] = p[bias_key] if significant else 0.0
+    return out
 
 
 def error_at(x, y, bias_floor, seconds) -> tuple[float | None, str]:

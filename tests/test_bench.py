@@ -248,6 +248,7 @@ def test_equal_time_and_equal_error_on_a_known_curve():
         "~",
     )  # past the last point: MSE falls like 1/seconds
     ee = bench.equal_error(points, targets=[0.05, 0.01])
+    assert bench._floors(points, "rmse") == {"a/auto": 0.0, "b/auto": 0.05}
     (s1, m1), (s2, m2) = ee["seconds"]["a/auto"]
     assert (s1, m1) == (pytest.approx(4.0), "")  # measured: interpolated
     assert (s2, m2) == (pytest.approx(100.0), "~")  # below the measured range: the 1/t model
