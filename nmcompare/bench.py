@@ -46,12 +46,12 @@ from .errors import UserError
 
 SWEEP_MAX_SPP = 1024
 QUICK_MAX_SPP = 64
-QUICK_SIZE = 96  # --quick renders at most this many pixels on the longer side
+QUICK_SIZE = 128  # --quick renders at most this many pixels on the longer side
 MIN_SEEDS = 4
 TRUTH_MODE = "displaced"  # issue 9's geometry truth; (b) is measured when it is registered
 TRUTH_PLAN = "full"
 REF_RATIO = 0.2  # a reference's RMSE must be under this share of the smallest error
-REF_MARGIN = 1.5  # aim this much lower, since the 1-spp variance is itself an estimate
+REF_MARGIN = 1.25  # aim this much lower, since the 1-spp variance is itself an estimate
 REF_MIN_PASSES = 4  # independent passes of a reference, so its own variance is measured
 MAX_LANES = 1 << 21  # samples per render pass (memory: Dr.Jit's wavefront holds all)
 BIAS_SIGNIFICANT = 0.5  # a bias floor counts (equal-error "never") from this share of RMSE

@@ -293,7 +293,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--modes", help=f"comma-separated subset of: {', '.join(MODES)}")
     p.add_argument("--plans", default="auto,full", help="comma-separated plans (default: both)")
-    p.add_argument("--quick", action="store_true", help="spp to 64, image at most 96 px")
+    p.add_argument("--quick", action="store_true", help="spp to 64, image at most 128 px")
     p.add_argument("--cache", help="reference cache folder (default: the user's cache dir)")
     p.add_argument("--seeds", type=int, default=4, help="independent seeds per point (>= 4)")
     return parser
