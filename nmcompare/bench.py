@@ -807,24 +807,29 @@ def write_plot(path, result: BenchResult) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
 
     fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=100)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    labels = list(dict.fromkeys(f"{p['mode']}/{p['plan']}" for p in result.points))
-    for i, label in enumerate(labels):
-        pts = [p for p in result.points if f"{p['mode']}/{p['plan']}" == label]
+    labels = list(dict.fromkeys((p["mode"], p["plan"]) for p in result.points))
+    mode_names = list(dict.fromkeys(m for m, _ in labels))
+    for mode, plan in labels:  # a colour per mode, a marker per plan
+        pts = [p for p in result.points if (p["mode"], p["plan"]) == (mode, plan)]
         x = [p["seconds"] for p in pts]
+        color = colors[mode_names.index(mode) % len(colors)]
+        marker = "o" if plan == "auto" else "s"
         for prefix, style, name in (("", "--", "noise"), ("truth_", "-", "vs truth")):
             if pts[0].get(prefix + "rmse") is None:
                 continue
             y = [p[prefix + "rmse"] for p in pts]
             err = [p[prefix + "rmse_std"] for p in pts]
             ax.errorbar(
-                x, y, yerr=err, fmt="o", linestyle=style, markersize=3, capsize=2,
-                color=colors[i % len(colors)], label=f"{label} ({name})",
+                x, y, yerr=err, marker=marker, linestyle=style, markersize=3, capsize=2,
+                color=color, label=f"{mode}/{plan} ({name})",
             )  # fmt: skip
     ax.set_xscale("log")
     ax.set_yscale("log")
+    ax.xaxis.set_minor_formatter(NullFormatter())
     ax.set_xlabel("seconds per render (warm)")
     ax.set_ylabel("RMSE")
     w, h = result.header["size"]
