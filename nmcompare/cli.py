@@ -240,6 +240,13 @@ def cmd_stress(args: argparse.Namespace) -> int:
     return report.exit_code
 
 
+def cmd_bench(args: argparse.Namespace) -> None:
+    """Error against seconds for every mode and plan (see `nmcompare.bench`)."""
+    from . import bench
+
+    bench.command(args, console, out_console, parse_modes)
+
+
 PLAN_OPTION = {
     "choices": ("auto", "full"),
     "default": "auto",
@@ -312,6 +319,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="32x32 at 4 spp, no long run")
     p.add_argument("--modes", help=f"comma-separated subset of: {', '.join(MODES)}")
     p.set_defaults(run=cmd_stress)
+    p = command(
+        "bench",
+        cmd_bench,
+        "error against seconds for every mode and plan",
+        "Sweep spp (powers of 4, 1 to 1024; --quick: to 64 at a reduced size) with several "
+        "seeds per point; write OUT/bench.csv, bench.json and bench.png; print equal-time and "
+        "equal-error tables.",
+    )
+    p.add_argument("--modes", help=f"comma-separated subset of: {', '.join(MODES)}")
+    p.add_argument("--plans", default="auto,full", help="comma-separated plans (default: both)")
+    p.add_argument("--quick", action="store_true", help="spp to 64, image at most 128 px")
+    p.add_argument("--cache", help="reference cache folder (default: the user's cache dir)")
+    p.add_argument("--seeds", type=int, default=4, help="independent seeds per point (>= 4)")
     return parser
 
 
