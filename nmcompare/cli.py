@@ -20,8 +20,9 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from .config import MODES, load_config
-from .errors import UserError
+from . import outputs
+from .config import MAX_SPP, MODES, load_config
+from .errors import UserError, cut
 from .validate import DEFAULT_TOLERANCE
 
 console = Console(stderr=True, highlight=False)
@@ -87,8 +88,11 @@ def cmd_render(args: argparse.Namespace) -> None:
     cfg = load_config(config)
     print_notes(cfg)
     mode_list = parse_modes(args.modes, config)
-    if spp is not None and spp <= 0:
-        raise UserError(f"--spp {spp} is not valid; use a positive number of samples per pixel.")
+    if spp is not None and not 0 < spp <= MAX_SPP:
+        raise UserError(
+            f"--spp {cut(spp, 40)} is not valid; use a number of samples per pixel from 1 to "
+            f"{MAX_SPP}."
+        )
     objects = prepare_objects(cfg)  # reads and checks every mesh and texture first
     start_backend(cfg)  # a missing LLVM or GPU is reported before any output
     out_dir = outputs.ensure_output_dir(args.out)
@@ -218,6 +222,34 @@ def cmd_validate(args: argparse.Namespace) -> int:
     return report.exit_code
 
 
+def cmd_stress(args: argparse.Namespace) -> int:
+    """Render the built-in hard cases in every mode; exit 1 on any NaN, Inf or negative."""
+    from . import stress
+
+    modes = stress.select_modes(args.modes, args.quick)
+    out_dir = outputs.ensure_output_dir(args.out)
+    outputs.check_targets(out_dir, stress.OUTPUT_FILES)
+    with outputs.output_lock(out_dir), outputs.OutputSet(out_dir) as outs:
+        args.outputs = outs
+        with console.status("stress ...") as status:
+            report = stress.run_stress(
+                args.quick, modes, on_case=lambda c: status.update(f"stress: {c.name} done")
+            )
+        written = stress.write_outputs(report, outs)
+    out_console.print(stress.table(report))
+    for problem in report.problems:
+        console.print(f"nmcompare: {problem}", markup=False, soft_wrap=True)
+    out_console.print("\n".join(f"wrote {path}" for path in written))
+    return report.exit_code
+
+
+def cmd_bench(args: argparse.Namespace) -> None:
+    """Error against seconds for every mode and plan (see `nmcompare.bench`)."""
+    from . import bench
+
+    bench.command(args, console, out_console, parse_modes)
+
+
 PLAN_OPTION = {
     "choices": ("auto", "full"),
     "default": "auto",
@@ -279,6 +311,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--verbose", action="store_true", help="print every UV island's figures and likely cause"
     )
+    p = sub.add_parser(
+        "stress",
+        help="render built-in hard cases in every mode and check they stay finite",
+        description="Render the built-in hard cases (grazing angles, extreme normal maps, "
+        "scenes/hard, tiny distances, huge lights) in every mode; write OUT/stress.json and "
+        "OUT/stress.png. Exit 0: every value finite and non-negative; 1: some are not.",
+    )
+    p.add_argument("--out", default="out", help="output folder (default: out)")
+    p.add_argument("--quick", action="store_true", help="32x32 at 4 spp, no long run")
+    p.add_argument("--modes", help=f"comma-separated subset of: {', '.join(MODES)}")
+    p.set_defaults(run=cmd_stress)
+    p = command(
+        "bench",
+        cmd_bench,
+        "error against seconds for every mode and plan",
+        "Sweep spp (powers of 4, 1 to 1024; --quick: to 64 at a reduced size) with several "
+        "seeds per point; write OUT/bench.csv, bench.json and bench.png; print equal-time and "
+        "equal-error tables.",
+    )
+    p.add_argument("--modes", help=f"comma-separated subset of: {', '.join(MODES)}")
+    p.add_argument("--plans", default="auto,full", help="comma-separated plans (default: both)")
+    p.add_argument("--quick", action="store_true", help="spp to 64, image at most 128 px")
+    p.add_argument("--cache", help="reference cache folder (default: the user's cache dir)")
+    p.add_argument("--seeds", type=int, default=4, help="independent seeds per point (>= 4)")
     return parser
 
 
@@ -289,9 +345,11 @@ def main(argv: list[str] | None = None) -> int:
         previous = {signum: signal.signal(signum, on_signal) for signum in handled}
     except ValueError:  # not the main thread: leave signals to the caller
         previous = {}
+    outputs.forget_created_dirs()  # what an earlier in-process run created is not ours
     try:
         code = args.run(args)
     except UserError as err:
+        outputs.remove_created_dirs()
         console.print(f"nmcompare: error: {err}", markup=False, soft_wrap=True)
         return err.exit_code
     except (Interrupted, KeyboardInterrupt) as stop:
@@ -304,6 +362,7 @@ def main(argv: list[str] | None = None) -> int:
                 soft_wrap=True,
             )
         else:
+            outputs.remove_created_dirs()
             console.print(
                 f"nmcompare: interrupted; {args.out} was left as it was.",
                 markup=False,

@@ -15,10 +15,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import budget
 from . import modes as modes_registry
 from .backend import load_mitsuba
-from .config import SceneConfig
+from .config import MAX_SPP, SceneConfig
 from .conventions import uv_to_mitsuba
+from .errors import UserError
 from .plan import Plan, make_plan
 from .scene import PreparedObject, build_scene, prepare_objects, shading_for
 
@@ -149,6 +151,36 @@ def mode_normals(
     return hit, out
 
 
+def render_passes(mi, scene, spp: int, seed: int, max_pass_samples: int | None = None):
+    """Radiance of `scene` at `spp`, rendered in the passes `budget.pass_spp` plans, as
+    float32 (H, W, C). One pass is exactly `mi.render(scene, spp=spp, seed=seed)`; several
+    are averaged in float64, weighted by their spp, each with its `budget.pass_seed`.
+    """
+    import drjit as dr
+
+    size = scene.sensors()[0].film().crop_size()
+    pixels = int(size[0]) * int(size[1])
+    limit = budget.MAX_PASS_SAMPLES if max_pass_samples is None else max_pass_samples
+    plan = budget.pass_spp(pixels, spp, limit)
+    total = None
+    for k, n in enumerate(plan):
+        image = mi.render(scene, spp=n, seed=budget.pass_seed(seed, k))
+        dr.eval(image)
+        dr.sync_thread()
+        if len(plan) == 1:
+            return np.array(image, dtype=np.float32)
+        weighted = np.array(image, dtype=np.float64)
+        del image
+        weighted *= n
+        if total is None:
+            total = weighted
+        else:
+            total += weighted
+            del weighted
+    total /= spp
+    return total.astype(np.float32)
+
+
 def render(
     config: SceneConfig,
     modes: list[str] | None = None,
@@ -157,23 +189,32 @@ def render(
     on_mode_done: Callable[[ModeImage], None] | None = None,
     objects: list[PreparedObject] | None = None,
     plan: str | Plan = "auto",
+    max_pass_samples: int | None = None,
 ) -> RenderResult:
     """Render `modes` (default: the config's) and their first-hit normals.
 
     `objects` may be passed in when the caller already prepared (and so validated) them.
     `plan`: "auto" (simulate only what the scene calls for), "full" (Mitsuba's path at
     depth 8, every effect on) or a `Plan`; a mode the plan finds identical to an earlier
-    one is rendered once.
+    one is rendered once. The job's memory is estimated first (`budget`) and refused,
+    before any Mitsuba work, when it cannot fit. `max_pass_samples` overrides
+    `budget.MAX_PASS_SAMPLES` (tests).
     """
     settings = config.scene.render
-    mi = load_mitsuba(settings.variant)
-    import drjit as dr
-
     modes = list(modes or config.scene.modes)
     spp = int(spp or settings.spp)
-    objects = objects if objects is not None else prepare_objects(config)
+    if spp > MAX_SPP:
+        raise UserError(
+            f"{config.path}: spp {spp} is more than the supported {MAX_SPP}; "
+            "use fewer samples per pixel."
+        )
+    budget.check_fits(budget.estimate_job(config, modes, spp, objects), str(config.path))
+    if objects is None:
+        objects = prepare_objects(config)
+        budget.check_fits(budget.estimate_job(config, modes, spp, objects), str(config.path))
     if not isinstance(plan, Plan):
         plan = make_plan(config, objects, modes, plan)
+    mi = load_mitsuba(settings.variant)
     images: dict[str, ModeImage] = {}
     hit = None
     for mode in modes:
@@ -191,16 +232,14 @@ def render(
         scene, parts = build_scene(mi, config, objects, mode, plan=plan)
         own_geometry = modes_registry.get(mode).changes_geometry
         start = time.perf_counter()
-        radiance = mi.render(scene, spp=spp, seed=settings.seed)
-        dr.eval(radiance)
-        dr.sync_thread()
-        radiance = np.array(radiance, dtype=np.float32)
+        radiance = render_passes(mi, scene, spp, settings.seed, max_pass_samples)
         seconds = time.perf_counter() - start
         mode_hit, normals = first_hit(mi, scene, parts)
         if not own_geometry:  # the shared layers (position, uv, ids) are the meshes' own
             hit = mode_hit
         normal, bad = finite_normals(normals(parts))
         image = ModeImage(mode, np.ascontiguousarray(radiance[..., :3]), normal, seconds, bad)
+        del radiance
         if own_geometry:
             image.geometry = geometry_cost(objects)
         images[mode] = image
