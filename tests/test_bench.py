@@ -172,7 +172,8 @@ def test_cli_writes_schema_and_tables_and_hits_the_cache(
     first = capsys.readouterr()
     assert "equal time" in first.out and "equal error" in first.out
     assert "tangent error against mikktspace" in first.out
-    assert first.err.count("reference ") == 4 and "rendered" in first.err
+    references = 4 + (bench.TRUTH_MODE in modes_registry.REGISTRY)  # + the geometry truth
+    assert first.err.count("reference ") == references and "rendered" in first.err
     if bench.TRUTH_MODE not in modes_registry.REGISTRY:
         assert "skipped error (b) against the truth: no mode named displaced" in first.out
 
@@ -205,7 +206,7 @@ def test_cli_writes_schema_and_tables_and_hits_the_cache(
 
     assert tiny_cli(monkeypatch, path, out, cache) == 0  # same scene: every reference cached
     second = capsys.readouterr()
-    assert "rendered" not in second.err and second.err.count(": cached (") == 4
+    assert "rendered" not in second.err and second.err.count(": cached (") == references
     data = json.loads((out / "bench.json").read_text())
     assert all(r["cached"] for r in data["references"])
 
