@@ -57,6 +57,8 @@ MAX_SEED = 2**32 - 1  # Mitsuba's seeds are uint32
 MAX_DEPTH = 1024  # Mitsuba takes up to 2^31 - 1; Russian roulette (from depth 5, survival
 # at most 0.95 per bounce) has ended all but 1e-22 of the paths long before 1024
 MAX_NAME_LENGTH = 200  # <name>.validate.no_tangent.png and its temporary fit in 255 bytes
+MIN_FOV = 1e-6
+"""Degrees. Mitsuba takes the field of view as float32, where 1e-320 is 0 and refused."""
 MAX_SCENE_BYTES = 1 << 20
 MAX_NESTING = 32  # the schema needs 5 levels; PyYAML's composer recurses per level
 MAX_ALIAS_NODES = 10_000  # nodes that aliases may add when expanded (an alias bomb)
@@ -89,6 +91,9 @@ Coordinate = Annotated[float, StrictType(), _within(MAX_COORDINATE, "coordinates
 Color = Annotated[float, StrictType(), Field(ge=0), _within(MAX_COLOR, "colours and light values")]
 Vec3 = tuple[Coordinate, Coordinate, Coordinate]
 NonNegVec3 = tuple[Color, Color, Color]
+Reflectance = Annotated[float, StrictType(), Field(ge=0, le=1)]
+Albedo = tuple[Reflectance, Reflectance, Reflectance]
+"""A surface reflects at most what it receives: Mitsuba refuses a constant above 1."""
 
 
 def _float32_direction(value, what: str):
@@ -110,7 +115,7 @@ class Camera(Strict):
     origin: Vec3 = (3.0, 2.5, 4.0)
     target: Vec3 = (0.0, 0.0, 0.0)
     up: Vec3 = (0.0, 1.0, 0.0)
-    fov: Annotated[float, StrictType(), Field(gt=0, lt=180)] = 40.0
+    fov: Annotated[float, StrictType(), Field(ge=MIN_FOV, lt=180)] = 40.0
     """Field of view in degrees, along the image's horizontal axis."""
     width: Annotated[int, StrictType(), Field(gt=0, le=MAX_IMAGE_SIZE)] = 512
     height: Annotated[int, StrictType(), Field(gt=0, le=MAX_IMAGE_SIZE)] = 512
@@ -215,8 +220,8 @@ class Relief(Strict):
 class Object(Strict):
     mesh: str = "cube"
     """`cube` (built in) or a mesh file."""
-    albedo: str | NonNegVec3 = (0.5, 0.5, 0.5)
-    """An image (sRGB PNG/JPEG or linear EXR) or a linear [r, g, b]."""
+    albedo: str | Albedo = (0.5, 0.5, 0.5)
+    """An image (sRGB PNG/JPEG or linear EXR) or a linear [r, g, b], each in [0, 1]."""
     normal_map: str | NonNegVec3 | None = None
     """An image (raw, decoded as 2*rgb-1; PNG or float EXR) or a constant texel [r, g, b]."""
     normal_convention: Literal[NORMAL_CONVENTIONS] = "opengl"  # type: ignore[valid-type]

@@ -69,6 +69,7 @@ def load_object_mesh(config: SceneConfig, index: int) -> tuple[Mesh, np.ndarray 
         )
         mesh, supplied = loaded.mesh, loaded.tangents
         _check_world_mesh(mesh, supplied, where, "re-export the mesh at a smaller scale")
+        _check_uvs(mesh, where)
     t = obj.transform
     matrix = meshes_mod.transform_matrix(t.translate, t.rotate, t.scale)
     with np.errstate(all="ignore"):  # overflow is reported below, naming the key
@@ -78,6 +79,22 @@ def load_object_mesh(config: SceneConfig, index: int) -> tuple[Mesh, np.ndarray 
     fix = "bring the transform's scale and translate (with the mesh's own size) toward unit size"
     _check_world_mesh(world, supplied, f"{config.path}: objects[{index}].transform", fix)
     return world, supplied
+
+
+MAX_UV = 1e6
+"""UVs repeat every unit; Mitsuba keeps them in float32, where 1e6 still resolves a texel
+of a 16k map to 1/16 and 1e308 is infinite."""
+
+
+def _check_uvs(mesh: Mesh, where: str) -> None:
+    if not mesh.uvs.size:
+        return
+    largest = float(np.max(np.abs(mesh.uvs)))
+    if not largest <= MAX_UV:
+        raise UserError(
+            f"{where}: the mesh has UV coordinates beyond +-{sci_text(MAX_UV)} (largest "
+            f"{largest:.3g}), which float32 cannot resolve; re-export the UVs near 0..1."
+        )
 
 
 def _check_world_mesh(mesh: Mesh, supplied: np.ndarray | None, where: str, fix: str) -> None:

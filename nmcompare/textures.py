@@ -141,10 +141,12 @@ def _read_png_16(path: Path, where: str) -> np.ndarray:
     """16-bit colour PNGs through Mitsuba's libpng reader: C speed, uint16 kept as is
     (pypng unfilters in pure Python, minutes for an 8k map)."""
     from .backend import _import_mitsuba
+    from .inputs import quiet
 
     mi = _import_mitsuba()
     try:
-        bitmap = mi.Bitmap(str(path))
+        with quiet():  # libpng's own warnings go through Mitsuba's logger to stderr
+            bitmap = mi.Bitmap(str(path))
         pixels = np.array(bitmap, copy=True)  # owns its memory; the bitmap goes right after
     except RuntimeError as err:
         reason = str(err).strip().splitlines()[-1] if str(err).strip() else type(err).__name__
@@ -218,10 +220,17 @@ def load_albedo(value, resolved: Path | None, where: str) -> np.ndarray:
         return np.asarray(value, np.float32).reshape(1, 1, 3)
     raw = _read_raw(resolved, where)
     _check_finite(raw, where, str(value))
+    raw_is_float = raw.dtype.kind == "f"  # integer codes map into [0, 1] by construction
     if raw.shape[-1] in (2, 4):
         raw = raw[..., :-1]  # drop alpha
     pixels = _to_float(raw[..., :3], srgb=True, channels=3)  # EXR is linear: no table
     del raw
+    if raw_is_float and not (pixels.min() >= 0 and pixels.max() <= 1):
+        raise UserError(
+            f"{where}: '{value}' has albedo texels outside [0, 1] (from {pixels.min():.3g} to "
+            f"{pixels.max():.3g}); a surface reflects at most what it receives, so scale the "
+            "image into [0, 1]."
+        )
     return pixels
 
 

@@ -495,3 +495,71 @@ def test_cli_renders_two_constant_lights_as_one(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "note:" in proc.stderr and "lights[0], lights[1]" in proc.stderr
     assert (tmp_path / "out" / "test.exr").is_file()
+
+
+# ------------------------------------- classes the fuzzer's long run found after the fixes
+
+PNG16_BAD_IDAT = (
+    "iVBORw0KGgoAAAANSUhEUgAAAAgAAAAIEAIAAAAb/fWfAAAA2ElEQVR4nBXQsckDMQyG4XRZxJ3La7PHDXLgwhiD"
+    "MS4Myh6ZIAukVenuIHOk+u9/v+YpJH0g6XZsx/b3TuexXffc8VEj7m3JUVSZQV1zTd6OLZ3XPZ24547PGvHVlhxF"
+    "lRnUNdckgdyvRzrxmTt+asRvW3IUVWZQ11yTBGq89nTiK3f81oi/tuQoqsygrrkmCbSlABJAAkhAjqLKDOqaa5LA"
+    "KFoJWQlZCVlJjqLKDOqaa5LADDoaORo5GjlajqLKDOqaa5KAud5qrrcib0XeKkdRZQYAAID/Dx/Z38XzFxkvAAAA"
+    "AElFTkSuQmCC"
+)
+
+
+def test_a_denormal_field_of_view_is_refused():
+    """1e-320 passes `> 0` in float64 but is 0 in Mitsuba's float32."""
+    refused(with_camera(fov=1e-320), "camera.fov", "0.000001")
+
+
+def test_a_constant_albedo_above_one_is_refused():
+    scene = scene_dict()
+    scene["objects"][0]["albedo"] = [0.6, 16384, 0.4]
+    refused(scene, "objects[0].albedo[1]", "less than or equal to 1")
+
+
+def test_an_exr_albedo_outside_zero_one_is_refused(tmp_path):
+    import OpenEXR
+
+    from nmcompare.textures import load_albedo
+
+    pixels = np.full((4, 4), 0.5, np.float32)
+    channels = {"R": pixels, "G": pixels * 3.0, "B": pixels}  # G = 1.5
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with OpenEXR.File(header, channels) as file:
+        file.write(str(tmp_path / "albedo.exr"))
+    with pytest.raises(UserError) as info:
+        load_albedo("albedo.exr", tmp_path / "albedo.exr", "s.yaml: objects[0].albedo")
+    assert "outside [0, 1]" in str(info.value) and "1.5" in str(info.value)
+
+
+def test_obj_uvs_that_overflow_float32_are_refused(tmp_path, write_scene):
+    """A finite 1e308 UV is infinite in float32: one sentence, never a NaN in an image."""
+    (tmp_path / "m.obj").write_text(
+        "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1e308 0\nvt 0 1\nvn 0 0 1\nf 1/1/1 2/2/1 3/3/1\n"
+    )
+    scene = scene_dict(objects=[{"mesh": "m.obj", "normal_map": [0.5, 0.5, 1.0]}])
+    config = load_config(write_scene(scene))
+    with pytest.raises(UserError) as info:
+        prepare_objects(config)
+    assert "objects[0].mesh" in str(info.value) and "UV" in str(info.value)
+
+
+def test_libpng_warnings_stay_out_of_the_one_sentence(tmp_path):
+    """The fuzzer's 16-bit PNG (8x8, one float32 written over its IDAT data): libpng warns
+    through Mitsuba's logger (on stdout) before it fails; the CLI prints only its sentence."""
+    path = tmp_path / "n.png"
+    path.write_bytes(base64.b64decode(PNG16_BAD_IDAT))
+    scene = scene_dict(objects=[{"mesh": "cube", "normal_map": "n.png"}])
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(scene))
+    proc = subprocess.run(
+        [*CLI, "render", str(tmp_path / "s.yaml"), "--out", str(tmp_path / "out")],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 2, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("nmcompare: error:"), proc.stderr
+    assert "libpng" in lines[0] and "libpng" not in proc.stdout, proc.stdout  # the log: stdout
+    assert not (tmp_path / "out").exists()
