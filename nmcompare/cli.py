@@ -20,7 +20,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from . import outputs
+from . import budget, outputs
 from .config import MAX_SPP, MODES, load_config
 from .errors import UserError, cut
 from .validate import DEFAULT_TOLERANCE
@@ -187,11 +187,13 @@ def cmd_validate(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     print_notes(cfg)
     objects = prepare_objects(cfg)
+    # The modes validate() will compare: the scene's tangent-space modes, or all of them.
+    modes = [m for m in cfg.scene.modes if m in TANGENT_MODES] or list(TANGENT_MODES)
+    job = budget.estimate_job(cfg, modes, 1, objects, validate=True)
+    budget.check_fits(job, str(cfg.path))  # before any output, as render does
     start_backend(cfg)
     out_dir = outputs.ensure_output_dir(args.out)
     name = cfg.scene.name
-    # The modes validate() will compare: the scene's tangent-space modes, or both.
-    modes = [m for m in cfg.scene.modes if m in TANGENT_MODES] or list(TANGENT_MODES)
     files = [f"{name}.validate.exr", *(f"{name}.validate.{mode}.png" for mode in modes)]
     outputs.check_targets(out_dir, files)
     with outputs.output_lock(out_dir), outputs.OutputSet(out_dir) as outs:

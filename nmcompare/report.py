@@ -15,6 +15,7 @@ from . import exr
 from .outputs import atomic_write
 from .validate import SHADING_TOLERANCE, AngleStats, ModeReport, ValidationReport
 
+HEATMAP_MAX_HEIGHT_IN = 40.0  # inches at 100 dpi: the heatmap page is at most 4060 px tall
 HEATMAP_MAX_DEG = 10.0  # colour scale of the angle heatmaps, clipped above
 
 
@@ -209,7 +210,10 @@ def save_heatmap(path: str | Path, report: ValidationReport, mode: str) -> None:
 
     r = report.modes[mode]
     h, w = report.compared.shape
-    fig, axes = plt.subplots(1, 3, figsize=(12, 4.4 * h / w + 0.6), dpi=100)
+    # The page follows the image's shape, within bounds: a 16 x 16384 image would otherwise
+    # ask matplotlib for a figure 450,000 pixels tall (gigabytes of float64 resampling).
+    height = min(max(4.4 * h / w, 1.0), HEATMAP_MAX_HEIGHT_IN) + 0.6
+    fig, axes = plt.subplots(1, 3, figsize=(12, height), dpi=100)
     panels = [
         ("raster reference normal", normals_to_rgb(report.normal_images["raster"])),
         (f"{mode} normal (path traced)", normals_to_rgb(report.normal_images[mode])),
@@ -218,8 +222,7 @@ def save_heatmap(path: str | Path, report: ValidationReport, mode: str) -> None:
         ax.imshow(image)
         ax.set_title(title, fontsize=10)
     angle = np.where(report.compared, report.angle_images[mode], np.nan)
-    cmap = matplotlib.colormaps["magma"].copy()
-    cmap.set_bad("#808080")  # background: not compared
+    cmap = matplotlib.colormaps["magma"].with_extremes(bad="#808080")  # grey: not compared
     im = axes[2].imshow(angle, cmap=cmap, vmin=0.0, vmax=HEATMAP_MAX_DEG)
     axes[2].set_title(
         f"angle error: p99 {r.overall.p99:.3f}°, max {r.overall.max:.3f}°", fontsize=10

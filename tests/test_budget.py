@@ -193,3 +193,50 @@ def test_spp_above_the_supported_total_is_refused(write_scene):
     config, objects = noisy_scene(write_scene)
     with pytest.raises(UserError, match="supported"):
         render(config, spp=MAX_SPP + 1, objects=objects)
+
+
+def test_validate_is_refused_before_any_output_when_it_cannot_fit(
+    write_scene, monkeypatch, capsys, tmp_path
+):
+    """validate holds eight raster targets per pixel on top of the traced layers: its
+    estimate is larger than render's, and a job over what is free writes nothing."""
+    from nmcompare import cli
+
+    config, objects = noisy_scene(write_scene)
+    modes = ["tbn"]
+    traced = budget.estimate_job(config, modes, 1, objects).total
+    validating = budget.estimate_job(config, modes, 1, objects, validate=True).total
+    assert validating > traced
+    monkeypatch.setattr(budget, "_rss_bytes", lambda: 0)
+    monkeypatch.setattr(budget, "available_bytes", lambda: (traced + validating) // 2)
+    out = tmp_path / "out"
+    assert cli.main(["validate", str(config.path), "--out", str(out)]) == 2
+    assert "needs about" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_a_tall_image_gets_a_bounded_heatmap_page(tmp_path):
+    """16 x 16384 pixels: the page follows the shape but stays at most ~4060 px tall."""
+    import types
+
+    from nmcompare import report as report_mod
+    from nmcompare.validate import AngleStats
+
+    h, w = 16384, 16
+    normals = np.zeros((h, w, 3), np.float32)
+    normals[..., 2] = 1
+    stats = AngleStats(1, 0.0, 0.0, 0.0, 0.0, 0.0)
+    fake = types.SimpleNamespace(
+        compared=np.ones((h, w), bool),
+        normal_images={"raster": normals, "tbn": normals},
+        angle_images={"tbn": np.zeros((h, w), np.float32)},
+        modes={"tbn": types.SimpleNamespace(overall=stats, agrees=True)},
+        scene="tall",
+        tolerance=0.5,
+    )
+    path = tmp_path / "tall.png"
+    report_mod.save_heatmap(path, fake, "tbn")
+    import png
+
+    width, height, _, _ = png.Reader(filename=str(path)).read()
+    assert height <= 100 * (report_mod.HEATMAP_MAX_HEIGHT_IN + 0.6) + 1 and width == 1200
