@@ -181,7 +181,7 @@ def bad_case(name, tmp_path):
         return text.replace("objects:", "objcts:"), []
     if name == "albedo_two_numbers":
         scene = scene_dict()
-        scene["objects"][0]["albedo"] = [1.0, 2.0]
+        scene["objects"][0]["albedo"] = [0.5, 0.25]
         return yaml.safe_dump(scene, sort_keys=False), []
     if name == "infinite_origin":
         return text.replace("- 3.0\n", "- .inf\n", 1), []
