@@ -74,3 +74,18 @@ def nested_bsdf(mi, obj):
 
 def normal_texture(mi, obj):
     return texture(mi, obj.normal_map, obj.filter)
+
+
+def perturbed_shading(mi, obj, class_name: str) -> Shading:
+    """The Shading of one of nmcompare's perturbed-normal BSDFs (`shaders.shader_classes`):
+    it shades with its bent frame's normal and validates with the normal before the bend."""
+    from ..shaders import shader_classes
+
+    bsdf = getattr(shader_classes(mi.variant()), class_name)(
+        nested_bsdf(mi, obj), normal_texture(mi, obj)
+    )
+    return Shading(
+        bsdf,
+        lambda si, active=True: bsdf.shading_frame(si, active).n,
+        lambda si, active=True: bsdf.world_normal(si, active)[0],
+    )

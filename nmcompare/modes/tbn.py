@@ -2,20 +2,11 @@
 
 from __future__ import annotations
 
-from .base import Mode, Shading, nested_bsdf, normal_texture
+from .base import Mode, Shading, perturbed_shading
 
 
 def shading(mi, config, obj) -> Shading:
-    from ..shaders import shader_classes
-
-    bsdf = shader_classes(mi.variant()).TangentSpaceBSDF(
-        nested_bsdf(mi, obj), normal_texture(mi, obj)
-    )
-    return Shading(
-        bsdf,
-        lambda si, active=True: bsdf.shading_frame(si, active).n,
-        lambda si, active=True: bsdf.world_normal(si, active)[0],
-    )
+    return perturbed_shading(mi, obj, "TangentSpaceBSDF")
 
 
 MODE = Mode(
