@@ -252,6 +252,18 @@ def cmd_bench(args: argparse.Namespace) -> None:
     bench.command(args, console, out_console, parse_modes)
 
 
+def cmd_report(args: argparse.Namespace) -> None:
+    """Write DIR/index.html from the outputs in DIR (see `nmcompare.page`)."""
+    from . import page
+
+    path = page.build(args.dir)
+    out_console.print(f"wrote {path} ({path.stat().st_size / 2**20:.2f} MiB)")
+    if args.open:
+        import webbrowser
+
+        webbrowser.open(path.resolve().as_uri())
+
+
 PLAN_OPTION = {
     "choices": ("auto", "full"),
     "default": "auto",
@@ -337,6 +349,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="spp to 64, image at most 128 px")
     p.add_argument("--cache", help="reference cache folder (default: the user's cache dir)")
     p.add_argument("--seeds", type=int, default=4, help="independent seeds per point (>= 4)")
+    p = sub.add_parser(
+        "report",
+        help="write one HTML page comparing the outputs in a folder",
+        description="Write DIR/index.html from the render, validate, bench, stress and "
+        "assets.jsonl outputs in DIR: modes side by side, an A/B view with exposure and a "
+        "pixel readout, heat maps and tables. It opens from disk with no server.",
+    )
+    p.add_argument("dir", type=Path, help="output folder of the other commands (their --out)")
+    p.add_argument("--open", action="store_true", help="open the page in the default browser")
+    p.set_defaults(run=cmd_report)
     return parser
 
 
