@@ -112,7 +112,14 @@ def num(value, src: str, path: str, mark: str = "") -> dict:
     """A table cell that holds a figure: its text, and where it came from."""
     if value is None:
         return {"text": mark or "-"}
-    return {"text": mark + fmt(value), "value": repr(value), "src": src, "path": path}
+    shown = {"<=": "≤ "}.get(mark, mark)
+    return {
+        "text": shown + fmt(value),
+        "value": repr(value),
+        "src": src,
+        "path": path,
+        "mark": shown,
+    }
 
 
 def text(value) -> dict:
@@ -317,7 +324,9 @@ def curve_table(title, head, columns, rows, src, key, field) -> dict:
     """One equal-time or equal-error table: a row per mode/plan, cells [value, mark]."""
     return {
         "title": title,
-        "head": [num(c, src, pointer("tables", key, head_key(key), i)) for i, c in enumerate(columns)],
+        "head": [
+            num(c, src, pointer("tables", key, head_key(key), i)) for i, c in enumerate(columns)
+        ],
         "head_unit": "s" if head == "seconds" else "RMSE",
         "rows": [
             {
@@ -350,13 +359,19 @@ def stress_section(path: Path) -> dict:
             rows = [
                 {
                     "mode": f["mode"] + (f" (= {f['same_as']})" if f.get("same_as") else ""),
-                    "cells": [num(f[k], src, pointer("cases", i, "results", j, k)) for k in STRESS_KEYS],
+                    "cells": [
+                        num(f[k], src, pointer("cases", i, "results", j, k)) for k in STRESS_KEYS
+                    ],
                 }
                 for j, f in enumerate(case["results"])
             ]
             cases.append(
-                {"name": case["name"], "description": case["description"],
-                 "refused": case["refused"], "rows": rows}
+                {
+                    "name": case["name"],
+                    "description": case["description"],
+                    "refused": case["refused"],
+                    "rows": rows,
+                }
             )
         section = {
             "id": "stress",
@@ -366,7 +381,7 @@ def stress_section(path: Path) -> dict:
             "ok": bool(data["ok"]),
             "problems": list(data["problems"]),
             "modes": list(data["modes"]),
-            "seconds": num(data["seconds"], src, pointer("seconds")),
+            "seconds": fmt(float(data["seconds"])),
             "cases": cases,
         }
     except (KeyError, TypeError, ValueError, AttributeError) as err:
@@ -436,7 +451,9 @@ def collect(folder: Path) -> dict:
             renders.append(render_section(path))
     bench = bench_section(folder / "bench.json") if (folder / "bench.json").is_file() else None
     stress = stress_section(folder / "stress.json") if (folder / "stress.json").is_file() else None
-    assets = assets_section(folder / "assets.jsonl") if (folder / "assets.jsonl").is_file() else None
+    assets = (
+        assets_section(folder / "assets.jsonl") if (folder / "assets.jsonl").is_file() else None
+    )
     if not (renders or validates or bench or stress or assets):
         raise UserError(
             f"'{folder}' holds no nmcompare outputs (<scene>.exr, <scene>.validate.exr, "
@@ -445,7 +462,12 @@ def collect(folder: Path) -> dict:
         )
     results = [
         *(
-            {"kind": "render", "file": r["file"], "scene": r["config_path"], "versions": r["versions"]}
+            {
+                "kind": "render",
+                "file": r["file"],
+                "scene": r["config_path"],
+                "versions": r["versions"],
+            }
             for r in renders
         ),
         *(
@@ -455,16 +477,30 @@ def collect(folder: Path) -> dict:
     ]
     if bench:
         results.append(
-            {"kind": "bench", "file": bench["file"], "scene": bench["scene"], "versions": bench["versions"]}
+            {
+                "kind": "bench",
+                "file": bench["file"],
+                "scene": bench["scene"],
+                "versions": bench["versions"],
+            }
         )
     if stress:
         results.append(
-            {"kind": "stress", "file": stress["file"], "scene": "built-in hard cases", "versions": {}}
+            {
+                "kind": "stress",
+                "file": stress["file"],
+                "scene": "built-in hard cases",
+                "versions": {},
+            }
         )
     if assets:
         results.append(
-            {"kind": "assets", "file": assets["file"], "scene": f"{len(assets['rows'])} assets",
-             "versions": {}}
+            {
+                "kind": "assets",
+                "file": assets["file"],
+                "scene": f"{len(assets['rows'])} assets",
+                "versions": {},
+            }
         )
     viewers = [s["viewer"] for s in (*renders, *validates)]
     return {
