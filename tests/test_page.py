@@ -404,6 +404,16 @@ def test_an_empty_or_missing_folder_is_one_sentence(tmp_path, capsys):
     assert "is not a folder" in capsys.readouterr().err
 
 
+def test_open_hands_the_file_url_to_the_browser(outputs, tmp_path, monkeypatch):
+    import webbrowser
+
+    shutil.copy(outputs / "stress.json", tmp_path / "stress.json")
+    opened = []
+    monkeypatch.setattr(webbrowser, "open", opened.append)
+    assert main(["report", str(tmp_path), "--open"]) == 0
+    assert opened == [(tmp_path / "index.html").resolve().as_uri()]
+
+
 def test_the_page_files_are_package_data():
     """A non-editable install ships what `page_asset` reads (pyproject's package-data)."""
     import tomllib
