@@ -154,10 +154,12 @@ def versions_of(meta: dict) -> dict[str, str]:
     return {k[len("version.") :]: str(v) for k, v in meta.items() if k.startswith("version.")}
 
 
-def render_section(path: Path) -> dict:
+def render_section(path: Path) -> dict | None:
     from .exr import stack
 
     channels, meta = read_exr(path)
+    if not meta:  # no nmcompare header: some other EXR (a texture, say), not an output
+        return None
     modes = [m for m in str(meta.get("modes", "")).split(",") if m]
     if not modes or any(f"{m}.R" not in channels for m in modes):
         raise bad_file(path, "no radiance layers named in its nmcompare.modes header")
@@ -188,10 +190,12 @@ def render_section(path: Path) -> dict:
 STAT_KEYS = ("pixels", "mean", "p95", "p99", "max", "over")
 
 
-def validate_section(path: Path) -> dict:
+def validate_section(path: Path) -> dict | None:
     from .exr import stack
 
     channels, meta = read_exr(path)
+    if not meta:
+        return None
     name = path.name[: -len(".validate.exr")]
     src = f"{path.name}#report"
     try:
@@ -449,6 +453,7 @@ def collect(folder: Path) -> dict:
             validates.append(validate_section(path))
         else:
             renders.append(render_section(path))
+    renders, validates = [r for r in renders if r], [v for v in validates if v]
     bench = bench_section(folder / "bench.json") if (folder / "bench.json").is_file() else None
     stress = stress_section(folder / "stress.json") if (folder / "stress.json").is_file() else None
     assets = (

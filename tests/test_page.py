@@ -372,6 +372,8 @@ def test_downsample_is_a_box_filter_by_an_integer_factor():
 
 def test_a_missing_kind_is_a_missing_section(outputs, tmp_path):
     shutil.copy(outputs / "bench.json", tmp_path / "bench.json")
+    plain = {c: np.ones((4, 4), np.float32) for c in "RGB"}
+    exr.save(tmp_path / "texture.exr", plain, {})  # an EXR that nmcompare did not write
     page.build(tmp_path)
     html = (tmp_path / "index.html").read_text()
     assert 'id="bench"' in html and 'id="render-' not in html and 'id="stress"' not in html
