@@ -261,7 +261,8 @@ def cmd_report(args: argparse.Namespace) -> None:
     if args.open:
         import webbrowser
 
-        webbrowser.open(path.resolve().as_uri())
+        if not webbrowser.open(path.resolve().as_uri()):
+            console.print(f"nmcompare: no browser found; open {path.resolve().as_uri()}")
 
 
 PLAN_OPTION = {

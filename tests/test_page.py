@@ -191,6 +191,10 @@ def test_canvas_shows_the_exr_and_the_slider_moves_the_split(loaded, outputs):
     assert np.abs(after[y, x].astype(int) - srgb8(half_a[y, x])).max() <= 1  # now A
     assert np.abs(before[y, x].astype(int) - after[y, x]).max() > 5
     assert float(tab.input_value(f"#{VIEWER} input.split")) > 0.9
+    tab.select_option(f"#{VIEWER} select.sel-a", "mitsuba")  # any mode as A
+    mitsuba = srgb8(radiance(outputs, "mitsuba").astype(np.float16))
+    assert np.abs(mitsuba - srgb8(half_a))[:, :28].max() > 5  # so the check below can fail
+    assert np.abs(canvas_pixels(tab, VIEWER)[:, :28].astype(int) - mitsuba[:, :28]).max() <= 1
     assert problems == []
 
 
@@ -411,7 +415,7 @@ def test_open_hands_the_file_url_to_the_browser(outputs, tmp_path, monkeypatch):
 
     shutil.copy(outputs / "stress.json", tmp_path / "stress.json")
     opened = []
-    monkeypatch.setattr(webbrowser, "open", opened.append)
+    monkeypatch.setattr(webbrowser, "open", lambda url: opened.append(url) or True)
     assert main(["report", str(tmp_path), "--open"]) == 0
     assert opened == [(tmp_path / "index.html").resolve().as_uri()]
 
