@@ -142,11 +142,31 @@ def read_json(path: Path):
 
 
 def read_exr(path: Path):
-    from . import exr
+    """Channels and nmcompare header of one EXR, after checking from its header alone
+    that its pixels fit in memory (every channel is read, as float32 or uint32, and
+    copied once: 8 bytes per channel and pixel). Files are read one at a time."""
+    import OpenEXR
+
+    from . import budget, exr
 
     try:
-        return exr.read_layers(path)
+        with OpenEXR.File(str(path), header_only=True) as file:
+            header = file.header()  # a view that the file's closing empties: use it here
+            (x0, y0), (x1, y1) = header["dataWindow"]
+            pixels = (int(x1) - int(x0) + 1) * (int(y1) - int(y0) + 1)
+            need = 8 * pixels * len(header["channels"])
     except Exception as err:  # OpenEXR raises bare Exceptions for truncated files
+        raise bad_file(path, str(err) or type(err).__name__) from None
+    available = budget.available_bytes()
+    if available is not None and need > available:
+        raise UserError(
+            f"{path}: reading its layers needs about {need / 2**30:.1f} GiB of memory but only "
+            f"{available / 2**30:.1f} GiB is available; free some memory or move the file out "
+            "of the folder."
+        )
+    try:
+        return exr.read_layers(path)
+    except Exception as err:
         raise bad_file(path, str(err) or type(err).__name__) from None
 
 

@@ -403,6 +403,22 @@ def test_a_corrupt_output_is_one_sentence_and_nothing_is_written(
     assert not (tmp_path / "index.html").exists()
 
 
+def test_an_exr_too_large_for_memory_is_refused_from_its_header(
+    outputs, tmp_path, capsys, monkeypatch
+):
+    from nmcompare import budget
+
+    shutil.copy(outputs / "cube.exr", tmp_path / "cube.exr")
+    channels = len(exr.read_layers(outputs / "cube.exr")[0])
+    need = 8 * SIZE * SIZE * channels
+    monkeypatch.setattr(budget, "available_bytes", lambda: need - 1)
+    assert main(["report", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "cube.exr: reading its layers needs about" in err and len(err.splitlines()) == 1
+    monkeypatch.setattr(budget, "available_bytes", lambda: need)
+    assert main(["report", str(tmp_path)]) == 0
+
+
 def test_an_empty_or_missing_folder_is_one_sentence(tmp_path, capsys):
     assert main(["report", str(tmp_path)]) == 2
     assert "holds no nmcompare outputs" in capsys.readouterr().err
