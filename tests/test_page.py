@@ -62,6 +62,9 @@ def outputs(tmp_path_factory):
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(bench, "QUICK_MAX_SPP", 4)
         mp.setattr(bench, "QUICK_SIZE", SIZE)
+        # The page shows no tangent timings: skip bench's 100k-triangle tangent step.
+        no_tangents = {"seconds": {}, "triangles": 0, "angles": []}
+        mp.setattr(bench, "tangent_costs", lambda repeat: no_tangents)
         assert main(["render", str(path), "--out", str(out)]) == 0
         assert main(["validate", str(path), "--out", str(out)]) == 0
         args = ["--modes", "flat,tbn", "--plans", "auto", "--cache", str(root / "cache")]
