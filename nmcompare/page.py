@@ -427,9 +427,14 @@ def assets_section(path: Path) -> dict:
             row = json.loads(line)
             worst = row.get("worst") or {}
             coverage = row.get("coverage") or {}
+            folder = path.parent / asset_id(str(row["asset"]))
+            link = None
+            if folder.is_dir():
+                link = folder.name + ("/index.html" if (folder / PAGE_NAME).is_file() else "/")
             rows.append(
                 {
                     "asset": str(row["asset"]),
+                    "link": link,
                     "verdict": str(row["verdict"]),
                     "primitives": num(row.get("primitives"), src, pointer("primitives")),
                     "islands": num(row.get("islands"), src, pointer("islands")),
@@ -459,6 +464,12 @@ def assets_section(path: Path) -> dict:
                 "on the folder again, or move the file away."
             ) from None
     return {"id": "assets", "file": path.name, "rows": rows}
+
+
+def asset_id(asset: str) -> str:
+    """The folder of an asset's outputs (INTERFACE_13: '/' -> '__', 'x.glb' -> 'x_glb')."""
+    stem, dot, suffix = asset.replace("/", "__").rpartition(".")
+    return f"{stem}_{suffix}" if dot else suffix
 
 
 def slug(name: str) -> str:

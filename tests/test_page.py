@@ -80,6 +80,7 @@ def outputs(tmp_path_factory):
          "worst": None, "coverage": None, "not_checked": [], "seconds": 0.01,
          "error": "b/broken.obj: not an OBJ file."},
     ]  # fmt: skip
+    (out / "a__good_glb").mkdir()  # its per-asset outputs (issue 13's OUT/<asset-id>/)
     (out / "assets.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     assert main(["report", str(out)]) == 0
     return out
@@ -316,6 +317,8 @@ def test_every_figure_in_a_table_equals_its_json(loaded, outputs):
     assert by_source["stress.json"] == figures
     assert by_source["assets.jsonl#1"] == 6 and by_source["assets.jsonl#2"] == 3
     assert "b/broken.obj: not an OBJ file." in tab.inner_text("#assets")
+    links = tab.eval_on_selector_all("#assets a", "els => els.map(e => e.getAttribute('href'))")
+    assert links == ["a__good_glb/"]  # the broken asset has no folder, so no link
     assert problems == []
 
 
