@@ -584,6 +584,7 @@ def build(folder: str | Path) -> Path:
             f"'{folder}' is not a folder; name the output folder of render, validate, bench "
             "or stress (their --out)."
         )
+    outputs.ensure_output_dir(folder)  # writable, or one sentence
     with outputs.output_lock(folder), outputs.OutputSet(folder) as outs:
         html = render_html(collect(folder))
         outs.stage(PAGE_NAME, lambda temp: Path(temp).write_text(html, encoding="utf-8"))
