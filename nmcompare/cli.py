@@ -245,6 +245,40 @@ def cmd_stress(args: argparse.Namespace) -> int:
     return report.exit_code
 
 
+def cmd_furnace(args: argparse.Namespace) -> int:
+    """White furnace per mode; exit 1 when a checked row misses its derived value."""
+    from . import furnace
+
+    known = sorted({row.mode for row in furnace.FURNACE_ROWS})
+    modes = None
+    if args.modes is not None:
+        modes = [m.strip() for m in args.modes.split(",") if m.strip()]
+        for mode in modes:
+            if mode not in known:
+                raise UserError(
+                    f"--modes: '{mode}' has no furnace row; use a comma-separated list of "
+                    f"{', '.join(known)}."
+                )
+        if not modes:
+            raise UserError(f"--modes is empty; use a comma-separated list of {', '.join(known)}.")
+    out_dir = outputs.ensure_output_dir(args.out)
+    outputs.check_targets(out_dir, furnace.FURNACE_OUTPUTS)
+    with outputs.output_lock(out_dir), outputs.OutputSet(out_dir) as outs:
+        args.outputs = outs
+        with console.status("furnace ...") as status:
+            report = furnace.run_suite(
+                args.quick,
+                modes,
+                on_row=lambda row: status.update(f"furnace: {row.case} {row.label} done"),
+            )
+        written = furnace.write_outputs(report, outs)
+    out_console.print(furnace.table(report))
+    for problem in report.failures():
+        console.print(f"nmcompare: {problem}", markup=False, soft_wrap=True)
+    out_console.print("\n".join(f"wrote {path}" for path in written))
+    return 1 if report.failures() else 0
+
+
 def cmd_bench(args: argparse.Namespace) -> None:
     """Error against seconds for every mode and plan (see `nmcompare.bench`)."""
     from . import bench
@@ -337,6 +371,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="32x32 at 4 spp, no long run")
     p.add_argument("--modes", help=f"comma-separated subset of: {', '.join(MODES)}")
     p.set_defaults(run=cmd_stress)
+    p = sub.add_parser(
+        "furnace",
+        help="white furnace: the energy each mode keeps, against its derived value",
+        description="Render an albedo-1 cube in a constant environment of radiance 1 in every "
+        "mode (a constant 60-degree tilt and the lab's brick map); write OUT/furnace.json and "
+        "OUT/furnace.png. Exit 0: every checked row (the constant tilt) within its Student-t "
+        "bound of its derived value; 1: some row is not.",
+    )
+    p.add_argument("--out", default="out", help="output folder (default: out)")
+    p.add_argument("--quick", action="store_true", help="32x32 at 4 spp x 16 seeds")
+    p.add_argument("--modes", help="comma-separated subset of the furnace's modes")
+    p.set_defaults(run=cmd_furnace)
     p = command(
         "bench",
         cmd_bench,

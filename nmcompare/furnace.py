@@ -214,3 +214,196 @@ def run_furnace(
             float(expected[here].mean()),
         )
     return figures, images.mean(0)
+
+
+# ---------------------------------------------------------------- `nmcompare furnace`
+@dataclass(frozen=True)
+class FurnaceRow:
+    """One line of the furnace table: a normal map, a mode and how it is estimated."""
+
+    case: str  # "tilt" (a constant 60-degree tilt) or "brick" (the lab's map)
+    mode: str
+    shadowing: bool = False  # Mitsuba's use_shadowing_function
+    integrator: str = "furnace"  # BSDF sampling alone, or Mitsuba's "path" (MIS, eval)
+
+    @property
+    def label(self) -> str:
+        extra = " + shadowing" if self.shadowing else ""
+        via = " via path (MIS, eval)" if self.integrator == "path" else ""
+        return f"{self.mode}{extra}{via}"
+
+    @property
+    def checked(self) -> bool:
+        """Rows whose derived value is exact: the constant tilt (the brick map varies within
+        a pixel, where the expected value takes its centre) estimated by BSDF sampling
+        (`path` misses the walks `microfacet`'s eval leaves out, by design)."""
+        return self.case == "tilt" and self.integrator == "furnace"
+
+
+FURNACE_ROWS = [
+    *(FurnaceRow("tilt", m) for m in ("flat", "no_tangent", "tbn", "mitsuba")),
+    FurnaceRow("tilt", "mitsuba", shadowing=True),
+    FurnaceRow("tilt", "microfacet"),
+    FurnaceRow("tilt", "microfacet", integrator="path"),
+    *(FurnaceRow("brick", m) for m in ("no_tangent", "tbn", "mitsuba")),
+    FurnaceRow("brick", "mitsuba", shadowing=True),
+    FurnaceRow("brick", "microfacet"),
+]
+FURNACE_ALPHA = 1e-3
+"""Chance per run that some checked row fails although its mode is right. A row fails when
+|mean - expected| exceeds the Student-t quantile (seeds - 1 degrees of freedom, the
+standard error is itself estimated from the seeds) at the Sidak-corrected level over the
+checked rows, times the standard error (and 1e-6, for the rows that are exactly 1)."""
+FURNACE_OUTPUTS = ["furnace.json", "furnace.png"]
+
+
+@dataclass
+class FurnaceReport:
+    quick: bool
+    settings: dict
+    rows: list  # (FurnaceRow, FurnaceFigures, mean image)
+    seconds: float
+
+    @property
+    def t(self) -> float:
+        """How many standard errors a checked row may miss by (see `FURNACE_ALPHA`)."""
+        from scipy import stats
+
+        checked = max(1, sum(row.checked for row, _, _ in self.rows))
+        level = 1.0 - (1.0 - FURNACE_ALPHA) ** (1.0 / checked)
+        return float(stats.t.ppf(1.0 - level / 2.0, self.settings["seeds"] - 1))
+
+    def passes(self, row, fig) -> bool:
+        return abs(fig.mean - fig.expected) <= max(self.t * fig.se, 1e-6)
+
+    def failures(self) -> list[str]:
+        return [
+            f"furnace {row.case} {row.label}: mean {fig.mean:.4f} ± {fig.se:.4f} where "
+            f"{fig.expected:.4f} is derived (more than {self.t:.2f} standard errors)"
+            for row, fig, _ in self.rows
+            if row.checked and not self.passes(row, fig)
+        ]
+
+    def to_json(self) -> dict:
+        return {
+            "schema": 1,
+            "quick": self.quick,
+            "settings": self.settings,
+            "alpha": FURNACE_ALPHA,
+            "t": self.t,
+            "seconds": self.seconds,
+            "ok": not self.failures(),
+            "problems": self.failures(),
+            "rows": [
+                {
+                    "case": row.case,
+                    "mode": row.mode,
+                    "label": row.label,
+                    "shadowing": row.shadowing,
+                    "integrator": row.integrator,
+                    "checked": row.checked,
+                    "mean": fig.mean,
+                    "se": fig.se,
+                    "expected": fig.expected,
+                    "min": fig.minimum,
+                    "max": fig.maximum,
+                    "faces": {
+                        face: {"mean": m, "se": s, "expected": e}
+                        for face, (m, s, e) in fig.faces.items()
+                    },
+                }
+                for row, fig, _ in self.rows
+            ],
+        }
+
+
+def select_rows(modes: list[str] | None) -> list[FurnaceRow]:
+    return [row for row in FURNACE_ROWS if modes is None or row.mode in modes]
+
+
+def run_suite(quick: bool, modes: list[str] | None = None, on_row=None) -> FurnaceReport:
+    """Every row of `FURNACE_ROWS` (for `modes`): 64 px, 8 spp x 16 seeds; quick: 32 px,
+    4 spp x 16 seeds (the standard errors say what that costs). Seeds are what the
+    standard error is estimated from, so there are many, each cheap."""
+    import time
+
+    settings = (
+        {"width": 32, "spp": 4, "seeds": 16} if quick else {"width": 64, "spp": 8, "seeds": 16}
+    )
+    start = time.perf_counter()
+    rows = []
+    for row in select_rows(modes):
+        fig, image = run_furnace(
+            row.mode, row.case, shadowing=row.shadowing, integrator=row.integrator, **settings
+        )
+        rows.append((row, fig, image.astype(np.float32)))
+        if on_row is not None:
+            on_row(row)
+    return FurnaceReport(quick, settings, rows, time.perf_counter() - start)
+
+
+def furnace_sheet(report: FurnaceReport, path) -> None:
+    """The mean image of every row on one colour scale (1 = energy kept), titled with its
+    figures: where a mode loses energy is where its face darkens."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(report.rows)
+    cols = min(n, 6)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(2.3 * cols, 2.6 * rows + 0.6), squeeze=False)
+    shown = None
+    for ax in axes.ravel():
+        ax.axis("off")
+    for ax, (row, figs, image) in zip(axes.ravel(), report.rows, strict=False):
+        shown = ax.imshow(image, cmap="magma", vmin=0.0, vmax=1.0, interpolation="nearest")
+        expected = f"{figs.expected:.3f}" if row.integrator == "furnace" else "(1)"
+        ax.set_title(
+            f"{row.case}: {row.label}\n{figs.mean:.3f} ± {figs.se:.3f}, exp. {expected}",
+            fontsize=7,
+        )
+    if shown is not None:
+        fig.colorbar(shown, ax=axes.ravel().tolist(), shrink=0.6, label="radiance (1 = kept)")
+    fig.suptitle(
+        f"white furnace: albedo 1 in radiance 1, {report.settings['width']} px, "
+        f"{report.settings['spp']} spp x {report.settings['seeds']} seeds",
+        fontsize=9,
+    )
+    fig.savefig(path, dpi=100, format="png")
+    plt.close(fig)
+
+
+def write_outputs(report: FurnaceReport, outs) -> list:
+    """furnace.json and furnace.png through an `OutputSet`, committed together."""
+    import json
+    from pathlib import Path
+
+    text = json.dumps(report.to_json(), indent=2, allow_nan=False)
+    outs.stage("furnace.json", lambda temp: Path(temp).write_text(text + "\n"))
+    outs.stage("furnace.png", lambda temp: furnace_sheet(report, temp))
+    return outs.commit()
+
+
+def table(report: FurnaceReport):
+    from rich.table import Table
+
+    out = Table(
+        title=f"nmcompare furnace{' --quick' if report.quick else ''}: {report.seconds:.0f} s"
+    )
+    for column in ("map", "mode", "mean", "± s.e.", "expected", "min", "max", "check"):
+        out.add_column(column, justify="left" if column in ("map", "mode", "check") else "right")
+    for row, fig, _ in report.rows:
+        ok = report.passes(row, fig)
+        out.add_row(
+            row.case,
+            row.label,
+            f"{fig.mean:.4f}",
+            f"{fig.se:.4f}",
+            f"{fig.expected:.4f}" if row.integrator == "furnace" else "(1)",
+            f"{fig.minimum:.3f}",
+            f"{fig.maximum:.3f}",
+            ("ok" if ok else "FAILS") if row.checked else "-",
+        )
+    return out

@@ -11,7 +11,8 @@ one is one sentence as a `UserError`):
 - `<name>.exr` of `render`: per mode linear radiance for the A/B view, header figures;
 - `<name>.validate.exr` (+ `<name>.validate.<mode>.png`): the `--json` report in its header,
   the raster and path-traced normals, the heat maps;
-- `bench.json` (+ `bench.png`), `stress.json` (+ `stress.png`), `assets.jsonl` (issue 13).
+- `bench.json` (+ `bench.png`), `stress.json` (+ `stress.png`), `furnace.json`
+  (+ `furnace.png`), `assets.jsonl` (`validate` on a folder of assets).
 
 Pixel data. Linear values are packed as little-endian half floats, interleaved RGB (or
 XYZ for normals), zlib-compressed and base64-encoded inside the page, decoded in the
@@ -413,6 +414,44 @@ def stress_section(path: Path) -> dict:
     return section
 
 
+FURNACE_KEYS = ("mean", "se", "expected", "min", "max")
+
+
+def furnace_section(path: Path) -> dict:
+    data = read_json(path)
+    src = path.name
+    try:
+        rows = [
+            {
+                "case": r["case"],
+                "label": r["label"],
+                "checked": bool(r["checked"]),
+                "cells": [
+                    num(r[k], src, pointer("rows", i, k))
+                    if k != "expected" or r["integrator"] == "furnace"
+                    else {"text": "(1)"}
+                    for k in FURNACE_KEYS
+                ],
+            }
+            for i, r in enumerate(data["rows"])
+        ]
+        section = {
+            "id": "furnace",
+            "file": src,
+            "png": "furnace.png" if (path.parent / "furnace.png").is_file() else None,
+            "quick": bool(data["quick"]),
+            "ok": bool(data["ok"]),
+            "problems": list(data["problems"]),
+            "settings": dict(data["settings"]),
+            "t": fmt(float(data["t"])),
+            "seconds": fmt(float(data["seconds"])),
+            "rows": rows,
+        }
+    except (KeyError, TypeError, ValueError, AttributeError) as err:
+        raise bad_file(path, f"lacks {err}") from None
+    return section
+
+
 def assets_section(path: Path) -> dict:
     rows = []
     try:
@@ -487,13 +526,17 @@ def collect(folder: Path) -> dict:
     renders, validates = [r for r in renders if r], [v for v in validates if v]
     bench = bench_section(folder / "bench.json") if (folder / "bench.json").is_file() else None
     stress = stress_section(folder / "stress.json") if (folder / "stress.json").is_file() else None
+    furnace = (
+        furnace_section(folder / "furnace.json") if (folder / "furnace.json").is_file() else None
+    )
     assets = (
         assets_section(folder / "assets.jsonl") if (folder / "assets.jsonl").is_file() else None
     )
-    if not (renders or validates or bench or stress or assets):
+    if not (renders or validates or bench or stress or furnace or assets):
         raise UserError(
             f"'{folder}' holds no nmcompare outputs (<scene>.exr, <scene>.validate.exr, "
-            "bench.json, stress.json, assets.jsonl); run render, validate, bench or stress "
+            "bench.json, stress.json, furnace.json, assets.jsonl); run render, validate, bench, "
+            "stress or furnace "
             "with --out pointing there first."
         )
     results = [
@@ -529,6 +572,15 @@ def collect(folder: Path) -> dict:
                 "versions": {},
             }
         )
+    if furnace:
+        results.append(
+            {
+                "kind": "furnace",
+                "file": furnace["file"],
+                "scene": "built-in white furnace",
+                "versions": {},
+            }
+        )
     if assets:
         results.append(
             {
@@ -552,6 +604,7 @@ def collect(folder: Path) -> dict:
         "validates": validates,
         "bench": bench,
         "stress": stress,
+        "furnace": furnace,
         "assets": assets,
         "viewers": viewers,
         "max_side": MAX_SIDE,

@@ -30,3 +30,56 @@ def test_furnace_matches_the_derived_value(mode, shadowing):
         assert figures.minimum == figures.maximum == 1.0
     else:
         assert figures.mean < 0.8  # the energy the cut lobe loses
+
+
+def test_furnace_command_writes_its_table_and_images(tmp_path):
+    """`nmcompare furnace`: flat keeps every bit of energy, tbn's tilt holds its derived
+    value within the stated Student-t bound, the brick row is shown but not checked."""
+    import json
+
+    from PIL import Image
+
+    from nmcompare.cli import main
+
+    out = tmp_path / "out"
+    assert main(["furnace", "--quick", "--modes", "flat,tbn", "--out", str(out)]) == 0
+    data = json.loads((out / "furnace.json").read_text())
+    rows = {(r["case"], r["label"]): r for r in data["rows"]}
+    assert list(rows) == [("tilt", "flat"), ("tilt", "tbn"), ("brick", "tbn")]
+    flat, tbn, brick = rows.values()
+    assert flat["mean"] == flat["expected"] == 1.0 and flat["se"] == 0.0
+    assert 0.6 < tbn["mean"] < 0.85  # the cut lobe loses energy
+    assert abs(tbn["mean"] - tbn["expected"]) <= data["t"] * tbn["se"]
+    assert 4.0 < data["t"] < 6.0  # 15 degrees of freedom, Sidak over the 2 checked rows
+    assert flat["checked"] and tbn["checked"] and not brick["checked"]
+    assert data["ok"] and data["problems"] == []
+    width, height = Image.open(out / "furnace.png").size
+    assert width > 300 and height > 200
+
+
+def test_furnace_check_fails_a_row_off_its_derived_value():
+    """The check has teeth: one checked row, 15 degrees of freedom: the bound is 4.07
+    standard errors, so 4 s.e. off passes and 5 s.e. off fails."""
+    import numpy as np
+
+    from nmcompare.furnace import FurnaceFigures, FurnaceReport, FurnaceRow
+
+    settings = {"width": 32, "spp": 4, "seeds": 16}
+    row = FurnaceRow("tilt", "tbn")
+
+    def report(mean):
+        figures = FurnaceFigures("tbn", "tilt", mean, 0.01, 0.5, 1.0, 0.79)
+        return FurnaceReport(True, settings, [(row, figures, np.zeros((2, 2)))], 1.0)
+
+    assert report(0.79 + 0.04).failures() == []
+    (problem,) = report(0.79 + 0.05).failures()
+    assert "tilt tbn" in problem and "0.7900 is derived" in problem
+
+
+def test_furnace_refuses_a_mode_it_has_no_row_for(tmp_path, capsys):
+    from nmcompare.cli import main
+
+    out = tmp_path / "out"
+    assert main(["furnace", "--modes", "displaced", "--out", str(out)]) == 2
+    assert "'displaced' has no furnace row" in capsys.readouterr().err
+    assert not out.exists()

@@ -70,6 +70,7 @@ def outputs(tmp_path_factory):
         args = ["--modes", "flat,tbn", "--plans", "auto", "--cache", str(root / "cache")]
         assert main(["bench", str(path), "--out", str(out), "--quick", *args]) == 0
         assert main(["stress", "--quick", "--modes", "flat", "--out", str(out)]) == 0
+        assert main(["furnace", "--quick", "--modes", "flat,tbn", "--out", str(out)]) == 0
     rows = [
         {"asset": "a/good.glb", "primitives": 2, "islands": 7, "verdict": "agrees",
          "worst": {"primitive": 1, "material": "skin", "island": 3, "cause": "agrees",
@@ -166,9 +167,9 @@ VIEWER = "ab-cube"  # A = flat, B = tbn (the first and last mode)
 def test_page_loads_without_errors_and_every_section_is_there(loaded, outputs):
     tab, problems = loaded
     ids = tab.eval_on_selector_all("section", "els => els.map(e => e.id)")
-    assert ids == ["render-cube", "validate-cube", "bench", "stress", "assets"]
+    assert ids == ["render-cube", "validate-cube", "bench", "stress", "furnace", "assets"]
     images = tab.eval_on_selector_all("img", "els => els.map(e => [e.src, e.naturalWidth])")
-    assert len(images) == 4 and all(width > 0 for _, width in images), images  # 2 heat maps
+    assert len(images) == 5 and all(width > 0 for _, width in images), images  # 2 heat maps
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     for section in ["header", *ids]:
         shot = ARTIFACTS / f"{section}.png"
@@ -266,6 +267,7 @@ def sources(out: Path) -> dict:
         "cube.exr#header": header,
         "bench.json": json.loads((out / "bench.json").read_text()),
         "stress.json": json.loads((out / "stress.json").read_text()),
+        "furnace.json": json.loads((out / "furnace.json").read_text()),
     }
     for n, line in enumerate((out / "assets.jsonl").read_text().splitlines(), 1):
         found[f"assets.jsonl#{n}"] = json.loads(line)
@@ -315,6 +317,9 @@ def test_every_figure_in_a_table_equals_its_json(loaded, outputs):
         r[k] is not None for c in stress["cases"] for r in c["results"] for k in page.STRESS_KEYS
     )
     assert by_source["stress.json"] == figures
+    furnace = found["furnace.json"]["rows"]  # flat and tbn on the tilt and the brick map
+    assert [r["label"] for r in furnace] == ["flat", "tbn", "tbn"]
+    assert by_source["furnace.json"] == 5 * len(furnace)
     assert by_source["assets.jsonl#1"] == 6 and by_source["assets.jsonl#2"] == 3
     assert "b/broken.obj: not an OBJ file." in tab.inner_text("#assets")
     links = tab.eval_on_selector_all("#assets a", "els => els.map(e => e.getAttribute('href'))")
@@ -352,7 +357,10 @@ def test_page_size_for_the_default_scene_is_under_the_stated_limit(outputs, tmp_
     """scenes/cube.yaml's outputs at 512 x 512 with 4 modes, as noise that does not
     compress: an upper bound for any render of that size."""
     rng = np.random.default_rng(0)
-    for name in ("bench.json", "bench.png", "stress.json", "stress.png"):
+    for name in (
+        *("bench.json", "bench.png", "stress.json", "stress.png"),
+        *("furnace.json", "furnace.png"),
+    ):
         shutil.copy(outputs / name, tmp_path / name)
     noise_render(tmp_path, ["flat", "no_tangent", "mitsuba", "tbn"], 512, rng)
     _channels, meta = exr.read_layers(outputs / "cube.validate.exr")
