@@ -519,3 +519,28 @@ def test_malformed_gltf_structure_is_a_user_error(tmp_path):
     path = _panel_gltf(tmp_path, lambda d: d["meshes"][0].__setitem__("primitives", [5]))
     with pytest.raises(UserError, match="not a valid glTF file"):
         load_mesh_file(path, "x")
+
+
+@pytest.mark.parametrize("corners", [3, 4, 5])
+def test_binary_ply_faces_of_one_size_fan_like_the_per_face_rule(tmp_path, corners):
+    """Binary faces that all have k corners are read as one array and fanned at once: the
+    same triangles, in the same order, as the per-face rule of the ASCII reader."""
+    rng = np.random.default_rng(corners)
+    nv, nf = 12, 9
+    pos = rng.random((nv, 5))  # x y z s t
+    polys = np.stack([rng.permutation(nv)[:corners] for _ in range(nf)])
+    head = (
+        f"ply\nformat binary_little_endian 1.0\nelement vertex {nv}\n"
+        + "".join(f"property float {c}\n" for c in "xyzst")
+        + f"element face {nf}\nproperty list uchar int vertex_indices\nend_header\n"
+    )
+    body = pos.astype("<f4").tobytes()
+    for poly in polys:
+        body += struct.pack(f"<B{corners}i", corners, *poly)
+    m = load(write(tmp_path, "fan.ply", head.encode() + body)).mesh
+    want = [[int(p[0]), int(p[i]), int(p[i + 1])] for p in polys for i in range(1, corners - 1)]
+    assert m.faces.tolist() == want
+    bad = bytearray(body)
+    struct.pack_into("<i", bad, nv * 20 + 5 * (1 + 4 * corners) + 1 + 4, nv)  # face 5, corner 1
+    with pytest.raises(UserError, match="face 5 indexes outside the 12 vertices"):
+        load(write(tmp_path, "bad.ply", head.encode() + bytes(bad)))
