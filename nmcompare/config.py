@@ -41,6 +41,9 @@ one pass's spp as uint32; more are rendered in passes (`nmcompare.budget`) up to
 TANGENT_METHODS = ("face", "vertex", "mikktspace", "supplied")
 """`supplied`: the tangents a mesh file carries (glTF TANGENT); the rest are computed."""
 BUILTIN_MESHES = ("cube",)
+MATERIAL = "material"
+"""`albedo: material` / `normal_map: material`: the texture that the mesh file's own
+material names for the object's `part` (see `nmcompare.materials`)."""
 
 # Limits checked where the scene file is read, so nothing overflows later. Mitsuba works
 # in float32 (largest value 3.4e38): coordinates stay within MAX_COORDINATE so products of
@@ -119,6 +122,19 @@ class Camera(Strict):
     """Field of view in degrees, along the image's horizontal axis."""
     width: Annotated[int, StrictType(), Field(gt=0, le=MAX_IMAGE_SIZE)] = 512
     height: Annotated[int, StrictType(), Field(gt=0, le=MAX_IMAGE_SIZE)] = 512
+    auto: bool = False
+    """Frame the objects' bounding sphere (`nmcompare.framing`); origin, target and up are
+    then computed when the meshes are loaded. `camera: auto` is short for `{auto: true}`."""
+    view: Vec3 | None = None
+    """With `auto`: the direction from the model's centre toward the camera
+    (default: that of the default origin, (3, 2.5, 4))."""
+
+    @field_validator("view")
+    @classmethod
+    def _view_direction(cls, value):
+        if value is not None:
+            _float32_direction(value, "'view'")
+        return value
 
     @field_validator("target")
     @classmethod
@@ -228,6 +244,11 @@ class Object(Strict):
     normal_scale: Annotated[float, StrictType(), Field(ge=0, le=MAX_NORMAL_SCALE)] = 1.0
     """Multiplies the decoded x and y, as glTF's normalTexture.scale."""
     tangents: Literal[TANGENT_METHODS] = "mikktspace"  # type: ignore[valid-type]
+    part: Annotated[int, StrictType(), Field(ge=0)] | None = None
+    """Only this part of a mesh file: a glTF triangle primitive (instances counted, in
+    reading order) or an OBJ `usemtl` material (in order of first use); None: all."""
+    albedo_factor: Albedo = (1.0, 1.0, 1.0)
+    """Multiplies the albedo, linear (glTF baseColorFactor, OBJ Kd)."""
     filter: Literal["bilinear", "nearest"] = "bilinear"
     """Texture filter for albedo and normal map (wrap mode: repeat)."""
     transform: Transform = Transform()
@@ -265,6 +286,12 @@ Light = Annotated[Union[PointLight, DirectionalLight, ConstantLight], Field(disc
 class Scene(Strict):
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]+$")] = "scene"
     camera: Camera = Camera()
+
+    @field_validator("camera", mode="before")
+    @classmethod
+    def _auto_camera(cls, value):
+        return {"auto": True} if value == "auto" else value
+
     render: Render = Render()
     objects: Annotated[list[Object], Field(min_length=1)]
     lights: list[Light] = []
@@ -467,6 +494,15 @@ def _check_files(config: SceneConfig, root) -> None:
         for key in ("mesh", "albedo", "normal_map"):
             value = getattr(obj, key)
             if not isinstance(value, str) or (key == "mesh" and value in BUILTIN_MESHES):
+                continue
+            if key != "mesh" and value == MATERIAL:
+                if obj.mesh in BUILTIN_MESHES:
+                    line = _line_of(root, ("objects", i, key))
+                    raise UserError(
+                        f"{config.path}{line}: objects[{i}].{key}: 'material' takes the "
+                        "texture from a mesh file's material, and the built-in cube has none; "
+                        "name an image file instead."
+                    )
                 continue
             resolved = config.resolve(value)
             what = inputs.describe_path(resolved)

@@ -82,6 +82,12 @@ FORMATS = (".obj", ".ply", ".gltf", ".glb")
 class LoadedMesh:
     mesh: Mesh
     tangents: np.ndarray | None  # (V, 4) float64 from the file (glTF TANGENT), else None
+    parts: np.ndarray | None = None
+    """(F,) int: the part of each face (a glTF triangle primitive instance, in reading
+    order; an OBJ `usemtl` material, in order of first use); None for PLY."""
+    part_info: tuple[tuple[str, object], ...] = ()
+    """Per part: (label, material), the material a glTF material index (or None) or an OBJ
+    material name (or None before any `usemtl`)."""
 
 
 class _Bad(Exception):
@@ -102,6 +108,8 @@ class _Raw:
     tangent_gap: str | None  # why tangents is None for a glTF (which primitive lacks them)
     group: np.ndarray  # (V,) int: the file's position index (OBJ v, PLY vertex) of each vertex
     describe: Callable[[int], str]  # vertex index -> where it comes from in the file
+    part: np.ndarray | None = None  # (F,) part index per face (see LoadedMesh.parts)
+    part_info: tuple[tuple[str, object], ...] = ()
 
 
 def load_mesh_file(
@@ -284,7 +292,12 @@ def _finish(raw: _Raw, where: str, name: str, need_uvs: bool, need_tangents: boo
         np.ascontiguousarray(uvs, dtype=np.float64),
         np.ascontiguousarray(faces, dtype=np.int64),
     )
-    return LoadedMesh(mesh, None if tangents is None else tangents.astype(np.float64))
+    return LoadedMesh(
+        mesh,
+        None if tangents is None else tangents.astype(np.float64),
+        None if raw.part is None else np.asarray(raw.part, np.int64),
+        raw.part_info,
+    )
 
 
 def _fan(corners: list[int]) -> list[tuple[int, int, int]]:
@@ -311,11 +324,17 @@ def _read_obj(data: bytes) -> _Raw:
     v, vt, vn = [], [], []
     keys: dict[tuple[int, int, int], int] = {}
     tris: list[tuple[int, int, int]] = []
+    tri_part: list[int] = []
+    materials: dict[str | None, int] = {}  # usemtl name -> part, in order of first use
+    current: str | None = None
     for lineno, line in enumerate(text.splitlines(), start=1):
         parts = line.split("#", 1)[0].split()
         if not parts:
             continue
         tag = parts[0]
+        if tag == "usemtl":
+            current = " ".join(parts[1:]) or None
+            continue
         try:
             if tag == "v":
                 v.append([float(x) for x in parts[1:4]])
@@ -357,7 +376,9 @@ def _read_obj(data: bytes) -> _Raw:
             if key not in keys:
                 keys[key] = len(keys)
             corners.append(keys[key])
-        tris += _fan(corners)
+        fan = _fan(corners)
+        tris += fan
+        tri_part += [materials.setdefault(current, len(materials))] * len(fan)
     k = np.array(list(keys), dtype=np.int64).reshape(-1, 3)
     pos = np.asarray(v, dtype=np.float64).reshape(-1, 3)
     tex = np.asarray(vt, dtype=np.float64).reshape(-1, 2)
@@ -383,6 +404,10 @@ def _read_obj(data: bytes) -> _Raw:
         tangent_gap=None,
         group=k[:, 0],
         describe=describe,
+        part=np.asarray(tri_part, dtype=np.int64),
+        part_info=tuple(
+            (f"usemtl {name}" if name is not None else "(no usemtl)", name) for name in materials
+        ),
     )
 
 
@@ -863,6 +888,7 @@ def _read_gltf(data: bytes, path: Path, binary: bool) -> _Raw:
         raise _Bad(f"bad scene, node or mesh ({exc.__class__.__name__}: {exc})") from None
 
     pos, nrm, hasn, uvs, hasuv, tan, faces, origin = [], [], [], [], [], [], [], []
+    part, part_info, seen_labels = [], [], set()
     gap = None
     offset = 0
     for mi, pi, prim, world in parts:
@@ -925,6 +951,10 @@ def _read_gltf(data: bytes, path: Path, binary: bool) -> _Raw:
             tan.append(None)
             gap = gap or f"no TANGENT attribute on {label}"
         faces.append((f[:, ::-1] if det < 0 else f) + offset)
+        part.append(np.full(len(f), len(part_info), np.int64))
+        name = label if label not in seen_labels else f"{label} (instance {len(part_info)})"
+        seen_labels.add(label)
+        part_info.append((name, mat))
         origin.append((offset, nv, label))
         offset += nv
 
@@ -955,4 +985,6 @@ def _read_gltf(data: bytes, path: Path, binary: bool) -> _Raw:
         tangent_gap=gap,
         group=np.arange(offset),
         describe=describe,
+        part=np.concatenate(part),
+        part_info=tuple(part_info),
     )

@@ -68,6 +68,8 @@ def load_object_mesh(config: SceneConfig, index: int) -> tuple[Mesh, np.ndarray 
             need_tangents=obj.tangents == "supplied",
         )
         mesh, supplied = loaded.mesh, loaded.tangents
+        if obj.part is not None:
+            mesh, supplied = _select_part(loaded, obj.part, where)
         _check_world_mesh(mesh, supplied, where, "re-export the mesh at a smaller scale")
         _check_uvs(mesh, where)
     t = obj.transform
@@ -79,6 +81,24 @@ def load_object_mesh(config: SceneConfig, index: int) -> tuple[Mesh, np.ndarray 
     fix = "bring the transform's scale and translate (with the mesh's own size) toward unit size"
     _check_world_mesh(world, supplied, f"{config.path}: objects[{index}].transform", fix)
     return world, supplied
+
+
+def _select_part(loaded, part: int, where: str) -> tuple[Mesh, np.ndarray | None]:
+    """The faces of one part of a mesh file (`Object.part`), its vertices compacted."""
+    count = len(loaded.part_info)
+    if loaded.parts is None or not part < count:
+        has = f"has {count} part(s)" if loaded.parts is not None else "has no parts (PLY)"
+        raise UserError(
+            f"{where}: part {part} is not in the mesh file, which {has}; use a part from 0 "
+            "to the number of glTF triangle primitives (or OBJ materials) minus 1."
+        )
+    faces = loaded.mesh.faces[loaded.parts == part]
+    used, compact = np.unique(faces, return_inverse=True)
+    m = loaded.mesh
+    mesh = Mesh(
+        m.positions[used], m.normals[used], m.uvs[used], compact.reshape(-1, 3).astype(np.int64)
+    )
+    return mesh, None if loaded.tangents is None else loaded.tangents[used]
 
 
 MAX_UV = 1e6
@@ -133,7 +153,6 @@ def corner_tangents(mesh: Mesh, method: str, supplied: np.ndarray | None) -> np.
 def prepare_objects(config: SceneConfig) -> list[PreparedObject]:
     prepared = []
     for i, obj in enumerate(config.scene.objects):
-        where = f"{config.path}: objects[{i}]"
         mesh, supplied = load_object_mesh(config, i)
         corner = corner_tangents(mesh, obj.tangents, supplied)
         positions, normals, uvs, tangents, faces = split_by_corner_tangents(
@@ -144,18 +163,52 @@ def prepare_objects(config: SceneConfig) -> list[PreparedObject]:
         def resolved(value):
             return config.resolve(value) if isinstance(value, str) else None
 
-        albedo = load_albedo(obj.albedo, resolved(obj.albedo), f"{where}.albedo")
+        albedo, normal_map = _object_texels(config, i, resolved)
+        prepared.append(
+            PreparedObject(i, obj, mesh, tangents, albedo, normal_map, meshes_mod.is_convex(mesh))
+        )
+    if config.scene.camera.auto:  # `camera: auto` frames the objects once they are loaded
+        from .framing import framed
+
+        config.scene.camera = framed(
+            config.scene.camera, [o.mesh.positions for o in prepared], str(config.path)
+        )
+    return prepared
+
+
+def _object_texels(config: SceneConfig, i: int, resolved) -> tuple[np.ndarray, np.ndarray | None]:
+    """Albedo (times `albedo_factor`) and normal-map texels of object i; `material` takes
+    the texture its mesh file's material names (`nmcompare.materials`)."""
+    import contextlib
+
+    from .config import MATERIAL
+
+    obj = config.scene.objects[i]
+    where = f"{config.path}: objects[{i}]"
+    with contextlib.ExitStack() as stack:
+
+        def source(key: str, which: str):
+            value = getattr(obj, key)
+            if value != MATERIAL:
+                return value, resolved(value)
+            from .materials import texture_file
+
+            part = 0 if obj.part is None else obj.part
+            file, label = stack.enter_context(
+                texture_file(config.resolve(obj.mesh), part, which, f"{where}.{key}")
+            )
+            return label, file
+
+        albedo = load_albedo(*source("albedo", "albedo"), f"{where}.albedo")
+        if obj.albedo_factor != (1.0, 1.0, 1.0):
+            albedo = albedo * np.asarray(obj.albedo_factor, np.float32)
         normal_map = load_normal_map(
-            obj.normal_map,
-            resolved(obj.normal_map),
+            *source("normal_map", "normal"),
             f"{where}.normal_map",
             obj.normal_convention,
             obj.normal_scale,
         )
-        prepared.append(
-            PreparedObject(i, obj, mesh, tangents, albedo, normal_map, meshes_mod.is_convex(mesh))
-        )
-    return prepared
+    return albedo, normal_map
 
 
 def plan_max_depth(config: SceneConfig, objects: list[PreparedObject]) -> int:

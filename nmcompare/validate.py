@@ -93,6 +93,9 @@ class ValidationReport:
     normal_images: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
     policy_masks: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
     compared: np.ndarray | None = field(default=None, repr=False)
+    pixel_ids: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    """Per pixel: 'object', 'prim' (triangle) and 'island' indices, -1 where not compared
+    (`nmcompare.asset` merges views and measures coverage with them)."""
 
     @property
     def disagreeing(self) -> list[str]:
@@ -225,11 +228,13 @@ def validate(
     tolerance: float = DEFAULT_TOLERANCE,
     reference_objects: list[PreparedObject] | None = None,
     shading_check: bool = True,
+    islands: list[tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> ValidationReport:
     """Compare each tangent-space mode's normals with the raster reference.
 
     `reference_objects` (default: `objects`) feed the rasterizer; passing deliberately
-    broken `objects` shows what a wrong tangent looks like.
+    broken `objects` shows what a wrong tangent looks like. `islands`: `uv_islands` of each
+    reference object, when the caller has them already (several views of one model).
     """
     from .raster import rasterize
     from .render import finite_normals, mode_normals
@@ -242,10 +247,13 @@ def validate(
         hit.valid & ras.mask & (hit.object_id == ras.object_id) & (hit.prim_id == ras.prim_id)
     )
     islands, orientations = zip(
-        *[
-            uv_islands(o.mesh.positions, o.mesh.normals, o.mesh.uvs, o.mesh.faces)
-            for o in reference_objects
-        ],
+        *(
+            islands
+            or [
+                uv_islands(o.mesh.positions, o.mesh.normals, o.mesh.uvs, o.mesh.faces)
+                for o in reference_objects
+            ]
+        ),
         strict=True,
     )
     island_of_pixel = np.full(hit.valid.shape, -1)
@@ -253,6 +261,11 @@ def validate(
         here = compared & (hit.object_id == k)
         island_of_pixel[here] = island[hit.prim_id[here]]
     report = ValidationReport(config.scene.name, tolerance, {}, compared=compared)
+    report.pixel_ids = {
+        "object": np.where(compared, hit.object_id, -1),
+        "prim": np.where(compared, hit.prim_id, -1),
+        "island": island_of_pixel,
+    }
     report.normal_images["raster"] = ras.normal
     for mode in modes:
         mapped, _ = finite_normals(normals[mode]["mapped_normal"])
