@@ -145,18 +145,119 @@ def part_materials(config: SceneConfig) -> list:
 
 def validate_asset(path: Path, out_dir: Path, options: AssetOptions = AssetOptions()) -> dict:
     """Validate one asset from every view; write OUT/<name>.asset.json (one OutputSet) and
-    return its summary row (plain JSON types; see INTERFACE in the README section)."""
-    row, detail = check_asset(Path(path), options)
+    return its summary row (plain JSON types; see docs/README_asset.md)."""
+    return validate_and_write(Path(path), Path(out_dir), options)[0]
+
+
+def validate_and_write(path: Path, out_dir, options: AssetOptions, holder=None):
+    """(row, detail, written paths); `holder.outputs` is set to the OutputSet (the CLI's
+    signal handling reads it)."""
     from . import outputs
 
     out_dir = outputs.ensure_output_dir(out_dir)
-    name = f"{detail['scene']}.asset.json"
-    outputs.check_targets(out_dir, [name])
-    text = json.dumps({**row, **detail}, indent=1)
+    config = config_for_asset(path, options)
+    name = f"{config.scene.name}.asset.json"
+    outputs.check_targets(out_dir, [name])  # before minutes of work
     with outputs.output_lock(out_dir), outputs.OutputSet(out_dir) as outs:
+        if holder is not None:
+            holder.outputs = outs
+        row, detail = check_asset(path, options)
+        text = json.dumps({**row, **detail}, indent=1)
         outs.stage(name, lambda temp: Path(temp).write_text(text))
-        outs.commit()
-    return row
+        written = outs.commit()
+    return row, detail, written
+
+
+# ------------------------------------------------------------------------------- CLI
+
+
+def add_arguments(parser, views: bool) -> None:
+    """The asset flags of `render` and `validate` (they apply to mesh files only)."""
+    if views:
+        parser.add_argument(
+            "--views",
+            type=int,
+            help="mesh files: number of views (default 14: the 8 diagonals, then the 6 axes)",
+        )
+    parser.add_argument(
+        "--tangents", help=f"mesh files: {'|'.join(TANGENT_METHODS)} (default: supplied "
+        "if the file has TANGENT, else mikktspace)"
+    )  # fmt: skip
+    parser.add_argument(
+        "--normal-convention",
+        help="OBJ files: opengl|directx for norm/map_Bump maps (default opengl)",
+    )
+    parser.add_argument(
+        "--size", type=int, default=256, help="mesh files: pixels per side (default 256)"
+    )
+
+
+def options_from(args) -> AssetOptions:
+    return AssetOptions(
+        views=getattr(args, "views", None),
+        tangents=args.tangents,
+        normal_convention=args.normal_convention,
+        tolerance=getattr(args, "tolerance", DEFAULT_TOLERANCE),
+        size=args.size,
+    )
+
+
+def cli_validate(args, out_console) -> int:
+    """`nmcompare validate model.glb`: one table of islands, the verdict, exit 1 if any
+    island disagrees."""
+    from rich.table import Table
+
+    from .report import short_cause
+
+    row, detail, written = validate_and_write(args.config, args.out, options_from(args), args)
+    if args.json:
+        print(json.dumps({**row, **detail}, indent=1))
+        return int(row["verdict"] == "disagrees")
+    islands = detail["islands"]
+    modes = detail["modes"]
+
+    def worst(r):
+        return max((s["p99"] for s in r["modes"].values()), default=0.0)
+
+    shown = sorted(islands, key=worst, reverse=True)
+    if not args.verbose:
+        shown = [r for r in shown if r["status"] != "agrees"][:20] or shown[:5]
+    table = Table(title=f"{row['asset']}: {len(detail['views'])} views, per UV island")
+    for column in ("part", "material", "island", "px", "area seen", "status"):
+        table.add_column(column, justify="right" if column in ("px", "area seen") else "left")
+    for mode in modes:
+        table.add_column(f"{mode} p99", justify="right")
+    table.add_column("likely cause")
+    for r in shown:
+        causes = {s["cause"] for s in r["modes"].values() if s["cause"]}
+        table.add_row(
+            r["part"],
+            r["material"],
+            f"{r['island']}{' (mirrored)' if r['mirrored'] else ''}",
+            str(r["pixels"]),
+            f"{100 * r['area_seen']:.0f}%",
+            r["status"],
+            *(f"{r['modes'][m]['p99']:.3f}" for m in modes),
+            "; ".join(sorted(short_cause(c) for c in causes)),
+        )
+    out_console.print(table)
+    cov = row["coverage"]
+    out_console.print(
+        f"{row['asset']}: {row['verdict']}; {row['primitives']} primitive(s), "
+        f"{row['islands']} island(s), {cov['islands_unchecked']} unchecked (fewer than "
+        f"{MIN_ISLAND_PIXELS} px over all views); triangles seen {100 * cov['triangles']:.1f}%"
+        + (
+            f"; not checked (no normal map): {', '.join(row['not_checked'])}"
+            if row["not_checked"]
+            else ""
+        )
+        + f"; {row['seconds']:.1f} s",
+        markup=False,
+        soft_wrap=True,
+    )
+    for path in written:
+        out_console.print(f"wrote {path}")
+    return int(row["verdict"] == "disagrees")
 
 
 def check_asset(path: Path, options: AssetOptions = AssetOptions()) -> tuple[dict, dict]:

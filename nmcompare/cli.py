@@ -21,6 +21,7 @@ from rich.console import Console
 from rich.table import Table
 
 from . import budget, outputs
+from .asset import add_arguments as add_asset_arguments
 from .config import MAX_SPP, MODES, load_config
 from .errors import UserError, cut
 from .validate import DEFAULT_TOLERANCE
@@ -81,11 +82,12 @@ def on_signal(signum, frame) -> None:
 def cmd_render(args: argparse.Namespace) -> None:
     """Render every shading mode; write OUT/<name>.exr (all layers) and OUT/<name>.png."""
     from . import exr, outputs, preview
+    from .asset import load_scene, options_from
     from .render import render as render_modes
     from .scene import prepare_objects
 
     config, spp = args.config, args.spp
-    cfg = load_config(config)
+    cfg = load_scene(config, options_from(args))  # a scene file or a mesh file
     print_notes(cfg)
     mode_list = parse_modes(args.modes, config)
     if spp is not None and not 0 < spp <= MAX_SPP:
@@ -180,10 +182,13 @@ def cmd_validate(args: argparse.Namespace) -> int:
     """Check each tangent-space mode's normals against the OpenGL reference."""
     from . import exr, outputs
     from . import report as report_mod
+    from .asset import cli_validate, is_asset
     from .scene import prepare_objects
     from .validate import TANGENT_MODES, validate
 
     check_tolerance(args.tolerance)
+    if is_asset(args.config):  # a mesh file: its materials, views all around (asset.py)
+        return cli_validate(args, out_console)
     cfg = load_config(args.config)
     print_notes(cfg)
     objects = prepare_objects(cfg)
@@ -270,7 +275,9 @@ def build_parser() -> argparse.ArgumentParser:
     def command(name, run, help, description):
         """A subcommand taking a scene file and an output folder, as every one does."""
         p = sub.add_parser(name, help=help, description=description)
-        p.add_argument("config", type=Path, help="scene YAML file")
+        p.add_argument(
+            "config", type=Path, help="scene YAML file (render, validate: or a mesh file)"
+        )
         # A string, not a Path: Path('') is '.', and an empty --out must be refused.
         p.add_argument("--out", default="out", help="output folder (default: out)")
         p.set_defaults(run=run)
@@ -286,6 +293,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--spp", type=int, help="samples per pixel (overrides the YAML)")
     p.add_argument("--modes", help=f"comma-separated subset of: {', '.join(MODES)}")
     p.add_argument("--plan", **PLAN_OPTION)
+    add_asset_arguments(p, views=False)
     p = sub.add_parser(
         "plan",
         help="print what the effect plan simulates and why",
@@ -313,6 +321,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--verbose", action="store_true", help="print every UV island's figures and likely cause"
     )
+    add_asset_arguments(p, views=True)
     p = sub.add_parser(
         "stress",
         help="render built-in hard cases in every mode and check they stay finite",
