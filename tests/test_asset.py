@@ -1,0 +1,422 @@
+"""One mesh file with no scene file: materials, camera: auto, views, coverage, the CLI."""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import math
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from nmcompare.asset import AssetOptions, check_asset, config_for_asset, validate_asset
+from nmcompare.cli import main
+from nmcompare.errors import UserError
+from nmcompare.framing import MARGIN, half_fov
+from nmcompare.scene import prepare_objects
+
+MESHES = Path(__file__).resolve().parents[1] / "res" / "meshes"
+TINY = AssetOptions(size=24, views=1)
+
+
+# ------------------------------------------------------------------------------ writers
+
+
+def png(pixels: np.ndarray) -> bytes:
+    out = io.BytesIO()
+    Image.fromarray(pixels.astype(np.uint8)).save(out, "PNG")
+    return out.getvalue()
+
+
+def srgb_decode(code: np.ndarray) -> np.ndarray:
+    v = code / 255.0
+    return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
+
+
+def albedo_codes(seed=0) -> np.ndarray:
+    return np.random.default_rng(seed).integers(0, 256, (8, 8, 3))
+
+
+def normal_codes(seed=1) -> np.ndarray:
+    """Tilted normals (x, y up to 0.6), each texel different, encoded as 8-bit codes."""
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform(-0.6, 0.6, (8, 8, 2))
+    n = np.concatenate([xy, np.sqrt(1 - (xy**2).sum(-1, keepdims=True))], -1)
+    return np.round((n * 0.5 + 0.5) * 255)
+
+
+def face(centre, t, b, uv_mirrored=False):
+    """A quad with outward normal cross(t, b); UVs [0, 1]^2, u along t (mirrored: -t)."""
+    c, t, b = (np.asarray(x, float) for x in (centre, t, b))
+    p = np.array([c - t - b, c + t - b, c + t + b, c - t + b])
+    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+    if uv_mirrored:
+        uv[:, 0] = 1 - uv[:, 0]
+    n = np.cross(t, b)
+    return p, np.tile(n / np.linalg.norm(n), (4, 1)), uv, np.array([[0, 1, 2], [0, 2, 3]])
+
+
+def box(size=1.0, centre=(0, 0, 0)):
+    """A closed box of 6 separate faces (6 UV islands), outward normals."""
+    s, c = size, np.asarray(centre, float)
+    axes = np.eye(3) * s
+    quads = []
+    for k in range(3):
+        n, t = axes[k], axes[(k + 1) % 3]
+        b = np.cross(n, t) / s
+        quads.append(face(c + n, t, b))
+        quads.append(face(c - n, t, -b))
+    return merge(quads)
+
+
+def merge(quads):
+    pos, nrm, uv, faces, off = [], [], [], [], 0
+    for p, n, u, f in quads:
+        pos.append(p), nrm.append(n), uv.append(u), faces.append(f + off)
+        off += len(p)
+    return np.concatenate(pos), np.concatenate(nrm), np.concatenate(uv), np.concatenate(faces)
+
+
+def write_gltf(path: Path, prims, materials, images, image_mode="view"):
+    """A .gltf or .glb: prims are (positions, normals, uvs (OpenGL), faces, material) and
+    optional tangents; images are PNG bytes stored as files, data: URIs or bufferViews."""
+    blob = bytearray()
+    views, accessors = [], []
+
+    def add(data: bytes, **extra) -> int:
+        while len(blob) % 4:
+            blob.append(0)
+        views.append({"buffer": 0, "byteOffset": len(blob), "byteLength": len(data), **extra})
+        blob.extend(data)
+        return len(views) - 1
+
+    def accessor(a: np.ndarray, kind: str, ctype=5126) -> int:
+        dtype = np.float32 if ctype == 5126 else np.uint32
+        view = add(np.ascontiguousarray(a, dtype).tobytes())
+        acc = {"bufferView": view, "componentType": ctype, "count": len(a), "type": kind}
+        if kind == "VEC3" and ctype == 5126:
+            acc.update(min=a.min(0).tolist(), max=a.max(0).tolist())
+        accessors.append(acc)
+        return len(accessors) - 1
+
+    gl_prims = []
+    for prim in prims:
+        p, n, uv, f, material, *tangents = prim
+        uv = uv.copy()
+        uv[:, 1] = 1 - uv[:, 1]  # glTF's top-left origin
+        attrs = {
+            "POSITION": accessor(p, "VEC3"),
+            "NORMAL": accessor(n, "VEC3"),
+            "TEXCOORD_0": accessor(uv, "VEC2"),
+        }
+        if tangents:
+            attrs["TANGENT"] = accessor(tangents[0], "VEC4")
+        entry = {"attributes": attrs, "indices": accessor(f.reshape(-1), "SCALAR", 5125)}
+        if material is not None:
+            entry["material"] = material
+        gl_prims.append(entry)
+    gl_images = []
+    for i, data in enumerate(images):
+        if image_mode == "file":
+            (path.parent / f"image{i}.png").write_bytes(data)
+            gl_images.append({"uri": f"image{i}.png"})
+        elif image_mode == "data":
+            gl_images.append({"uri": "data:image/png;base64," + base64.b64encode(data).decode()})
+        else:
+            gl_images.append({"bufferView": add(data), "mimeType": "image/png"})
+    doc = {
+        "asset": {"version": "2.0"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0}],
+        "meshes": [{"primitives": gl_prims}],
+        "materials": materials,
+        "textures": [{"source": i} for i in range(len(images))],
+        "images": gl_images,
+        "accessors": accessors,
+        "bufferViews": views,
+    }
+    if path.suffix == ".glb":
+        doc["buffers"] = [{"byteLength": len(blob)}]
+        js = json.dumps(doc).encode()
+        js += b" " * (-len(js) % 4)
+        blob += b"\0" * (-len(blob) % 4)
+        body = struct.pack("<II", len(js), 0x4E4F534A) + js
+        body += struct.pack("<II", len(blob), 0x004E4942) + bytes(blob)
+        path.write_bytes(b"glTF" + struct.pack("<II", 2, 12 + len(body)) + body)
+    else:
+        uri = "data:application/octet-stream;base64," + base64.b64encode(bytes(blob)).decode()
+        doc["buffers"] = [{"byteLength": len(blob), "uri": uri}]
+        path.write_text(json.dumps(doc))
+    return path
+
+
+def material(name, base=None, factor=(1, 1, 1, 1), normal=None, scale=None):
+    m = {"name": name, "pbrMetallicRoughness": {"baseColorFactor": list(factor)}}
+    if base is not None:
+        m["pbrMetallicRoughness"]["baseColorTexture"] = {"index": base}
+    if normal is not None:
+        m["normalTexture"] = {"index": normal, **({"scale": scale} if scale is not None else {})}
+    return m
+
+
+def quad_prim(material_index, x=0.0):
+    p, n, uv, f = face((x, 0, 0), (1, 0, 0), (0, 1, 0))
+    return p, n, uv, f, material_index
+
+
+def write_obj(path: Path, quads, mtl: str, names):
+    """An OBJ of quads (one `usemtl` per quad, from `names`) with its .mtl."""
+    lines = [f"mtllib {path.stem}.mtl"]
+    base = 0
+    for (p, _, uv, f), name in zip(quads, names, strict=True):
+        lines.append(f"usemtl {name}")
+        lines += [f"v {a} {b} {c}" for a, b, c in p]
+        lines += [f"vt {u} {v}" for u, v in uv]
+        lines += [f"f {' '.join(f'{base + i + 1}/{base + i + 1}' for i in tri)}" for tri in f]
+        base += len(p)
+    path.write_text("\n".join(lines) + "\n")
+    (path.parent / f"{path.stem}.mtl").write_text(mtl)
+    return path
+
+
+# ---------------------------------------------------------------------------- materials
+
+
+def check_texels(obj, factor, scale):
+    """The loaded albedo is the file's (linearised) times the factor; the normal map's
+    decoded x and y are the file's times `scale`, z untouched: the stored texels are not
+    renormalised (the shaders renormalise after decoding, as glTF defines)."""
+    expect = srgb_decode(albedo_codes()) * np.asarray(factor)
+    np.testing.assert_allclose(obj.albedo, expect, rtol=1e-5, atol=1e-6)
+    file = normal_codes() / 255.0 * 2 - 1
+    got = obj.normal_map.astype(np.float64) * 2 - 1
+    np.testing.assert_allclose(got[..., :2], file[..., :2] * scale, atol=1e-5)
+    np.testing.assert_allclose(got[..., 2], file[..., 2], atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    ("suffix", "image_mode"), [(".glb", "view"), (".gltf", "data"), (".gltf", "file")]
+)
+def test_gltf_material_factor_and_normal_scale(tmp_path, suffix, image_mode):
+    factor = (0.5, 0.8, 0.25)
+    path = write_gltf(
+        tmp_path / f"model{suffix}",
+        [quad_prim(0)],
+        [material("brick", base=0, factor=(*factor, 1.0), normal=1, scale=0.5)],
+        [png(albedo_codes()), png(normal_codes())],
+        image_mode,
+    )
+    config = config_for_asset(path, TINY)
+    obj = config.scene.objects[0]
+    assert (obj.normal_scale, obj.normal_convention, obj.tangents) == (0.5, "opengl", "mikktspace")
+    check_texels(prepare_objects(config)[0], factor, 0.5)
+
+
+@pytest.mark.parametrize("key", ["norm", "map_Bump -bm 0.5"])
+def test_obj_mtl_kd_times_map_and_normal_scale(tmp_path, key):
+    (tmp_path / "albedo.png").write_bytes(png(albedo_codes()))
+    (tmp_path / "normal.png").write_bytes(png(normal_codes()))
+    scale = 0.5 if "-bm" in key else 1.0
+    mtl = f"newmtl brick\nKd 0.5 0.8 0.25\nmap_Kd albedo.png\n{key} normal.png\n"
+    path = write_obj(
+        tmp_path / "model.obj", [face((0, 0, 0), (1, 0, 0), (0, 1, 0))], mtl, ["brick"]
+    )
+    objects = prepare_objects(config_for_asset(path, TINY))
+    check_texels(objects[0], (0.5, 0.8, 0.25), scale)
+    directx = config_for_asset(path, AssetOptions(normal_convention="directx"))
+    assert directx.scene.objects[0].normal_convention == "directx"
+    flipped = prepare_objects(directx)[0].normal_map
+    np.testing.assert_allclose(flipped[..., 1], 1 - objects[0].normal_map[..., 1], atol=1e-6)
+
+
+def test_image_outside_the_asset_folder_is_refused(tmp_path):
+    (tmp_path / "outside.png").write_bytes(png(albedo_codes()))
+    folder = tmp_path / "asset"
+    folder.mkdir()
+    path = write_gltf(folder / "m.gltf", [quad_prim(0)], [material("a", base=0)], [b""], "file")
+    doc = json.loads(path.read_text())
+    doc["images"][0]["uri"] = "../outside.png"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(UserError, match="outside the asset's folder"):
+        prepare_objects(config_for_asset(path, TINY))
+
+
+def test_each_primitive_keeps_its_maps_and_a_primitive_without_one_is_not_checked(tmp_path):
+    red, green = np.zeros((8, 8, 3)), np.zeros((8, 8, 3))
+    red[..., 0], green[..., 1] = 255, 255
+    path = write_gltf(
+        tmp_path / "two.glb",
+        [quad_prim(0), quad_prim(1, x=3.0)],
+        [material("red", base=0, normal=2), material("green", base=1)],
+        [png(red), png(green), png(normal_codes())],
+    )
+    objects = prepare_objects(config_for_asset(path, TINY))
+    assert objects[0].albedo[..., 0].min() == 1 and objects[0].albedo[..., 1].max() == 0
+    assert objects[1].albedo[..., 1].min() == 1 and objects[1].albedo[..., 0].max() == 0
+    assert objects[0].normal_map is not None and objects[1].normal_map is None
+    row = validate_asset(path, tmp_path / "out", TINY)
+    assert row["primitives"] == 2 and row["not_checked"] == ["meshes[0].primitives[1]"]
+    saved = json.loads((tmp_path / "out" / "two.glb.asset.json").read_text())
+    assert {r["material"] for r in saved["islands"] if r["status"] == "not checked"} == {"green"}
+
+
+def test_tangents_supplied_when_the_file_has_them_and_the_flag_overrides(tmp_path):
+    p, n, uv, f, m = quad_prim(0)
+    tangents = np.tile([1.0, 0, 0, 1], (4, 1))
+    mats, imgs = [material("a", normal=0)], [png(normal_codes())]
+    with_t = write_gltf(tmp_path / "t.glb", [(p, n, uv, f, m, tangents)], mats, imgs)
+    without = write_gltf(tmp_path / "n.glb", [(p, n, uv, f, m)], mats, imgs)
+    assert config_for_asset(with_t).scene.objects[0].tangents == "supplied"
+    assert config_for_asset(without).scene.objects[0].tangents == "mikktspace"
+    forced = config_for_asset(with_t, AssetOptions(tangents="vertex"))
+    assert forced.scene.objects[0].tangents == "vertex"
+    with pytest.raises(UserError, match="TANGENT"):
+        prepare_objects(config_for_asset(without, AssetOptions(tangents="supplied")))
+
+
+# ------------------------------------------------------------------------------- camera
+
+
+def sphere_obj(path: Path, rings=32, segments=64) -> Path:
+    th = np.linspace(0, np.pi, rings + 1)[1:-1]
+    ph = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+    t, p = np.meshgrid(th, ph, indexing="ij")
+    v = np.stack([np.sin(t) * np.cos(p), np.cos(t), np.sin(t) * np.sin(p)], -1).reshape(-1, 3)
+    v = np.concatenate([[[0, 1, 0]], v, [[0, -1, 0]]])
+    idx = 1 + np.arange(len(th) * segments).reshape(len(th), segments)
+    nxt = np.roll(idx, -1, axis=1)
+    faces = [(0, nxt[0, j], idx[0, j]) for j in range(segments)]
+    for i in range(len(th) - 1):
+        for j in range(segments):
+            a, b, c, d = idx[i, j], nxt[i, j], nxt[i + 1, j], idx[i + 1, j]
+            faces += [(a, b, c), (a, c, d)]
+    faces += [(len(v) - 1, idx[-1, j], nxt[-1, j]) for j in range(segments)]
+    lines = [f"v {x:.9f} {y:.9f} {z:.9f}" for x, y, z in v]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+@pytest.mark.parametrize("scale", [1e-3, 1e3])
+def test_auto_camera_frames_the_bounding_sphere_at_any_scale(tmp_path, write_scene, scale):
+    """In a YAML scene (`camera: {auto: true, view}`): the sphere's silhouette spans
+    tan(half / MARGIN) / tan(half) of the image's smaller side, centred."""
+    from nmcompare.config import load_config
+    from nmcompare.raster import rasterize
+    from nmcompare.validate import raster_inputs
+
+    sphere_obj(tmp_path / "sphere.obj")
+    offset = [5 * scale, -2 * scale, 1 * scale]
+    path = write_scene(
+        {
+            "camera": {"auto": True, "view": [1.0, 0.5, -2.0], "width": 64, "height": 48},
+            "objects": [{"mesh": "sphere.obj", "transform": {"scale": scale, "translate": offset}}],
+        }
+    )
+    config = load_config(path)
+    objects = prepare_objects(config)
+    cam = config.scene.camera
+    view = np.subtract(cam.origin, cam.target)
+    np.testing.assert_allclose(cam.target, offset, rtol=1e-9, atol=1e-6 * scale)
+    np.testing.assert_allclose(view / np.linalg.norm(view), np.array([1, 0.5, -2]) / 5.25**0.5)
+    mask = rasterize(*raster_inputs(config, objects)).mask
+    half = half_fov(cam)
+    expect = 48 * math.tan(half / MARGIN) / math.tan(half)  # 0.90 of the 48 rows
+    rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
+    assert abs(len(rows) - expect) <= 1.5 and abs(len(cols) - expect) <= 1.5
+    ys, xs = np.nonzero(mask)
+    assert abs(ys.mean() - 23.5) < 0.5 and abs(xs.mean() - 31.5) < 0.5
+
+
+def test_camera_auto_string_in_yaml(write_scene):
+    from nmcompare.config import load_config
+
+    config = load_config(write_scene("camera: auto\nobjects:\n  - mesh: cube\n"))
+    prepare_objects(config)
+    origin = np.array(config.scene.camera.origin)
+    distance = math.sqrt(3) / math.sin(half_fov(config.scene.camera) / MARGIN)
+    np.testing.assert_allclose(origin, distance * np.array([3, 2.5, 4]) / np.sqrt(31.25))
+
+
+# ----------------------------------------------------------------------------- coverage
+
+
+def cube_asset(tmp_path, name="cube.glb", inner=False):
+    prims = [(*box(), 0)]
+    mats = [material("outer", normal=0)]
+    if inner:
+        prims.append((*box(0.3, (0.1, 0, 0)), 1))
+        mats.append(material("inner", normal=0))
+    return write_gltf(tmp_path / name, prims, mats, [png(normal_codes())])
+
+
+def test_coverage_one_view_sees_three_faces_the_default_views_all_six(tmp_path):
+    path = cube_asset(tmp_path)
+    one, detail = check_asset(path, AssetOptions(size=24, views=1))
+    assert one["coverage"] == {"triangles": 0.5, "islands_seen": 3, "islands_unchecked": 3}
+    assert one["verdict"] == "unchecked" and one["islands"] == 6
+    assert sorted(r["area_seen"] for r in detail["islands"]) == [0, 0, 0, 1, 1, 1]
+    every, detail = check_asset(path, AssetOptions(size=24))
+    assert len(detail["views"]) == 14
+    assert every["coverage"] == {"triangles": 1.0, "islands_seen": 6, "islands_unchecked": 0}
+    assert every["verdict"] == "agrees", every["worst"]
+    # Merged per island, not per view: each face's pixels from several views add up.
+    assert (
+        min(r["pixels"] for r in detail["islands"])
+        > max(v["compared_px"] for v in detail["views"]) / 3
+    )
+
+
+def test_island_inside_a_closed_box_is_unchecked(tmp_path):
+    path = cube_asset(tmp_path, "boxed.glb", inner=True)
+    row, detail = check_asset(path, AssetOptions(size=24, views=2))
+    inner = [r for r in detail["islands"] if r["material"] == "inner"]
+    outer = [r for r in detail["islands"] if r["material"] == "outer"]
+    assert len(inner) == 6 and {r["status"] for r in inner} == {"unchecked"}
+    assert {r["pixels"] for r in inner} == {0} and {r["status"] for r in outer} == {"agrees"}
+    assert row["verdict"] == "unchecked"
+    assert row["coverage"]["islands_unchecked"] == 6 and row["coverage"]["triangles"] == 0.5
+
+
+def test_mirrored_uvs_disagree_under_mitsuba_with_the_mirrored_cause(tmp_path):
+    quads = [face((-1, 0, 0), (1, 0, 0), (0, 1, 0)), face((1, 0, 0), (1, 0, 0), (0, 1, 0), True)]
+    p, n, uv, f = merge(quads)
+    path = write_gltf(tmp_path / "mirrored.glb", [(p, n, uv, f, 0)], [material("m", normal=0)],
+                      [png(normal_codes())])  # fmt: skip
+    row, detail = check_asset(path, AssetOptions(size=32, views=1))
+    assert row["verdict"] == "disagrees"
+    worst = row["worst"]
+    assert worst["mode"] == "mitsuba" and worst["cause"].startswith("green flipped")
+    islands = {r["island"]: r for r in detail["islands"]}
+    mirrored = [r for r in islands.values() if r["mirrored"]]
+    assert len(mirrored) == 1 and worst["island"] == mirrored[0]["island"]
+    assert all(r["modes"]["tbn"]["p99"] <= 0.5 for r in islands.values())
+    plain = [r for r in islands.values() if not r["mirrored"]]
+    assert plain[0]["modes"]["mitsuba"]["p99"] <= 0.5
+
+
+# ---------------------------------------------------------------------------------- CLI
+
+
+def test_cli_validate_and_render_a_mesh_file(tmp_path, capsys):
+    quads = [face((-1, 0, 0), (1, 0, 0), (0, 1, 0)), face((1, 0, 0), (1, 0, 0), (0, 1, 0), True)]
+    p, n, uv, f = merge(quads)
+    path = write_gltf(tmp_path / "m.glb", [(p, n, uv, f, 0)], [material("m", normal=0)],
+                      [png(normal_codes())])  # fmt: skip
+    out = tmp_path / "out"
+    small = ["--out", str(out), "--size", "24"]
+    assert main(["validate", str(path), *small, "--views", "1", "--json"]) == 1
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["verdict"] == "disagrees" and len(printed["views"]) == 1
+    assert (out / "m.glb.asset.json").is_file()
+    assert main(["validate", str(path), *small, "--views", "1", "--tangents", "bogus"]) == 2
+    bad = ["--views", "1", "--normal-convention", "directx"]
+    assert main(["validate", str(path), *small, *bad]) == 2
+    assert "OpenGL by definition" in capsys.readouterr().err
+    assert main(["render", str(path), *small, "--spp", "1", "--modes", "tbn"]) == 0
+    assert (out / "m.glb.exr").is_file() and (out / "m.glb.png").is_file()
