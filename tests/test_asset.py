@@ -420,3 +420,23 @@ def test_cli_validate_and_render_a_mesh_file(tmp_path, capsys):
     assert "OpenGL by definition" in capsys.readouterr().err
     assert main(["render", str(path), *small, "--spp", "1", "--modes", "tbn"]) == 0
     assert (out / "m.glb.exr").is_file() and (out / "m.glb.png").is_file()
+
+
+@pytest.mark.parametrize(
+    ("name", "content", "match"),
+    [
+        ("bad.glb", b"not a glb at all", "not a valid glTF file"),
+        ("lost.obj", b"mtllib lost.mtl\nusemtl a\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
+         "cannot read mtllib 'lost.mtl'"),
+        ("moved.obj", b"mtllib moved.mtl\nusemtl a\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\n"
+         b"f 1/1 2/1 3/1\n",
+         "image .* not found"),
+    ],
+)  # fmt: skip
+def test_broken_assets_are_one_sentence(tmp_path, name, content, match):
+    (tmp_path / "moved.mtl").write_text("newmtl a\nmap_Kd gone.png\n")
+    path = tmp_path / name
+    path.write_bytes(content)
+    with pytest.raises(UserError, match=match) as err:
+        check_asset(path, TINY)
+    assert "\n" not in str(err.value) and str(path.name) in str(err.value)

@@ -1,0 +1,120 @@
+"""`nmcompare validate model.glb` on a production-sized asset at the default 14 views.
+
+Run: `.venv/bin/python benchmarks/bench_asset_views.py [--rings 500] [--segments 1000]
+[--texture 4096] [--views 14] [--profile] [--keep DIR]`.
+
+Writes a GLB of bench_assets.py's displaced UV sphere (2 * rings * segments triangles, a
+mirrored half) whose material names a 4096^2 8-bit albedo PNG and a 16-bit normal-map PNG
+(files beside it), then runs `nmcompare validate model.glb --views N` as a subprocess and
+prints wall seconds and peak RSS (os.wait4). `--profile` also runs the same validation
+in-process under cProfile and prints where the time goes. Shared machine: figures are noisy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import json
+import pstats
+import struct
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parents[1])]
+from bench_assets import displaced_sphere, run_measured, write_textures  # noqa: E402
+
+
+def write_glb(path: Path, pos, normals, uv, faces) -> None:
+    blob, views, accessors = bytearray(), [], []
+
+    def add(a: np.ndarray, kind: str, ctype: int) -> None:
+        data = np.ascontiguousarray(a, np.float32 if ctype == 5126 else np.uint32).tobytes()
+        views.append({"buffer": 0, "byteOffset": len(blob), "byteLength": len(data)})
+        blob.extend(data)
+        acc = {"bufferView": len(views) - 1, "componentType": ctype, "count": len(a), "type": kind}
+        if kind == "VEC3" and ctype == 5126:
+            acc.update(min=a.min(0).tolist(), max=a.max(0).tolist())
+        accessors.append(acc)
+
+    gl_uv = uv.copy()
+    gl_uv[:, 1] = 1 - gl_uv[:, 1]  # glTF's top-left origin
+    add(pos, "VEC3", 5126)
+    add(normals, "VEC3", 5126)
+    add(gl_uv, "VEC2", 5126)
+    add(faces.reshape(-1), "SCALAR", 5125)
+    doc = {
+        "asset": {"version": "2.0"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0}],
+        "meshes": [
+            {
+                "primitives": [
+                    {
+                        "attributes": {"POSITION": 0, "NORMAL": 1, "TEXCOORD_0": 2},
+                        "indices": 3,
+                        "material": 0,
+                    }
+                ]
+            }
+        ],
+        "materials": [
+            {
+                "name": "bumpy",
+                "pbrMetallicRoughness": {"baseColorTexture": {"index": 0}},
+                "normalTexture": {"index": 1},
+            }
+        ],
+        "textures": [{"source": 0}, {"source": 1}],
+        "images": [{"uri": "albedo.png"}, {"uri": "normal.png"}],
+        "accessors": accessors,
+        "bufferViews": views,
+        "buffers": [{"byteLength": len(blob)}],
+    }
+    js = json.dumps(doc).encode()
+    js += b" " * (-len(js) % 4)
+    body = struct.pack("<II", len(js), 0x4E4F534A) + js
+    body += struct.pack("<II", len(blob), 0x004E4942) + bytes(blob)
+    path.write_bytes(b"glTF" + struct.pack("<II", 2, 12 + len(body)) + body)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rings", type=int, default=500)
+    parser.add_argument("--segments", type=int, default=1000)
+    parser.add_argument("--texture", type=int, default=4096)
+    parser.add_argument("--views", type=int, default=14)
+    parser.add_argument("--size", type=int, default=256)
+    parser.add_argument("--profile", action="store_true")
+    parser.add_argument("--keep", type=Path, help="write the assets here and keep them")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = args.keep or Path(tmp)
+        folder.mkdir(parents=True, exist_ok=True)
+        t = time.perf_counter()
+        write_glb(folder / "model.glb", *displaced_sphere(args.rings, args.segments))
+        write_textures(folder, args.texture)
+        print(
+            f"assets written in {time.perf_counter() - t:.1f} s: "
+            f"{2 * args.rings * args.segments} triangles, {args.texture}^2 textures"
+        )
+        cli = [sys.executable, "-m", "nmcompare.cli", "validate", str(folder / "model.glb")]
+        flags = ["--views", str(args.views), "--size", str(args.size)]
+        code, wall, rss, last = run_measured([*cli, "--out", str(folder / "out"), *flags])
+        print(f"validate: exit {code}, {wall:.1f} s wall, peak RSS {rss:.2f} GiB; {last}")
+        if args.profile:
+            from nmcompare.asset import AssetOptions, check_asset
+
+            profile = cProfile.Profile()
+            options = AssetOptions(views=args.views, size=args.size)
+            profile.runcall(check_asset, folder / "model.glb", options)
+            stats = pstats.Stats(profile).sort_stats("cumulative")
+            stats.print_stats(r"nmcompare|mitsuba|moderngl", 25)
+
+
+if __name__ == "__main__":
+    main()
