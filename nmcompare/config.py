@@ -131,8 +131,10 @@ class Camera(Strict):
 
     @field_validator("view")
     @classmethod
-    def _view_direction(cls, value):
+    def _view_direction(cls, value, info):
         if value is not None:
+            if not info.data.get("auto"):
+                raise ValueError("'view' applies to an automatic camera only; add auto: true")
             _float32_direction(value, "'view'")
         return value
 

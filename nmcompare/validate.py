@@ -159,24 +159,34 @@ def uv_islands(positions, normals, uvs, faces) -> tuple[np.ndarray, np.ndarray]:
 
     Faces join through corners with equal position, normal and UV *and* the same UV
     orientation, so a cube's faces are separate islands, and so are the two halves of a
-    mirrored layout even where they share the seam's vertices.
+    mirrored layout even where they share the seam's vertices. Islands are numbered in
+    order of their first face. Connected components of the face-corner graph (scipy),
+    linear in the faces: no propagation whose rounds grow with an island's diameter.
     """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
     from .conventions import uv_area_sign
 
-    keys = np.concatenate([positions, normals, uvs], axis=1)
-    _, welded = np.unique(keys, axis=0, return_inverse=True)
+    # Rows as bytes (-0.0 made +0.0 first, so equal numbers weld): one sort, not a
+    # lexicographic compare of float columns.
+    keys = np.ascontiguousarray(np.concatenate([positions, normals, uvs], axis=1) + 0.0)
+    rows = keys.view(np.dtype((np.void, keys.dtype.itemsize * keys.shape[1]))).ravel()
+    _, welded = np.unique(rows, return_inverse=True)
     tri = uvs[faces]
     orientation = np.where(uv_area_sign(tri[:, 0], tri[:, 1], tri[:, 2]) < 0, -1, 1)
+    nf = len(faces)
     corners = welded.reshape(-1)[faces.reshape(-1)].reshape(faces.shape) * 2
     corners += (orientation < 0)[:, None]  # one node per (vertex, orientation)
-    label = np.arange(len(faces))
-    vertex_label = np.full(corners.max() + 1, len(faces))
-    while True:
-        np.minimum.at(vertex_label, corners.ravel(), np.repeat(label, 3))
-        new = vertex_label[corners].min(axis=1)
-        if np.array_equal(new, label):
-            break
-        label = new
+    face_of = np.repeat(np.arange(nf), 3)
+    nodes = nf + int(corners.max()) + 1
+    graph = coo_matrix(
+        (np.ones(3 * nf, np.int8), (face_of, nf + corners.ravel())), shape=(nodes, nodes)
+    )
+    _, component = connected_components(graph, directed=False)
+    first_face = np.full(component.max() + 1, nf)
+    np.minimum.at(first_face, component[:nf], np.arange(nf))
+    label = first_face[component[:nf]]
     _, first, island = np.unique(label, return_index=True, return_inverse=True)
     return island, orientation[first]
 

@@ -440,3 +440,11 @@ def test_broken_assets_are_one_sentence(tmp_path, name, content, match):
     with pytest.raises(UserError, match=match) as err:
         check_asset(path, TINY)
     assert "\n" not in str(err.value) and str(path.name) in str(err.value)
+
+
+def test_view_without_auto_is_refused(write_scene):
+    from nmcompare.config import load_config
+
+    text = "camera: {view: [1.0, 0.0, 0.0]}\nobjects:\n  - mesh: cube\n"
+    with pytest.raises(UserError, match=r"scene.yaml:1: camera.view .* add auto: true"):
+        load_config(write_scene(text))
