@@ -287,7 +287,9 @@ def check_asset(path: Path, options: AssetOptions = AssetOptions()) -> tuple[dic
     views = []
     points = [o.mesh.positions for o in objects]
     for direction in view_directions(options.views):
-        camera = framed(config.scene.camera.model_copy(update={"view": direction}), points, "")
+        camera = framed(
+            config.scene.camera.model_copy(update={"view": direction}), points, str(path)
+        )
         one = SceneConfig(config.scene.model_copy(update={"camera": camera}), config.path, "")
         report = validate(
             one, objects, modes=modes, tolerance=options.tolerance, shading_check=False,

@@ -365,10 +365,11 @@ def test_coverage_one_view_sees_three_faces_the_default_views_all_six(tmp_path):
     assert len(detail["views"]) == 14
     assert every["coverage"] == {"triangles": 1.0, "islands_seen": 6, "islands_unchecked": 0}
     assert every["verdict"] == "agrees", every["worst"]
-    # Merged per island, not per view: each face's pixels from several views add up.
-    assert (
-        min(r["pixels"] for r in detail["islands"])
-        > max(v["compared_px"] for v in detail["views"]) / 3
+    # Merged per island, not per view: every compared pixel of every view is in one island.
+    views_px = sum(v["compared_px"] for v in detail["views"])
+    assert sum(r["pixels"] for r in detail["islands"]) == views_px
+    assert max(r["pixels"] for r in detail["islands"]) > max(
+        v["compared_px"] for v in detail["views"]
     )
 
 
