@@ -286,6 +286,7 @@ def check_asset(path: Path, options: AssetOptions = AssetOptions()) -> tuple[dic
     causes: dict[tuple[str, int], tuple[int, str]] = {}  # (mode, key) -> (pixels, cause)
     views = []
     points = [o.mesh.positions for o in objects]
+    cache: dict = {}  # vertex buffers, Mitsuba scene and BSDFs: built once for every view
     for direction in view_directions(options.views):
         camera = framed(
             config.scene.camera.model_copy(update={"view": direction}), points, str(path)
@@ -293,7 +294,7 @@ def check_asset(path: Path, options: AssetOptions = AssetOptions()) -> tuple[dic
         one = SceneConfig(config.scene.model_copy(update={"camera": camera}), config.path, "")
         report = validate(
             one, objects, modes=modes, tolerance=options.tolerance, shading_check=False,
-            islands=islands,
+            islands=islands, cache=cache,
         )  # fmt: skip
         ids = report.pixel_ids
         mask = ids["object"] >= 0

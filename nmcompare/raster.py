@@ -178,6 +178,8 @@ class RasterObject:
     albedo: np.ndarray = field(default_factory=lambda: _constant((0.5, 0.5, 0.5)))
     normal_map: np.ndarray = field(default_factory=lambda: _constant((0.5, 0.5, 1.0)))
     filter: str = "bilinear"
+    vertex_data: np.ndarray | None = None
+    """`vertex_data(self)` when the caller keeps it (several views of one mesh), else None."""
 
 
 @dataclass
@@ -417,6 +419,12 @@ def _image(img, name: str) -> np.ndarray:
     return np.ascontiguousarray(a)
 
 
+def vertex_data(obj: RasterObject) -> np.ndarray:
+    """The vertex buffer `rasterize` draws for `obj` (camera-independent, so views of one
+    mesh can share it)."""
+    return obj.vertex_data if obj.vertex_data is not None else _vertex_data(obj)
+
+
 def _vertex_data(obj: RasterObject) -> np.ndarray:
     """Un-indexed per-corner attributes, (3F, 17) float32: the layout of `_ATTRIBUTES`."""
     pos = np.asarray(obj.positions, np.float64)
@@ -521,7 +529,7 @@ def rasterize(camera: RasterCamera, objects, lights=()) -> RasterResult:
         ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
 
         for oid, obj in enumerate(objects):
-            data = _vertex_data(obj)
+            data = vertex_data(obj)
             if data.shape[0] == 0:
                 continue
             textures = []

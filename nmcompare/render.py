@@ -111,12 +111,13 @@ def _image(values: np.ndarray, valid: np.ndarray, h: int, w: int) -> np.ndarray:
     return values.reshape(h, w, -1).astype(np.float32)
 
 
-def first_hit(mi, scene, parts) -> tuple[FirstHit, Callable]:
-    """Trace one ray per pixel centre; return the mode-independent layers and a function
-    giving the world-space shading normals of a mode's `parts` at those same hits."""
+def first_hit(mi, scene, parts, sensor=None) -> tuple[FirstHit, Callable]:
+    """Trace one ray per pixel centre (of `sensor`, default the scene's); return the
+    mode-independent layers and a function giving the world-space shading normals of a
+    mode's `parts` at those same hits."""
     import drjit as dr
 
-    rays, (h, w) = pixel_centre_rays(mi, scene.sensors()[0])
+    rays, (h, w) = pixel_centre_rays(mi, sensor or scene.sensors()[0])
     si = scene.ray_intersect(rays)
     masks = _shape_masks(mi, si, [shape for shape, _ in parts])
     hit = _first_hit_layers(si, masks, h, w)
@@ -131,23 +132,38 @@ def first_hit(mi, scene, parts) -> tuple[FirstHit, Callable]:
 
 
 def mode_normals(
-    config: SceneConfig, objects: list[PreparedObject], modes: list[str]
+    config: SceneConfig, objects: list[PreparedObject], modes: list[str], cache=None
 ) -> tuple[FirstHit, dict[str, dict[str, np.ndarray]]]:
     """First-hit normals of several modes without rendering radiance, as
     {mode: {"normal": ..., "mapped_normal": ...}} (see `scene.Shading`). All modes share
     one scene's hits; each mode's BSDFs are evaluated at them.
+
+    `cache` (a dict the caller keeps, for several cameras on the same objects, lights and
+    modes): the scene and each mode's bound BSDFs are built once and reused; the camera
+    comes from `config` every time.
     """
+    from .scene import sensor_dict
+
     mi = load_mitsuba(config.scene.render.variant)
-    scene, parts = build_scene(mi, config, objects, "flat")
-    hit, normals = first_hit(mi, scene, parts)
+    shared = cache is not None
+    cache = cache if shared else {}
+    if "scene" not in cache:
+        cache["scene"] = build_scene(mi, config, objects, "flat")
+    scene, parts = cache["scene"]
+    sensor = mi.load_dict(sensor_dict(mi, config)) if shared else None  # this call's camera
+    hit, normals = first_hit(mi, scene, parts, sensor)
     out = {}
     for mode in modes:
-        mode_parts = []
-        for (shape, _), obj in zip(parts, objects, strict=True):
-            shading = shading_for(mi, config, obj, mode)
-            shading.bind(shape)
-            mode_parts.append((shape, shading))
-        out[mode] = {key: normals(mode_parts, key) for key in ("normal", "mapped_normal")}
+        if ("mode", mode) not in cache:
+            mode_parts = []
+            for (shape, _), obj in zip(parts, objects, strict=True):
+                shading = shading_for(mi, config, obj, mode)
+                shading.bind(shape)
+                mode_parts.append((shape, shading))
+            cache[("mode", mode)] = mode_parts
+        out[mode] = {
+            key: normals(cache[("mode", mode)], key) for key in ("normal", "mapped_normal")
+        }
     return hit, out
 
 

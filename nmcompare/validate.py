@@ -122,8 +122,9 @@ class ValidationReport:
         }
 
 
-def raster_inputs(config: SceneConfig, objects: list[PreparedObject]):
-    """The rasterizer's camera, objects and lights for the same scene."""
+def raster_inputs(config: SceneConfig, objects: list[PreparedObject], cache=None):
+    """The rasterizer's camera, objects and lights for the same scene; with `cache` (a dict
+    kept by the caller over several cameras) each object's vertex buffer is built once."""
     from . import raster
 
     cam = config.scene.camera
@@ -142,9 +143,14 @@ def raster_inputs(config: SceneConfig, objects: list[PreparedObject]):
             albedo=o.albedo,
             normal_map=o.normal_map if o.normal_map is not None else flat,
             filter=o.filter,
+            vertex_data=None if cache is None else cache.get(("raster", k)),
         )
-        for o in objects
+        for k, o in enumerate(objects)
     ]
+    if cache is not None:
+        for k, robj in enumerate(robjects):
+            if robj.vertex_data is None:
+                robj.vertex_data = cache[("raster", k)] = raster.vertex_data(robj)
     lights = []
     for light in config.scene.lights:
         if light.type == "point":
@@ -239,20 +245,27 @@ def validate(
     reference_objects: list[PreparedObject] | None = None,
     shading_check: bool = True,
     islands: list[tuple[np.ndarray, np.ndarray]] | None = None,
+    cache: dict | None = None,
 ) -> ValidationReport:
     """Compare each tangent-space mode's normals with the raster reference.
 
     `reference_objects` (default: `objects`) feed the rasterizer; passing deliberately
     broken `objects` shows what a wrong tangent looks like. `islands`: `uv_islands` of each
     reference object, when the caller has them already (several views of one model).
+    `cache`: a dict the caller keeps over several calls that differ only in the camera
+    (`nmcompare.asset`'s views): vertex buffers, the Mitsuba scene and the bound BSDFs are
+    built once.
     """
     from .raster import rasterize
     from .render import finite_normals, mode_normals
 
     modes = [m for m in (modes or config.scene.modes) if m in TANGENT_MODES] or list(TANGENT_MODES)
     reference_objects = reference_objects or objects
-    ras = rasterize(*raster_inputs(config, reference_objects))
-    hit, normals = mode_normals(config, objects, modes)
+    raster_cache = None if cache is None else cache.setdefault("raster", {})
+    ras = rasterize(*raster_inputs(config, reference_objects, raster_cache))
+    hit, normals = mode_normals(
+        config, objects, modes, None if cache is None else cache.setdefault("mitsuba", {})
+    )
     compared = (
         hit.valid & ras.mask & (hit.object_id == ras.object_id) & (hit.prim_id == ras.prim_id)
     )

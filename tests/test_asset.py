@@ -449,3 +449,28 @@ def test_view_without_auto_is_refused(write_scene):
     text = "camera: {view: [1.0, 0.0, 0.0]}\nobjects:\n  - mesh: cube\n"
     with pytest.raises(UserError, match=r"scene.yaml:1: camera.view .* add auto: true"):
         load_config(write_scene(text))
+
+
+def test_views_sharing_one_cache_match_fresh_validations(tmp_path):
+    """The cache (vertex buffers, Mitsuba scene, bound BSDFs) changes no pixel: a second
+    camera validated with the first's cache equals a fresh validation."""
+    from nmcompare.config import SceneConfig
+    from nmcompare.framing import framed
+    from nmcompare.validate import validate
+
+    path = cube_asset(tmp_path)
+    config = config_for_asset(path, AssetOptions(size=24))
+    objects = prepare_objects(config)
+    points = [o.mesh.positions for o in objects]
+    cache, reports = {}, []
+    for view in ((1.0, 1.0, 1.0), (-1.0, 0.2, 0.5)):
+        cam = framed(config.scene.camera.model_copy(update={"view": view}), points, "x")
+        one = SceneConfig(config.scene.model_copy(update={"camera": cam}), config.path, "")
+        cached = validate(one, objects, ["mitsuba", "tbn"], shading_check=False, cache=cache)
+        fresh = validate(one, objects, ["mitsuba", "tbn"], shading_check=False)
+        reports.append(fresh)
+        for mode in ("mitsuba", "tbn"):
+            np.testing.assert_array_equal(cached.angle_images[mode], fresh.angle_images[mode])
+        for key in ("object", "prim", "island"):
+            np.testing.assert_array_equal(cached.pixel_ids[key], fresh.pixel_ids[key])
+    assert not np.array_equal(reports[0].pixel_ids["prim"], reports[1].pixel_ids["prim"])
