@@ -535,7 +535,7 @@ def rasterize(camera: RasterCamera, objects, lights=()) -> RasterResult:
             textures = []
             for img, name in ((obj.albedo, "albedo"), (obj.normal_map, "normal_map")):
                 a = _image(img, name)
-                tex = ctx.texture((a.shape[1], a.shape[0]), 3, data=a.tobytes(), dtype="f4")
+                tex = ctx.texture((a.shape[1], a.shape[0]), 3, data=a, dtype="f4")
                 tex.filter = (moderngl.NEAREST, moderngl.NEAREST)  # unused: texelFetch
                 textures.append(tex)
             owned += textures
@@ -543,7 +543,7 @@ def rasterize(camera: RasterCamera, objects, lights=()) -> RasterResult:
             textures[1].use(location=1)
             prog["filter_mode"].value = 0 if obj.filter == "nearest" else 1
             prog["object_id"].value = float(oid)
-            vbo = ctx.buffer(data.tobytes())
+            vbo = ctx.buffer(data)
             owned.append(vbo)
             vao = ctx.vertex_array(prog, [(vbo, *_ATTRIBUTES)])
             owned.append(vao)
