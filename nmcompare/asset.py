@@ -193,12 +193,13 @@ def add_arguments(parser, views: bool) -> None:
 
 
 def options_from(args) -> AssetOptions:
+    """AssetOptions from a command's flags (those it lacks keep their defaults)."""
     return AssetOptions(
         views=getattr(args, "views", None),
-        tangents=args.tangents,
-        normal_convention=args.normal_convention,
+        tangents=getattr(args, "tangents", None),
+        normal_convention=getattr(args, "normal_convention", None),
         tolerance=getattr(args, "tolerance", DEFAULT_TOLERANCE),
-        size=args.size,
+        size=getattr(args, "size", AssetOptions.size),
     )
 
 

@@ -168,10 +168,11 @@ def check_tolerance(tolerance: float) -> None:
 
 def cmd_plan(args: argparse.Namespace) -> None:
     """Print the effect plan's decisions for a scene, each with its reason."""
+    from .asset import load_scene, options_from
     from .plan import make_plan
     from .scene import prepare_objects
 
-    cfg = load_config(args.config)
+    cfg = load_scene(args.config, options_from(args))  # a scene file or a mesh file
     mode_list = parse_modes(args.modes, args.config)
     plan = make_plan(cfg, prepare_objects(cfg), mode_list, args.plan)
     for line in plan.lines():
