@@ -77,6 +77,15 @@ def _check_options(path: Path, options: AssetOptions) -> None:
                 f"--normal-convention {options.normal_convention}: {path} is glTF, whose "
                 "normal maps are OpenGL by definition; drop the flag (it is for OBJ files)."
             )
+    from .modes import TANGENT_MODES
+
+    if not options.modes or any(m not in TANGENT_MODES for m in options.modes):
+        raise UserError(
+            f"modes {list(options.modes)} are not valid (for {path}); validate compares the "
+            f"tangent-space modes {', '.join(TANGENT_MODES)}, each at most once."
+        )
+    if len(set(options.modes)) != len(options.modes):
+        raise UserError(f"modes {list(options.modes)} list a mode twice (for {path}).")
     if options.views is not None and not 1 <= options.views <= 1000:
         raise UserError(f"--views {options.views} is not valid (for {path}); use 1 to 1000.")
     if not 1 <= options.size <= 16384:

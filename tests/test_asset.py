@@ -474,3 +474,18 @@ def test_views_sharing_one_cache_match_fresh_validations(tmp_path):
         for key in ("object", "prim", "island"):
             np.testing.assert_array_equal(cached.pixel_ids[key], fresh.pixel_ids[key])
     assert not np.array_equal(reports[0].pixel_ids["prim"], reports[1].pixel_ids["prim"])
+
+
+@pytest.mark.parametrize(
+    ("options", "match"),
+    [
+        (AssetOptions(modes=("flat",)), "tangent-space modes"),
+        (AssetOptions(modes=("tbn", "tbn")), "twice"),
+        (AssetOptions(views=0), "--views 0 is not valid"),
+        (AssetOptions(tangents="sideways"), "--tangents sideways"),
+    ],
+)
+def test_bad_options_are_one_sentence(tmp_path, options, match):
+    path = cube_asset(tmp_path)
+    with pytest.raises(UserError, match=match):
+        config_for_asset(path, options)
