@@ -93,6 +93,9 @@ class ValidationReport:
     normal_images: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
     policy_masks: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
     compared: np.ndarray | None = field(default=None, repr=False)
+    pixel_ids: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    """Per pixel: 'object', 'prim' (triangle) and 'island' indices, -1 where not compared
+    (`nmcompare.asset` merges views and measures coverage with them)."""
 
     @property
     def disagreeing(self) -> list[str]:
@@ -119,8 +122,9 @@ class ValidationReport:
         }
 
 
-def raster_inputs(config: SceneConfig, objects: list[PreparedObject]):
-    """The rasterizer's camera, objects and lights for the same scene."""
+def raster_inputs(config: SceneConfig, objects: list[PreparedObject], cache=None):
+    """The rasterizer's camera, objects and lights for the same scene; with `cache` (a dict
+    kept by the caller over several cameras) each object's vertex buffer is built once."""
     from . import raster
 
     cam = config.scene.camera
@@ -139,9 +143,14 @@ def raster_inputs(config: SceneConfig, objects: list[PreparedObject]):
             albedo=o.albedo,
             normal_map=o.normal_map if o.normal_map is not None else flat,
             filter=o.filter,
+            vertex_data=None if cache is None else cache.get(("raster", k)),
         )
-        for o in objects
+        for k, o in enumerate(objects)
     ]
+    if cache is not None:
+        for k, robj in enumerate(robjects):
+            if robj.vertex_data is None:
+                robj.vertex_data = cache[("raster", k)] = raster.vertex_data(robj)
     lights = []
     for light in config.scene.lights:
         if light.type == "point":
@@ -156,24 +165,34 @@ def uv_islands(positions, normals, uvs, faces) -> tuple[np.ndarray, np.ndarray]:
 
     Faces join through corners with equal position, normal and UV *and* the same UV
     orientation, so a cube's faces are separate islands, and so are the two halves of a
-    mirrored layout even where they share the seam's vertices.
+    mirrored layout even where they share the seam's vertices. Islands are numbered in
+    order of their first face. Connected components of the face-corner graph (scipy),
+    linear in the faces: no propagation whose rounds grow with an island's diameter.
     """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
     from .conventions import uv_area_sign
 
-    keys = np.concatenate([positions, normals, uvs], axis=1)
-    _, welded = np.unique(keys, axis=0, return_inverse=True)
+    # Rows as bytes (-0.0 made +0.0 first, so equal numbers weld): one sort, not a
+    # lexicographic compare of float columns.
+    keys = np.ascontiguousarray(np.concatenate([positions, normals, uvs], axis=1) + 0.0)
+    rows = keys.view(np.dtype((np.void, keys.dtype.itemsize * keys.shape[1]))).ravel()
+    _, welded = np.unique(rows, return_inverse=True)
     tri = uvs[faces]
     orientation = np.where(uv_area_sign(tri[:, 0], tri[:, 1], tri[:, 2]) < 0, -1, 1)
+    nf = len(faces)
     corners = welded.reshape(-1)[faces.reshape(-1)].reshape(faces.shape) * 2
     corners += (orientation < 0)[:, None]  # one node per (vertex, orientation)
-    label = np.arange(len(faces))
-    vertex_label = np.full(corners.max() + 1, len(faces))
-    while True:
-        np.minimum.at(vertex_label, corners.ravel(), np.repeat(label, 3))
-        new = vertex_label[corners].min(axis=1)
-        if np.array_equal(new, label):
-            break
-        label = new
+    face_of = np.repeat(np.arange(nf), 3)
+    nodes = nf + int(corners.max()) + 1
+    graph = coo_matrix(
+        (np.ones(3 * nf, np.int8), (face_of, nf + corners.ravel())), shape=(nodes, nodes)
+    )
+    _, component = connected_components(graph, directed=False)
+    first_face = np.full(component.max() + 1, nf)
+    np.minimum.at(first_face, component[:nf], np.arange(nf))
+    label = first_face[component[:nf]]
     _, first, island = np.unique(label, return_index=True, return_inverse=True)
     return island, orientation[first]
 
@@ -225,27 +244,39 @@ def validate(
     tolerance: float = DEFAULT_TOLERANCE,
     reference_objects: list[PreparedObject] | None = None,
     shading_check: bool = True,
+    islands: list[tuple[np.ndarray, np.ndarray]] | None = None,
+    cache: dict | None = None,
 ) -> ValidationReport:
     """Compare each tangent-space mode's normals with the raster reference.
 
     `reference_objects` (default: `objects`) feed the rasterizer; passing deliberately
-    broken `objects` shows what a wrong tangent looks like.
+    broken `objects` shows what a wrong tangent looks like. `islands`: `uv_islands` of each
+    reference object, when the caller has them already (several views of one model).
+    `cache`: a dict the caller keeps over several calls that differ only in the camera
+    (`nmcompare.asset`'s views): vertex buffers, the Mitsuba scene and the bound BSDFs are
+    built once.
     """
     from .raster import rasterize
     from .render import finite_normals, mode_normals
 
     modes = [m for m in (modes or config.scene.modes) if m in TANGENT_MODES] or list(TANGENT_MODES)
     reference_objects = reference_objects or objects
-    ras = rasterize(*raster_inputs(config, reference_objects))
-    hit, normals = mode_normals(config, objects, modes)
+    raster_cache = None if cache is None else cache.setdefault("raster", {})
+    ras = rasterize(*raster_inputs(config, reference_objects, raster_cache))
+    hit, normals = mode_normals(
+        config, objects, modes, None if cache is None else cache.setdefault("mitsuba", {})
+    )
     compared = (
         hit.valid & ras.mask & (hit.object_id == ras.object_id) & (hit.prim_id == ras.prim_id)
     )
     islands, orientations = zip(
-        *[
-            uv_islands(o.mesh.positions, o.mesh.normals, o.mesh.uvs, o.mesh.faces)
-            for o in reference_objects
-        ],
+        *(
+            islands
+            or [
+                uv_islands(o.mesh.positions, o.mesh.normals, o.mesh.uvs, o.mesh.faces)
+                for o in reference_objects
+            ]
+        ),
         strict=True,
     )
     island_of_pixel = np.full(hit.valid.shape, -1)
@@ -253,6 +284,11 @@ def validate(
         here = compared & (hit.object_id == k)
         island_of_pixel[here] = island[hit.prim_id[here]]
     report = ValidationReport(config.scene.name, tolerance, {}, compared=compared)
+    report.pixel_ids = {
+        "object": np.where(compared, hit.object_id, -1),
+        "prim": np.where(compared, hit.prim_id, -1),
+        "island": island_of_pixel,
+    }
     report.normal_images["raster"] = ras.normal
     for mode in modes:
         mapped, _ = finite_normals(normals[mode]["mapped_normal"])
