@@ -20,7 +20,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from . import budget, outputs
+from . import budget, library, outputs
 from .config import MAX_SPP, MODES, load_config
 from .errors import UserError, cut
 from .validate import DEFAULT_TOLERANCE
@@ -184,6 +184,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from .validate import TANGENT_MODES, validate
 
     check_tolerance(args.tolerance)
+    if library.wants_library(args.config):
+        return library.command(args, console, out_console)
+    args.config = args.config[0]
     cfg = load_config(args.config)
     print_notes(cfg)
     objects = prepare_objects(cfg)
@@ -267,10 +270,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    def command(name, run, help, description):
+    def command(name, run, help, description, paths=False):
         """A subcommand taking a scene file and an output folder, as every one does."""
         p = sub.add_parser(name, help=help, description=description)
-        p.add_argument("config", type=Path, help="scene YAML file")
+        if paths:  # validate: one scene or mesh file, or a library (library.wants_library)
+            what = "scene YAML or mesh file; or several, a folder or a glob"
+            p.add_argument("config", type=Path, nargs="+", metavar="PATH", help=what)
+        else:
+            p.add_argument("config", type=Path, help="scene YAML file")
         # A string, not a Path: Path('') is '.', and an empty --out must be refused.
         p.add_argument("--out", default="out", help="output folder (default: out)")
         p.set_defaults(run=run)
@@ -302,7 +309,9 @@ def build_parser() -> argparse.ArgumentParser:
         "check tangent-space modes against the OpenGL raster reference",
         "Per-pixel angle between each tangent-space mode's shading normal and the raster "
         "reference's. Exit 0: every mode agrees; 1: some mode disagrees; 2: bad input.",
+        paths=True,
     )
+    library.add_arguments(p)
     p.add_argument(
         "--tolerance",
         type=float,

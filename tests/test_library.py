@@ -1,0 +1,180 @@
+"""The library: discovery, one process per asset, its timeout, memory cap and crash rows,
+the local and Dask backends giving the same rows, and the command's exit status."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from nmcompare import library
+from nmcompare.errors import UserError
+from nmcompare.mesh_files import load_mesh_file
+from nmcompare.validate import uv_islands
+
+REPO = Path(__file__).resolve().parents[1]
+MESHES = REPO / "res" / "meshes"
+MESH_WORKER = "test_library:mesh_row"
+
+
+def mesh_row(path: Path, out_dir: Path, options) -> dict:
+    """A real worker for the plumbing tests: read the mesh, count its UV islands, write a
+    file, and call an asset with a mirrored island 'disagrees' (nothing is rendered)."""
+    mesh = load_mesh_file(path, str(path.name)).mesh
+    island, orientation = uv_islands(mesh.positions, mesh.normals, mesh.uvs, mesh.faces)
+    (out_dir / "islands.json").write_text(json.dumps(island.tolist()))
+    mirrored = bool((orientation < 0).any())
+    return {
+        "asset": str(path),
+        "primitives": 1,
+        "islands": len(orientation),
+        "verdict": "disagrees" if mirrored else "agrees",
+        "worst": None,
+        "coverage": {"triangles": 1.0, "islands_seen": len(orientation), "islands_unchecked": 0},
+        "not_checked": [],
+        "seconds": 0.0,
+        "error": None,
+    }
+
+
+QUAD = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nf 1/1 2/2 3/3 4/4\n"
+"""One UV island, not mirrored: the plumbing worker calls it 'agrees'."""
+
+
+@pytest.fixture
+def folder(tmp_path) -> Path:
+    """Five assets (two in a subfolder, one corrupt), a scene file and a link leading out."""
+    root = tmp_path / "assets"
+    (root / "sub").mkdir(parents=True)
+    shutil.copy(MESHES / "tangent_panel.glb", root / "panel.glb")
+    (root / "quad.obj").write_text(QUAD)
+    shutil.copy(MESHES / "mirrored_panel.obj", root / "sub" / "mirrored.obj")
+    shutil.copy(MESHES / "tangent_panel.gltf", root / "sub" / "panel.gltf")
+    (root / "broken.glb").write_bytes(b"glTF\x02\x00\x00\x00garbage")
+    (root / "notes.yaml").write_text("name: x\n")
+    outside = tmp_path / "outside.obj"
+    shutil.copy(MESHES / "tangent_panel.obj", outside)
+    (root / "link_out.obj").symlink_to(outside)
+    (root / "linked_dir").symlink_to(tmp_path, target_is_directory=True)
+    return root
+
+
+def rows_without_seconds(rows):
+    return [{k: v for k, v in row.items() if k != "seconds"} for row in rows]
+
+
+def test_discovery_walks_sorted_and_stays_in_the_folder(folder):
+    names = [a.name for a in library.discover([folder])]
+    assert names == ["broken.glb", "panel.glb", "quad.obj", "sub/mirrored.obj", "sub/panel.gltf"]
+    ids = [a.id for a in library.discover([folder])]
+    assert ids == ["broken_glb", "panel_glb", "quad_obj", "sub__mirrored_obj", "sub__panel_gltf"]
+    glob = library.discover([str(folder / "**" / "*.gl*")])
+    assert [a.path.name for a in glob] == ["broken.glb", "panel.glb", "panel.gltf"]
+    # The same file twice is one asset; a scene file or a missing path is refused.
+    assert len(library.discover([folder / "panel.glb", folder / "panel.glb"])) == 1
+    for bad in ([folder / "notes.yaml"], [folder / "missing.glb"], [folder / "*.fbx"]):
+        with pytest.raises(UserError):
+            library.discover(bad)
+
+
+def test_a_link_inside_the_folder_counts(folder):
+    (folder / "again.glb").symlink_to(folder / "panel.glb")
+    assert "again.glb" in [a.name for a in library.discover([folder])]
+
+
+def test_colliding_output_folders_are_refused(tmp_path):
+    (tmp_path / "a__b.obj").write_text("")
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "b.obj").write_text("")
+    with pytest.raises(UserError, match="share the output folder"):
+        library.discover([tmp_path])
+
+
+def test_wants_library(folder):
+    assert library.wants_library([folder])
+    assert library.wants_library([folder / "panel.glb", folder / "broken.glb"])
+    assert library.wants_library([Path(f"{folder}/*.glb")])
+    assert not library.wants_library([folder / "panel.glb"])
+
+
+def test_each_asset_is_a_row_and_a_broken_one_is_one_sentence(folder, tmp_path):
+    out = tmp_path / "out"
+    rows = library.validate_library([folder], out, None, jobs=2, worker=MESH_WORKER)
+    verdicts = {r["asset"]: r["verdict"] for r in rows}
+    assert list(verdicts.items()) == [
+        ("broken.glb", "error"),
+        ("panel.glb", "disagrees"),  # its panel has a mirrored half
+        ("quad.obj", "agrees"),
+        ("sub/mirrored.obj", "disagrees"),
+        ("sub/panel.gltf", "disagrees"),
+    ]
+    broken = rows[0]["error"]
+    assert "broken.glb" in broken and "\n" not in broken and "Traceback" not in broken
+    assert library.exit_code(rows) == 1
+    # The worker wrote into each asset's own folder; the JSON Lines file is the rows.
+    assert json.loads((out / "sub__mirrored_obj" / "islands.json").read_text())
+    lines = (out / "assets.jsonl").read_text().splitlines()
+    assert [json.loads(line) for line in lines] == rows
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporaries, no lock
+
+
+def test_jobs_and_serial_give_the_same_rows(folder, tmp_path):
+    serial = library.validate_library([folder], tmp_path / "a", None, jobs=1, worker=MESH_WORKER)
+    two = library.validate_library([folder], tmp_path / "b", None, jobs=2, worker=MESH_WORKER)
+    assert rows_without_seconds(serial) == rows_without_seconds(two)
+
+
+@pytest.mark.parametrize(
+    ("hook", "message"),
+    [
+        ("NMCOMPARE_TEST_CRASH_ON", "killed by SIGSEGV"),
+        ("NMCOMPARE_TEST_HANG_ON", "timed out after 3 s"),
+        ("NMCOMPARE_TEST_MEMORY_ON", "used more than 0.5 GiB"),
+    ],
+)
+def test_a_crash_a_hang_or_a_memory_blowup_is_one_error_row(
+    folder, tmp_path, monkeypatch, hook, message
+):
+    monkeypatch.setenv(hook, "mirrored.obj")  # named relative to the folder given
+    rows = library.validate_library(
+        [folder / "quad.obj", folder / "sub"],
+        tmp_path / "out",
+        None,
+        jobs=2,
+        timeout_s=3,
+        memory_gib=0.5,
+        worker=MESH_WORKER,
+    )
+    verdicts = {r["asset"]: r["verdict"] for r in rows}
+    assert verdicts == {"quad.obj": "agrees", "mirrored.obj": "error", "panel.gltf": "disagrees"}
+    (bad,) = [r for r in rows if r["verdict"] == "error"]
+    assert message in bad["error"], bad["error"]
+
+
+def test_dask_local_cluster_gives_the_same_rows(folder, tmp_path, monkeypatch):
+    distributed = pytest.importorskip("distributed")
+    local = library.validate_library([folder], tmp_path / "a", None, jobs=2, worker=MESH_WORKER)
+    monkeypatch.setenv("NMCOMPARE_TEST_CRASH_ON", "quad.obj")
+    with (
+        distributed.LocalCluster(
+            n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        rows = library.validate_library(
+            [folder], tmp_path / "b", None, backend=client, worker=MESH_WORKER
+        )
+    expected, got = rows_without_seconds(local), rows_without_seconds(rows)
+    assert expected[2]["verdict"] == "agrees"  # quad.obj, crashed on the cluster only
+    assert got[2]["verdict"] == "error" and "SIGSEGV" in got[2]["error"]
+    assert got[:2] + got[3:] == expected[:2] + expected[3:]
+
+
+def test_bad_limits_are_user_errors(folder, tmp_path):
+    for kwargs in ({"jobs": 0}, {"timeout_s": 0}, {"memory_gib": -1.0}):
+        with pytest.raises(UserError):
+            library.validate_library([folder], tmp_path / "out", None, **kwargs)
+    assert not (tmp_path / "out").exists()
+
