@@ -384,7 +384,9 @@ def validate_library(
 
         memory_gib = 0.8 * psutil.virtual_memory().total / 2**30 / parallel
     # Dr.Jit threads per worker, so that N workers do not each start one per core.
-    threads = (os.cpu_count() or 1) // parallel if backend is None and parallel > 1 else None
+    threads = (
+        max(1, (os.cpu_count() or 1) // parallel) if backend is None and parallel > 1 else None
+    )
     job_list = [
         Job(a.name, str(a.path), str(out_dir / a.id), options, worker, timeout_s, memory_gib,
             threads)

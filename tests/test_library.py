@@ -177,4 +177,3 @@ def test_bad_limits_are_user_errors(folder, tmp_path):
         with pytest.raises(UserError):
             library.validate_library([folder], tmp_path / "out", None, **kwargs)
     assert not (tmp_path / "out").exists()
-
