@@ -46,9 +46,9 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 
 from . import outputs
+from .asset import ASSET_SUFFIXES
 from .errors import UserError, cut
 
-ASSET_SUFFIXES = (".gltf", ".glb", ".obj")
 DEFAULT_WORKER = "nmcompare.asset:validate_asset"
 DEFAULT_TIMEOUT_S = 600.0
 JSONL_NAME = "assets.jsonl"
@@ -315,7 +315,6 @@ def _child_main() -> None:
             drjit.set_thread_count(job.threads)
         module, _, name = job.worker.partition(":")
         worker = getattr(importlib.import_module(module), name)
-        Path(job.out_dir).mkdir(parents=True, exist_ok=True)
         row = worker(Path(job.path), Path(job.out_dir), job.options)
         row = dict(row, asset=job.asset)
     except UserError as err:
@@ -560,23 +559,13 @@ def add_arguments(parser) -> None:
     )
 
 
-def asset_options(args):
-    """AssetOptions from whichever of its fields the command line has."""
-    from .asset import AssetOptions
-
-    given = {
-        field.name: getattr(args, field.name)
-        for field in dataclasses.fields(AssetOptions)
-        if getattr(args, field.name, None) is not None
-    }
-    return AssetOptions(**given)
-
-
 def command(args, console, out_console) -> int:
     """`nmcompare validate PATH...` on a library: the table (or JSON Lines with --json)."""
     paths = list(args.config)
     check_limits(args.jobs, args.timeout, args.memory_gib)
-    options = asset_options(args)
+    from .asset import options_from
+
+    options = options_from(args)
     assets = discover(paths)  # bad paths are refused before anything is created
     done: list[dict] = []
     status = console.status(f"validating {len(assets)} assets ...")

@@ -24,6 +24,7 @@ def mesh_row(path: Path, out_dir: Path, options) -> dict:
     file, and call an asset with a mirrored island 'disagrees' (nothing is rendered)."""
     mesh = load_mesh_file(path, str(path.name)).mesh
     island, orientation = uv_islands(mesh.positions, mesh.normals, mesh.uvs, mesh.faces)
+    out_dir.mkdir()
     (out_dir / "islands.json").write_text(json.dumps(island.tolist()))
     mirrored = bool((orientation < 0).any())
     return {
