@@ -10,6 +10,7 @@ may have been imported before nmcompare, with the system's LLVM 15.
 from __future__ import annotations
 
 import functools
+import os
 import sys
 
 from .errors import UserError
@@ -17,14 +18,20 @@ from .llvm import check_drjit_backend, ensure_libllvm
 
 DEFAULT_VARIANT = "llvm_ad_rgb"
 SUPPORTED_VARIANTS = ("llvm_ad_rgb", "cuda_ad_rgb")
+THREADS_ENV = "NMCOMPARE_DRJIT_THREADS"
+"""Dr.Jit's thread count, when set: `nmcompare.library` gives each of N parallel workers
+its share of the cores (Dr.Jit has no environment variable of its own for it)."""
 
 
 @functools.cache
 def _import_mitsuba():
     if "drjit" not in sys.modules:
         ensure_libllvm()  # the clear error where no usable libLLVM exists
-    import drjit  # noqa: F401  (imported for its side effect of loading libLLVM)
+    import drjit  # (imported first for its side effect of loading libLLVM)
     import mitsuba
+
+    if os.environ.get(THREADS_ENV, "").isdigit() and int(os.environ[THREADS_ENV]) > 0:
+        drjit.set_thread_count(int(os.environ[THREADS_ENV]))
 
     return mitsuba
 

@@ -47,6 +47,7 @@ from pathlib import Path
 
 from . import outputs
 from .asset import ASSET_SUFFIXES
+from .backend import THREADS_ENV
 from .errors import UserError, cut
 
 DEFAULT_WORKER = "nmcompare.asset:validate_asset"
@@ -213,11 +214,15 @@ def run_isolated(job: Job) -> dict:
     with tempfile.TemporaryDirectory(prefix="nmcompare-asset-") as tmp:
         result, log = Path(tmp) / "row.json", Path(tmp) / "log.txt"
         with open(log, "wb") as log_file:
+            env = dict(os.environ)
+            if job.threads:
+                env[THREADS_ENV] = str(job.threads)
             proc = subprocess.Popen(
                 [sys.executable, "-c", _CHILD],
                 stdin=subprocess.PIPE,
                 stdout=log_file,
                 stderr=subprocess.STDOUT,
+                env=env,
             )
         with _live_lock:
             _live.add(proc)
@@ -267,7 +272,7 @@ def _watch(proc: subprocess.Popen, job: Job, start: float) -> str | None:
             if rss > cap:
                 proc.kill()
                 return (
-                    f"used more than {job.memory_gib:g} GiB of memory ({rss / 2**30:.1f} GiB) "
+                    f"used more than {job.memory_gib:g} GiB of memory ({rss / 2**30:.2f} GiB) "
                     "and was stopped; raise --memory-gib or reduce --size."
                 )
 
@@ -306,13 +311,6 @@ def _child_main() -> None:
     _test_hooks(job.asset)
     start = time.monotonic()
     try:
-        if job.threads:
-            from .backend import load_mitsuba
-
-            load_mitsuba()
-            import drjit
-
-            drjit.set_thread_count(job.threads)
         module, _, name = job.worker.partition(":")
         worker = getattr(importlib.import_module(module), name)
         row = worker(Path(job.path), Path(job.out_dir), job.options)
@@ -448,7 +446,7 @@ def _run_dask(jobs: list[Job], backend, workers: int, on_row) -> list[dict]:
             client = stack.enter_context(Client(cluster))
         else:
             try:
-                client = stack.enter_context(Client(str(backend), timeout="20s"))
+                client = stack.enter_context(Client(str(backend), timeout="10s"))
             except (OSError, TimeoutError, ValueError) as err:
                 raise UserError(
                     f"--dask {cut(backend)}: no Dask scheduler answered ({cut(err, 100)}); "
@@ -491,20 +489,31 @@ def table(rows: list[dict], title: str):
     """The summary: one line per asset, its worst island and that island's likely cause."""
     from rich.table import Table
 
+    from .report import short_cause
+
     colours = {"agrees": "green", "disagrees": "red", "unchecked": "yellow", "error": "red"}
     summary = Table(title=title)
-    for column in ("asset", "primitives", "islands", "verdict", "worst island: likely cause",
-                   "coverage", "seconds"):  # fmt: skip
+    longest = max((len(row["asset"]) for row in rows), default=5)
+    for column in ("asset", "primitives", "islands", "verdict", "worst island (p99)",
+                   "likely cause", "coverage", "seconds"):  # fmt: skip
         right = column in ("primitives", "islands", "coverage", "seconds")
-        summary.add_column(column, justify="right" if right else "left", overflow="fold")
+        summary.add_column(
+            column,
+            justify="right" if right else "left",
+            overflow="fold",
+            no_wrap=column != "asset",  # only a long path folds
+            min_width=min(40, longest) if column == "asset" else None,
+        )
     for row in rows:
         colour = colours.get(row["verdict"], "white")
+        worst = row.get("worst")
         summary.add_row(
             row["asset"],
             _count(row["primitives"]),
             _count(row["islands"]),
             f"[{colour}]{row['verdict']}[/{colour}]",
-            _worst(row),
+            _worst(worst) if worst else "-",
+            "(see below)" if row["error"] else short_cause(worst["cause"]) if worst else "-",
             _coverage(row["coverage"]),
             f"{row['seconds']:.1f}",
         )
@@ -515,16 +524,16 @@ def _count(value) -> str:
     return "-" if value is None else str(value)
 
 
-def _worst(row: dict) -> str:
-    if row.get("error"):
-        return row["error"]
-    worst = row.get("worst")
-    if not worst:
-        return "-"
-    return (
-        f"primitive {worst['primitive']} ({worst['material']}) island {worst['island']}, "
-        f"p99 {worst['p99_deg']:.1f}°: {worst['cause']}"
-    )
+def _worst(worst: dict) -> str:
+    """primitive/island, material, the mode it is worst in, its p99 angle."""
+    mode = f" {worst['mode']}" if worst.get("mode") else ""
+    material = cut(worst["material"], 24)
+    return f"{worst['primitive']}/{worst['island']} {material}{mode} {worst['p99_deg']:.1f}°"
+
+
+def errors(rows: list[dict]) -> list[str]:
+    """The error rows' sentences, for beneath the table."""
+    return [f"{row['asset']}: {row['error']}" for row in rows if row["error"]]
 
 
 def _coverage(coverage) -> str:
@@ -587,12 +596,13 @@ def command(args, console, out_console) -> int:
         )
     where = f"Dask {args.dask}" if args.dask else f"{args.jobs or os.cpu_count()} jobs"
     title = f"{len(rows)} assets ({where})"
+    shown = console if args.json else out_console  # --json: stdout holds only JSON Lines
     if args.json:
         sys.stdout.write("".join(json.dumps(row, sort_keys=True) + "\n" for row in rows))
-        console.print(table(rows, title))
-    else:
-        out_console.print(table(rows, title))
-        out_console.print(f"wrote {Path(args.out) / JSONL_NAME} and one folder per asset")
+    shown.print(table(rows, title))
+    for line in errors(rows):
+        shown.print(line, markup=False, soft_wrap=True)
+    shown.print(f"wrote {Path(args.out) / JSONL_NAME} and one folder per asset")
     code = exit_code(rows)
     if code:
         bad = [row["asset"] for row in rows if row["verdict"] in ("disagrees", "error")]

@@ -4,10 +4,14 @@ the local and Dask backends giving the same rows, and the command's exit status.
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
+from asset_files import write_box
 
 from nmcompare import library
 from nmcompare.errors import UserError
@@ -128,15 +132,15 @@ def test_jobs_and_serial_give_the_same_rows(folder, tmp_path):
 
 
 @pytest.mark.parametrize(
-    ("hook", "message"),
+    ("hook", "timeout_s", "message"),
     [
-        ("NMCOMPARE_TEST_CRASH_ON", "killed by SIGSEGV"),
-        ("NMCOMPARE_TEST_HANG_ON", "timed out after 3 s"),
-        ("NMCOMPARE_TEST_MEMORY_ON", "used more than 0.5 GiB"),
+        ("NMCOMPARE_TEST_CRASH_ON", 60, "killed by SIGSEGV"),
+        ("NMCOMPARE_TEST_HANG_ON", 5, "timed out after 5 s"),
+        ("NMCOMPARE_TEST_MEMORY_ON", 60, "used more than 0.5 GiB"),
     ],
 )
 def test_a_crash_a_hang_or_a_memory_blowup_is_one_error_row(
-    folder, tmp_path, monkeypatch, hook, message
+    folder, tmp_path, monkeypatch, hook, timeout_s, message
 ):
     monkeypatch.setenv(hook, "mirrored.obj")  # named relative to the folder given
     rows = library.validate_library(
@@ -144,7 +148,7 @@ def test_a_crash_a_hang_or_a_memory_blowup_is_one_error_row(
         tmp_path / "out",
         None,
         jobs=2,
-        timeout_s=3,
+        timeout_s=timeout_s,
         memory_gib=0.5,
         worker=MESH_WORKER,
     )
@@ -177,4 +181,120 @@ def test_bad_limits_are_user_errors(folder, tmp_path):
     for kwargs in ({"jobs": 0}, {"timeout_s": 0}, {"memory_gib": -1.0}):
         with pytest.raises(UserError):
             library.validate_library([folder], tmp_path / "out", None, **kwargs)
+    assert not (tmp_path / "out").exists()
+
+
+# --- the real validate_asset, through the command line ------------------------------------
+
+ASSET_FLAGS = ("--views", "2", "--size", "32")  # two opposite diagonals see all six faces
+
+
+def nmcompare(*args, env=None):
+    return subprocess.run(
+        [sys.executable, "-m", "nmcompare.cli", "validate", *map(str, args)],
+        capture_output=True, text=True, env={**os.environ, **(env or {})},
+    )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def boxes(tmp_path_factory) -> Path:
+    """A correct box, a box whose faces 0, 2 and 4 have mirrored UVs, and a corrupt file."""
+    root = tmp_path_factory.mktemp("library") / "boxes"
+    (root / "sub").mkdir(parents=True)
+    write_box(root / "plain.glb")
+    write_box(root / "sub" / "mirrored.gltf", mirrored=(0, 2, 4))
+    (root / "broken.glb").write_bytes(b"glTF\x02\x00\x00\x00garbage")
+    return root
+
+
+@pytest.fixture(scope="module")
+def two_jobs(boxes, tmp_path_factory):
+    out = tmp_path_factory.mktemp("two_jobs")
+    proc = nmcompare(boxes, "--out", out, "--jobs", "2", *ASSET_FLAGS)
+    return proc, out, read_rows(out)
+
+
+def read_rows(out: Path) -> list[dict]:
+    return [json.loads(line) for line in (out / "assets.jsonl").read_text().splitlines()]
+
+
+def test_a_folder_names_the_mirrored_asset_and_its_cause(two_jobs):
+    proc, out, rows = two_jobs
+    assert proc.returncode == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    broken, plain, mirrored = rows
+    assert [r["asset"] for r in rows] == ["broken.glb", "plain.glb", "sub/mirrored.gltf"]
+    assert plain["verdict"] == "agrees" and plain["islands"] == 6
+    assert plain["coverage"]["triangles"] == 1.0 and plain["worst"]["p99_deg"] < 0.5
+    assert mirrored["verdict"] == "disagrees"
+    worst = mirrored["worst"]
+    assert worst["mode"] == "mitsuba" and worst["p99_deg"] > 10.0
+    assert worst["island"] in (0, 2, 4)  # a mirrored face
+    assert worst["cause"].startswith("green flipped")
+    assert broken["verdict"] == "error" and broken["primitives"] is None
+    assert "broken.glb" in broken["error"] and "\n" not in broken["error"]
+    assert "internal error" not in broken["error"]
+    # The table names the mirrored asset with its cause; each asset has its own folder.
+    (line,) = [line for line in proc.stdout.splitlines() if "sub/mirrored.gltf" in line]
+    assert "disagrees" in line and "green flipped" in line
+    assert (out / "plain_glb" / "plain.glb.asset.json").is_file()
+    assert (out / "sub__mirrored_gltf" / "mirrored.gltf.asset.json").is_file()
+    assert "sub/mirrored.gltf" in proc.stderr and "broken.glb" in proc.stderr
+
+
+def test_serial_gives_the_same_json(boxes, two_jobs, tmp_path):
+    proc = nmcompare(boxes, "--out", tmp_path, "--jobs", "1", *ASSET_FLAGS)
+    assert proc.returncode == 1
+    assert rows_without_seconds(read_rows(tmp_path)) == rows_without_seconds(two_jobs[2])
+
+
+def test_a_dask_local_cluster_gives_the_same_json(boxes, two_jobs, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    from nmcompare.asset import AssetOptions
+
+    with (
+        distributed.LocalCluster(
+            n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        rows = library.validate_library(
+            [boxes], tmp_path, AssetOptions(views=2, size=32), backend=client
+        )
+    assert rows_without_seconds(rows) == rows_without_seconds(two_jobs[2])
+    assert rows == read_rows(tmp_path)
+
+
+def test_a_crashing_worker_is_one_row_and_json_lines_go_to_stdout(boxes, tmp_path):
+    env = {"NMCOMPARE_TEST_CRASH_ON": "plain.glb"}
+    proc = nmcompare(boxes / "plain.glb", boxes / "broken.glb", "--out", tmp_path, "--json",
+                     *ASSET_FLAGS, env=env)  # fmt: skip
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    rows = [json.loads(line) for line in proc.stdout.splitlines()]
+    assert rows == read_rows(tmp_path)
+    assert [r["asset"] for r in rows] == ["broken.glb", "plain.glb"]
+    assert "SIGSEGV" in rows[1]["error"] and "broken.glb" in rows[0]["error"]
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (("--jobs", "0"), "--jobs"),
+        (("--timeout", "-1"), "--timeout"),
+        (("--memory-gib", "0"), "--memory-gib"),
+        (("--dask", "nosuch://127.0.0.1:9"), "--dask"),
+    ],
+)
+def test_a_bad_command_line_is_exit_2_and_writes_nothing(boxes, tmp_path, args, words):
+    proc = nmcompare(boxes, "--out", tmp_path / "out", *args)
+    assert proc.returncode == 2, proc.stderr
+    assert words in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_nothing_found_is_exit_2(tmp_path):
+    (tmp_path / "empty").mkdir()
+    for given in (tmp_path / "empty", f"{tmp_path}/*.glb"):
+        proc = nmcompare(given, "--out", tmp_path / "out")
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
     assert not (tmp_path / "out").exists()
