@@ -42,6 +42,7 @@ import sys
 import tempfile
 import threading
 import time
+import types
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
@@ -578,8 +579,11 @@ def command(args, console, out_console) -> int:
     assets = discover(paths)  # bad paths are refused before anything is created
     done: list[dict] = []
     status = console.status(f"validating {len(assets)} assets ...")
+    # For main()'s sentence on a signal: once one asset is done, its folder in OUT is new.
+    args.outputs = types.SimpleNamespace(out_dir=Path(args.out), committed=False)
 
     def progress(row: dict) -> None:
+        args.outputs.committed = True
         done.append(row)
         status.update(f"validated {len(done)} of {len(assets)} assets (last: {row['asset']})")
 

@@ -159,7 +159,7 @@ def test_a_crash_a_hang_or_a_memory_blowup_is_one_error_row(
 
 
 def test_dask_local_cluster_gives_the_same_rows(folder, tmp_path, monkeypatch):
-    distributed = pytest.importorskip("distributed")
+    import distributed  # in the dev extra, so CI runs this test
     local = library.validate_library([folder], tmp_path / "a", None, jobs=2, worker=MESH_WORKER)
     monkeypatch.setenv("NMCOMPARE_TEST_CRASH_ON", "quad.obj")
     with (
@@ -249,7 +249,7 @@ def test_serial_gives_the_same_json(boxes, two_jobs, tmp_path):
 
 
 def test_a_dask_local_cluster_gives_the_same_json(boxes, two_jobs, tmp_path):
-    distributed = pytest.importorskip("distributed")
+    import distributed  # in the dev extra, so CI runs this test
     from nmcompare.asset import AssetOptions
 
     with (
