@@ -55,6 +55,7 @@ DEFAULT_WORKER = "nmcompare.asset:validate_asset"
 DEFAULT_TIMEOUT_S = 600.0
 JSONL_NAME = "assets.jsonl"
 POLL_S = 0.1
+EXIT_GRACE_S = 10.0
 TEST_HOOKS = ("NMCOMPARE_TEST_CRASH_ON", "NMCOMPARE_TEST_HANG_ON", "NMCOMPARE_TEST_MEMORY_ON")
 """Tests only: `<asset>` (its path as listed, e.g. `sub/b.glb`) makes that asset's worker
 crash with SIGSEGV, sleep forever, or allocate memory without end, before it validates."""
@@ -232,7 +233,7 @@ def run_isolated(job: Job) -> dict:
                 proc.stdin.write(json.dumps([p for p in sys.path if p]).encode() + b"\n")
                 proc.stdin.write(pickle.dumps((job, str(result))))
                 proc.stdin.close()
-            problem = _watch(proc, job, start)
+            problem = _watch(proc, job, start, result)
         finally:
             if proc.poll() is None:
                 proc.kill()
@@ -247,10 +248,13 @@ def run_isolated(job: Job) -> dict:
     return error_row(job.asset, problem, seconds)
 
 
-def _watch(proc: subprocess.Popen, job: Job, start: float) -> str | None:
-    """Wait for the child; kill it past its time or memory and say why, else None."""
+def _watch(proc: subprocess.Popen, job: Job, start: float, result: Path) -> str | None:
+    """Wait for the child; kill it past its time or memory and say why, else None. A child
+    that wrote its row but does not exit (a thread that never joins) is given
+    `EXIT_GRACE_S`, then stopped, and its row kept."""
     import psutil
 
+    finished = None
     cap = None if job.memory_gib is None else job.memory_gib * 2**30
     try:
         handle = psutil.Process(proc.pid)
@@ -262,6 +266,13 @@ def _watch(proc: subprocess.Popen, job: Job, start: float) -> str | None:
             return None
         except subprocess.TimeoutExpired:
             pass
+        if finished is None and result.is_file():
+            finished = time.monotonic()
+        if finished is not None:
+            if time.monotonic() - finished > EXIT_GRACE_S:
+                proc.kill()
+                return None
+            continue
         if time.monotonic() - start > job.timeout_s:
             proc.kill()
             return (
@@ -573,10 +584,13 @@ def command(args, console, out_console) -> int:
     """`nmcompare validate PATH...` on a library: the table (or JSON Lines with --json)."""
     paths = list(args.config)
     check_limits(args.jobs, args.timeout, args.memory_gib)
-    from .asset import options_from
+    from .asset import _check_options, options_from
 
     options = options_from(args)
     assets = discover(paths)  # bad paths are refused before anything is created
+    # Flags wrong for every asset are a bad command line (exit 2), not one error row each;
+    # --normal-convention applies to OBJ files only, so it is checked as for one.
+    _check_options(assets[0].path.with_suffix(".obj"), options)
     done: list[dict] = []
     status = console.status(f"validating {len(assets)} assets ...")
     # For main()'s sentence on a signal: once one asset is done, its folder in OUT is new.

@@ -160,6 +160,7 @@ def test_a_crash_a_hang_or_a_memory_blowup_is_one_error_row(
 
 def test_dask_local_cluster_gives_the_same_rows(folder, tmp_path, monkeypatch):
     import distributed  # in the dev extra, so CI runs this test
+
     local = library.validate_library([folder], tmp_path / "a", None, jobs=2, worker=MESH_WORKER)
     monkeypatch.setenv("NMCOMPARE_TEST_CRASH_ON", "quad.obj")
     with (
@@ -250,6 +251,7 @@ def test_serial_gives_the_same_json(boxes, two_jobs, tmp_path):
 
 def test_a_dask_local_cluster_gives_the_same_json(boxes, two_jobs, tmp_path):
     import distributed  # in the dev extra, so CI runs this test
+
     from nmcompare.asset import AssetOptions
 
     with (
@@ -283,6 +285,8 @@ def test_a_crashing_worker_is_one_row_and_json_lines_go_to_stdout(boxes, tmp_pat
         (("--timeout", "-1"), "--timeout"),
         (("--memory-gib", "0"), "--memory-gib"),
         (("--dask", "nosuch://127.0.0.1:9"), "--dask"),
+        (("--views", "0"), "--views"),
+        (("--normal-convention", "sideways"), "--normal-convention"),
     ],
 )
 def test_a_bad_command_line_is_exit_2_and_writes_nothing(boxes, tmp_path, args, words):
