@@ -505,16 +505,14 @@ def table(rows: list[dict], title: str):
 
     colours = {"agrees": "green", "disagrees": "red", "unchecked": "yellow", "error": "red"}
     summary = Table(title=title)
-    longest = max((len(row["asset"]) for row in rows), default=5)
-    for column in ("asset", "primitives", "islands", "verdict", "worst island (p99)",
+    for column in ("asset", "primitives", "islands", "verdict", "worst island p99",
                    "likely cause", "coverage", "seconds"):  # fmt: skip
         right = column in ("primitives", "islands", "coverage", "seconds")
         summary.add_column(
             column,
             justify="right" if right else "left",
             overflow="fold",
-            no_wrap=column != "asset",  # only a long path folds
-            min_width=min(40, longest) if column == "asset" else None,
+            no_wrap=right or column == "verdict",  # text wraps rather than be cropped
         )
     for row in rows:
         colour = colours.get(row["verdict"], "white")
@@ -525,7 +523,7 @@ def table(rows: list[dict], title: str):
             _count(row["islands"]),
             f"[{colour}]{row['verdict']}[/{colour}]",
             _worst(worst) if worst else "-",
-            "(see below)" if row["error"] else short_cause(worst["cause"]) if worst else "-",
+            _cause(row, short_cause),
             _coverage(row["coverage"]),
             f"{row['seconds']:.1f}",
         )
@@ -537,10 +535,18 @@ def _count(value) -> str:
 
 
 def _worst(worst: dict) -> str:
-    """primitive/island, material, the mode it is worst in, its p99 angle."""
+    """primitive/island, its p99 angle, the mode it is worst in (the material: in the JSON)."""
     mode = f" {worst['mode']}" if worst.get("mode") else ""
-    material = cut(worst["material"], 24)
-    return f"{worst['primitive']}/{worst['island']} {material}{mode} {worst['p99_deg']:.1f}°"
+    return f"{worst['primitive']}/{worst['island']} {worst['p99_deg']:.1f}°{mode}"
+
+
+def _cause(row: dict, short_cause) -> str:
+    if row["error"]:
+        return "(see below)"
+    if row.get("worst"):
+        return short_cause(row["worst"]["cause"])
+    missing = len(row.get("not_checked") or [])
+    return f"no normal map on {missing}" if missing else "-"
 
 
 def errors(rows: list[dict]) -> list[str]:
