@@ -1,7 +1,7 @@
 """Assets per minute for `nmcompare validate DIR`: serial, --jobs 2, and a Dask LocalCluster.
 
 Run: `.venv/bin/python benchmarks/bench_library.py [--assets 12] [--views 6] [--size 64]
-[--workers 2] [--repeat 1]`.
+[--workers 2] [--repeat 3]`.
 
 Writes a folder of generated glTF boxes (tests/asset_files.py: half of them with mirrored
 faces, 2 to 4 cells per face side, .gltf and .glb alternating) and validates it with
@@ -49,7 +49,7 @@ def main() -> None:
     parser.add_argument("--views", type=int, default=6)
     parser.add_argument("--size", type=int, default=64)
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--repeat", type=int, default=1, help="runs per backend; best kept")
+    parser.add_argument("--repeat", type=int, default=3, help="runs per backend; best kept")
     args = parser.parse_args()
     options = AssetOptions(views=args.views, size=args.size)
     print(
@@ -61,41 +61,41 @@ def main() -> None:
         folder.mkdir()
         make_assets(folder, args.assets)
         library.validate_library([folder], Path(tmp) / "warm", options, jobs=1)  # JIT cache
-        results: dict[str, float] = {}
-        reference = None
-
-        def timed(name: str, **kwargs) -> None:
-            nonlocal reference
-            best = float("inf")
-            for r in range(args.repeat):
-                start = time.perf_counter()
-                rows = library.validate_library(
-                    [folder], Path(tmp) / f"{name}{r}".replace(" ", "_"), options, **kwargs
-                )
-                best = min(best, time.perf_counter() - start)
-            reference = reference or plain(rows)
-            assert plain(rows) == reference, f"{name}: rows differ from the serial run"
-            results[name] = best
-            print(
-                f"  {name:<22} {best:7.2f} s  {60 * args.assets / best:6.1f} assets/min  "
-                f"speed-up {results['serial (--jobs 1)'] / best:4.2f}x  "
-                f"(load {os.getloadavg()[0]:.1f})"
-            )
-
-        timed("serial (--jobs 1)", jobs=1)
-        timed(f"--jobs {args.workers}", jobs=args.workers)
         from distributed import Client, LocalCluster
 
         start = time.perf_counter()
-        with (
-            LocalCluster(
-                n_workers=args.workers, threads_per_worker=1, dashboard_address=None
-            ) as cluster,
-            Client(cluster) as client,
-        ):
-            print(f"  (Dask LocalCluster of {args.workers} started in "
-                  f"{time.perf_counter() - start:.2f} s, not counted)")  # fmt: skip
-            timed(f"Dask LocalCluster ({args.workers})", backend=client)
+        cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, dashboard_address=None)
+        client = Client(cluster)
+        print(f"Dask LocalCluster of {args.workers} started in "
+              f"{time.perf_counter() - start:.2f} s (not counted below)")  # fmt: skip
+        backends = {
+            "serial (--jobs 1)": {"jobs": 1},
+            f"--jobs {args.workers}": {"jobs": args.workers},
+            f"Dask LocalCluster ({args.workers})": {"backend": client},
+        }
+        best = dict.fromkeys(backends, float("inf"))
+        inside = dict.fromkeys(backends, 0.0)
+        reference = None
+        for r in range(args.repeat):  # interleaved, so a change in load hits every backend
+            for name, kwargs in backends.items():
+                out = Path(tmp) / f"run{r}-{len(name)}"
+                start = time.perf_counter()
+                rows = library.validate_library([folder], out, options, **kwargs)
+                seconds = time.perf_counter() - start
+                reference = reference or plain(rows)
+                assert plain(rows) == reference, f"{name}: rows differ from the serial run"
+                if seconds < best[name]:
+                    best[name], inside[name] = seconds, sum(row["seconds"] for row in rows)
+        client.close()
+        cluster.close()
+        serial = best["serial (--jobs 1)"]
+        print(f"best of {args.repeat}; load average {os.getloadavg()[0]:.1f} at the end")
+        for name, seconds in best.items():
+            print(
+                f"  {name:<22} {seconds:7.2f} s  {60 * args.assets / seconds:6.1f} assets/min  "
+                f"speed-up {serial / seconds:4.2f}x  (validation inside the workers: "
+                f"{inside[name]:.1f} s)"
+            )
         verdicts = [row["verdict"] for row in reference]
         print(f"verdicts: {verdicts.count('agrees')} agree, {verdicts.count('disagrees')} disagree")
 
