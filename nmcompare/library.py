@@ -231,7 +231,7 @@ def run_isolated(job: Job) -> dict:
         try:
             with contextlib.suppress(BrokenPipeError):
                 proc.stdin.write(json.dumps([p for p in sys.path if p]).encode() + b"\n")
-                proc.stdin.write(pickle.dumps((job, str(result))))
+                proc.stdin.write(pickle.dumps((job, str(result), os.getpid())))
                 proc.stdin.close()
             problem = _watch(proc, job, start, result)
         finally:
@@ -319,7 +319,8 @@ def _death(code: int, log: Path) -> str:
 
 def _child_main() -> None:
     """The worker process: run the hooks, then the worker; write the row for the parent."""
-    job, result = pickle.loads(sys.stdin.buffer.read())
+    job, result, parent = pickle.loads(sys.stdin.buffer.read())
+    _die_with(parent)
     _test_hooks(job.asset)
     start = time.monotonic()
     try:
@@ -342,6 +343,20 @@ def _child_main() -> None:
         )
     text = json.dumps(row, allow_nan=False, default=_plain)
     outputs.atomic_write(result, lambda temp: Path(temp).write_text(text))
+
+
+def _die_with(parent: int) -> None:
+    """Linux: be killed when the process that watches us dies (a Dask worker killed by its
+    nanny, a SIGKILL'd parent), rather than validate on as an orphan. Safe with threads: the
+    thread that started us waits on us, so it cannot end first."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    if os.getppid() != parent:  # it died before the line above
+        os._exit(1)
 
 
 def _plain(value):
