@@ -103,15 +103,17 @@ def wants_library(paths: list[Path]) -> bool:
 def discover(paths: Iterable[str | Path]) -> list[Asset]:
     """The assets named by `paths`: files, folders (recursive) and globs; sorted by name.
 
-    In a folder, every .gltf/.glb/.obj below it, named relative to the folder; links to
-    folders are not followed, and a linked file counts only if it resolves inside the
-    folder. A file named directly (or by a glob) must be a mesh file (a scene file is
-    refused) and keeps the name it was given (`_as_given`). The same file reached twice is
-    listed once; two different files whose output folders would collide are refused.
+    In a folder, every .gltf/.glb/.obj below it, named relative to the folder (with more
+    than one path given, prefixed by the folder as given, so `a/` and `b/` may both hold
+    `x.glb`); links to folders are not followed, and a linked file counts only if it
+    resolves inside the folder. A file named directly (or by a glob) must be a mesh file (a
+    scene file is refused) and keeps the name it was given (`_as_given`). The same file
+    reached twice is listed once; two files whose output folders would collide are refused.
     """
+    paths = [Path(given) for given in paths]
     found: dict[Path, Asset] = {}
     for given in paths:
-        for asset in _expand(Path(given)):
+        for asset in _expand(given, prefix=len(paths) > 1):
             found.setdefault(asset.path.resolve(), asset)
     assets = sorted(found.values(), key=lambda a: a.name)
     ids: dict[str, Asset] = {}
@@ -125,9 +127,9 @@ def discover(paths: Iterable[str | Path]) -> list[Asset]:
     return assets
 
 
-def _expand(given: Path) -> list[Asset]:
+def _expand(given: Path, prefix: bool) -> list[Asset]:
     if given.is_dir():
-        assets = _walk(given)
+        assets = _walk(given, _as_given(given) if prefix else None)
         if not assets:
             raise UserError(
                 f"No {', '.join(ASSET_SUFFIXES)} files in the folder '{given}'; name a folder "
@@ -155,8 +157,8 @@ def _expand(given: Path) -> list[Asset]:
 
 
 def _as_given(path: Path) -> str:
-    """A file named on the command line (or matched by a glob) is called as it was given,
-    relative to the current folder; an absolute path outside it by its file name."""
+    """A path named on the command line (or matched by a glob) is called as it was given,
+    relative to the current folder; an absolute path outside it by its last part."""
     if path.is_absolute():
         try:
             path = path.relative_to(Path.cwd())
@@ -165,7 +167,7 @@ def _as_given(path: Path) -> str:
     return Path(os.path.normpath(path)).as_posix()
 
 
-def _walk(root: Path) -> list[Asset]:
+def _walk(root: Path, prefix: str | None) -> list[Asset]:
     base = root.resolve()
     assets = []
     for folder, dirs, files in os.walk(root, followlinks=False):
@@ -177,7 +179,8 @@ def _walk(root: Path) -> list[Asset]:
             real = path.resolve()
             if not real.is_file() or not real.is_relative_to(base):
                 continue  # a broken link, or one that leads out of the folder
-            assets.append(Asset(path.absolute(), path.relative_to(root).as_posix()))
+            name = path.relative_to(root).as_posix()
+            assets.append(Asset(path.absolute(), f"{prefix}/{name}" if prefix else name))
     return assets
 
 

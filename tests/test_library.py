@@ -89,6 +89,14 @@ def test_a_link_inside_the_folder_counts(folder):
     assert "again.glb" in [a.name for a in library.discover([folder])]
 
 
+def test_two_folders_may_hold_the_same_name(tmp_path):
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "x.obj").write_text(QUAD)
+    assets = library.discover([tmp_path / "b", tmp_path / "a"])
+    assert [(a.name, a.id) for a in assets] == [("a/x.obj", "a__x_obj"), ("b/x.obj", "b__x_obj")]
+
+
 def test_colliding_output_folders_are_refused(tmp_path):
     (tmp_path / "a__b.obj").write_text("")
     (tmp_path / "a").mkdir()
@@ -142,7 +150,7 @@ def test_jobs_and_serial_give_the_same_rows(folder, tmp_path):
 def test_a_crash_a_hang_or_a_memory_blowup_is_one_error_row(
     folder, tmp_path, monkeypatch, hook, timeout_s, message
 ):
-    monkeypatch.setenv(hook, "mirrored.obj")  # named relative to the folder given
+    monkeypatch.setenv(hook, "sub/mirrored.obj")  # two paths given: the folder's name first
     rows = library.validate_library(
         [folder / "quad.obj", folder / "sub"],
         tmp_path / "out",
@@ -153,7 +161,9 @@ def test_a_crash_a_hang_or_a_memory_blowup_is_one_error_row(
         worker=MESH_WORKER,
     )
     verdicts = {r["asset"]: r["verdict"] for r in rows}
-    assert verdicts == {"quad.obj": "agrees", "mirrored.obj": "error", "panel.gltf": "disagrees"}
+    assert verdicts == {
+        "quad.obj": "agrees", "sub/mirrored.obj": "error", "sub/panel.gltf": "disagrees"
+    }  # fmt: skip
     (bad,) = [r for r in rows if r["verdict"] == "error"]
     assert message in bad["error"], bad["error"]
 
