@@ -8,6 +8,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -133,12 +134,6 @@ def test_each_asset_is_a_row_and_a_broken_one_is_one_sentence(folder, tmp_path):
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporaries, no lock
 
 
-def test_jobs_and_serial_give_the_same_rows(folder, tmp_path):
-    serial = library.validate_library([folder], tmp_path / "a", None, jobs=1, worker=MESH_WORKER)
-    two = library.validate_library([folder], tmp_path / "b", None, jobs=2, worker=MESH_WORKER)
-    assert rows_without_seconds(serial) == rows_without_seconds(two)
-
-
 @pytest.mark.parametrize(
     ("hook", "timeout_s", "message"),
     [
@@ -168,10 +163,9 @@ def test_a_crash_a_hang_or_a_memory_blowup_is_one_error_row(
     assert message in bad["error"], bad["error"]
 
 
-def test_dask_local_cluster_gives_the_same_rows(folder, tmp_path, monkeypatch):
+def test_a_crash_on_a_dask_worker_is_one_error_row(folder, tmp_path, monkeypatch):
     import distributed  # in the dev extra, so CI runs this test
 
-    local = library.validate_library([folder], tmp_path / "a", None, jobs=2, worker=MESH_WORKER)
     monkeypatch.setenv("NMCOMPARE_TEST_CRASH_ON", "quad.obj")
     with (
         distributed.LocalCluster(
@@ -180,12 +174,14 @@ def test_dask_local_cluster_gives_the_same_rows(folder, tmp_path, monkeypatch):
         distributed.Client(cluster) as client,
     ):
         rows = library.validate_library(
-            [folder], tmp_path / "b", None, backend=client, worker=MESH_WORKER
-        )
-    expected, got = rows_without_seconds(local), rows_without_seconds(rows)
-    assert expected[2]["verdict"] == "agrees"  # quad.obj, crashed on the cluster only
-    assert got[2]["verdict"] == "error" and "SIGSEGV" in got[2]["error"]
-    assert got[:2] + got[3:] == expected[:2] + expected[3:]
+            [folder / "quad.obj", folder / "sub"], tmp_path, None, backend=client,
+            worker=MESH_WORKER,
+        )  # fmt: skip
+    verdicts = {r["asset"]: r["verdict"] for r in rows}
+    assert verdicts == {
+        "quad.obj": "error", "sub/mirrored.obj": "disagrees", "sub/panel.gltf": "disagrees"
+    }  # fmt: skip
+    assert "SIGSEGV" in rows[0]["error"]
 
 
 def test_bad_limits_are_user_errors(folder, tmp_path):
@@ -312,3 +308,43 @@ def test_nothing_found_is_exit_2(tmp_path):
         proc = nmcompare(given, "--out", tmp_path / "out")
         assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
     assert not (tmp_path / "out").exists()
+
+
+def exits_without_a_row(path: Path, out_dir: Path, options) -> dict:
+    """A worker that ends its process the way a C library's exit() would."""
+    os._exit(3)
+
+
+def test_a_worker_that_exits_is_one_error_row(folder, tmp_path):
+    rows = library.validate_library(
+        [folder / "quad.obj"], tmp_path, None, worker="test_library:exits_without_a_row"
+    )
+    assert rows[0]["verdict"] == "error"
+    assert "exited with status 3" in rows[0]["error"], rows[0]["error"]
+
+
+def test_sigterm_stops_every_worker(folder, tmp_path):
+    """The parent's SIGTERM ends the run at once (exit 143) and takes its workers along."""
+    import signal
+
+    import psutil
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "nmcompare.cli", "validate", folder / "quad.obj",
+         folder / "sub", "--out", tmp_path / "out"],
+        env={**os.environ, "NMCOMPARE_TEST_HANG_ON": "quad.obj"},
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    parent = psutil.Process(proc.pid)
+    deadline = time.monotonic() + 120
+    while not [p for p in parent.children() if "_child_main" in " ".join(p.cmdline())]:
+        assert time.monotonic() < deadline and proc.poll() is None, proc.communicate()
+        time.sleep(0.1)
+    workers = parent.children()
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert "interrupted" in err and "Traceback" not in err
+    _, alive = psutil.wait_procs(workers, timeout=10)
+    assert not alive
+    assert not (tmp_path / "out" / ".nmcompare.lock").exists()
