@@ -248,7 +248,20 @@ def run_isolated(job: Job) -> dict:
             return json.loads(result.read_text())
         if problem is None:
             problem = _death(proc.returncode, log)
+    _tidy(Path(job.out_dir))
     return error_row(job.asset, problem, seconds)
+
+
+def _tidy(out_dir: Path) -> None:
+    """What a killed worker leaves in its folder (staged temporaries, its lock file) goes;
+    the outputs of an earlier run stay as they were, since `OutputSet` never mixes them."""
+    if not out_dir.is_dir():
+        return
+    for path in [*out_dir.glob(".*.tmp"), out_dir / outputs.LOCK_NAME]:
+        with contextlib.suppress(OSError):
+            path.unlink()
+    with contextlib.suppress(OSError):
+        out_dir.rmdir()  # only if empty
 
 
 def _watch(proc: subprocess.Popen, job: Job, start: float, result: Path) -> str | None:
@@ -317,7 +330,7 @@ def _death(code: int, log: Path) -> str:
         how = f"exited with status {code}"
     lines = [line.strip() for line in log.read_text(errors="replace").splitlines() if line.strip()]
     last = f" (its last output: {cut(lines[-1], 120)})" if lines else ""
-    return f"the worker process {how} before it finished{last}; nothing was written for it."
+    return f"the worker process {how} before it finished{last}; its folder was left as it was."
 
 
 def _child_main() -> None:

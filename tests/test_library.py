@@ -348,3 +348,17 @@ def test_sigterm_stops_every_worker(folder, tmp_path):
     _, alive = psutil.wait_procs(workers, timeout=10)
     assert not alive
     assert not (tmp_path / "out" / ".nmcompare.lock").exists()
+
+
+def test_a_worker_killed_mid_write_leaves_the_earlier_outputs(boxes, tmp_path):
+    """SIGKILL right after the worker staged its file (the outputs module's test hook): the
+    row says so, the earlier run's file is untouched, no temporary or lock is left."""
+    args = (boxes / "plain.glb", boxes / "broken.glb", "--out", tmp_path, *ASSET_FLAGS)
+    assert nmcompare(*args).returncode == 1
+    earlier = (tmp_path / "plain_glb" / "plain.glb.asset.json").read_bytes()
+    proc = nmcompare(*args, env={"NMCOMPARE_TEST_SIGNAL_AT": "stage:plain.glb.asset.json:SIGKILL"})
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    plain = read_rows(tmp_path)[1]
+    assert plain["verdict"] == "error" and "SIGKILL" in plain["error"]
+    assert (tmp_path / "plain_glb" / "plain.glb.asset.json").read_bytes() == earlier
+    assert sorted(p.name for p in (tmp_path / "plain_glb").iterdir()) == ["plain.glb.asset.json"]
