@@ -77,6 +77,15 @@ def _check_options(path: Path, options: AssetOptions) -> None:
                 f"--normal-convention {options.normal_convention}: {path} is glTF, whose "
                 "normal maps are OpenGL by definition; drop the flag (it is for OBJ files)."
             )
+    from .modes import TANGENT_MODES
+
+    if not options.modes or any(m not in TANGENT_MODES for m in options.modes):
+        raise UserError(
+            f"modes {list(options.modes)} are not valid (for {path}); validate compares the "
+            f"tangent-space modes {', '.join(TANGENT_MODES)}, each at most once."
+        )
+    if len(set(options.modes)) != len(options.modes):
+        raise UserError(f"modes {list(options.modes)} list a mode twice (for {path}).")
     if options.views is not None and not 1 <= options.views <= 1000:
         raise UserError(f"--views {options.views} is not valid (for {path}); use 1 to 1000.")
     if not 1 <= options.size <= 16384:
@@ -193,12 +202,13 @@ def add_arguments(parser, views: bool) -> None:
 
 
 def options_from(args) -> AssetOptions:
+    """AssetOptions from a command's flags (those it lacks keep their defaults)."""
     return AssetOptions(
         views=getattr(args, "views", None),
-        tangents=args.tangents,
-        normal_convention=args.normal_convention,
+        tangents=getattr(args, "tangents", None),
+        normal_convention=getattr(args, "normal_convention", None),
         tolerance=getattr(args, "tolerance", DEFAULT_TOLERANCE),
-        size=args.size,
+        size=getattr(args, "size", AssetOptions.size),
     )
 
 
