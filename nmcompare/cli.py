@@ -20,7 +20,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from . import budget, outputs
+from . import budget, library, outputs
 from .asset import add_arguments as add_asset_arguments
 from .config import MAX_SPP, MODES, load_config
 from .errors import UserError, cut
@@ -188,6 +188,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from .validate import TANGENT_MODES, validate
 
     check_tolerance(args.tolerance)
+    if library.wants_library(args.config):  # several paths, a folder, a glob (library.py)
+        return library.command(args, console, out_console)
+    args.config = args.config[0]
     if is_asset(args.config):  # a mesh file: its materials, views all around (asset.py)
         return cli_validate(args, out_console)
     cfg = load_config(args.config)
@@ -320,12 +323,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    def command(name, run, help, description):
+    def command(name, run, help, description, paths=False):
         """A subcommand taking a scene file and an output folder, as every one does."""
         p = sub.add_parser(name, help=help, description=description)
-        p.add_argument(
-            "config", type=Path, help="scene YAML file (render, validate: or a mesh file)"
-        )
+        if paths:  # validate: one scene or mesh file, or a library (library.wants_library)
+            what = "scene YAML or mesh file; or several, a folder or a glob"
+            p.add_argument("config", type=Path, nargs="+", metavar="PATH", help=what)
+        else:
+            what = "scene YAML file (render, validate: or a mesh file)"
+            p.add_argument("config", type=Path, help=what)
         # A string, not a Path: Path('') is '.', and an empty --out must be refused.
         p.add_argument("--out", default="out", help="output folder (default: out)")
         p.set_defaults(run=run)
@@ -358,7 +364,9 @@ def build_parser() -> argparse.ArgumentParser:
         "check tangent-space modes against the OpenGL raster reference",
         "Per-pixel angle between each tangent-space mode's shading normal and the raster "
         "reference's. Exit 0: every mode agrees; 1: some mode disagrees; 2: bad input.",
+        paths=True,
     )
+    library.add_arguments(p)
     p.add_argument(
         "--tolerance",
         type=float,
