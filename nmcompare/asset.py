@@ -60,7 +60,7 @@ def is_asset(path) -> bool:
     return Path(path).suffix.lower() in ASSET_SUFFIXES
 
 
-def _check_options(path: Path, options: AssetOptions) -> None:
+def check_options(path: Path, options: AssetOptions) -> None:
     if options.tangents is not None and options.tangents not in TANGENT_METHODS:
         raise UserError(
             f"--tangents {options.tangents} is not valid (for {path}); use one of "
@@ -98,7 +98,7 @@ def config_for_asset(path: Path, options: AssetOptions = AssetOptions()) -> Scen
     from . import materials
 
     path = Path(path)
-    _check_options(path, options)
+    check_options(path, options)
     if not is_asset(path):
         raise UserError(
             f"{path}: not a mesh file nmcompare reads materials from; use "

@@ -621,13 +621,13 @@ def command(args, console, out_console) -> int:
     """`nmcompare validate PATH...` on a library: the table (or JSON Lines with --json)."""
     paths = list(args.config)
     check_limits(args.jobs, args.timeout, args.memory_gib)
-    from .asset import _check_options, options_from
+    from .asset import check_options, options_from
 
     options = options_from(args)
     assets = discover(paths)  # bad paths are refused before anything is created
     # Flags wrong for every asset are a bad command line (exit 2), not one error row each;
     # --normal-convention applies to OBJ files only, so it is checked as for one.
-    _check_options(assets[0].path.with_suffix(".obj"), options)
+    check_options(assets[0].path.with_suffix(".obj"), options)
     done: list[dict] = []
     status = console.status(f"validating {len(assets)} assets ...")
     # For main()'s sentence on a signal: once one asset is done, its folder in OUT is new.

@@ -57,6 +57,11 @@ class _Fail(Exception):
     pass
 
 
+def _naming(where: str, path: Path) -> str:
+    """`where` and the file, the file once: the asset path is often `where` itself."""
+    return where if str(path) in where else f"{where}: {path}"
+
+
 def read_parts(path: Path, where: str) -> list[PartMaterial]:
     """Every part of a .gltf, .glb or .obj file with its material (one UserError sentence
     for a file or material that cannot be read)."""
@@ -67,10 +72,10 @@ def read_parts(path: Path, where: str) -> list[PartMaterial]:
         doc, _ = _gltf_doc(path)
         return _gltf_parts(doc)
     except _Fail as exc:
-        raise UserError(f"{where}: {path}: {exc}; fix or re-export the asset.") from None
+        raise UserError(f"{_naming(where, path)}: {exc}; fix or re-export the asset.") from None
     except (AttributeError, KeyError, IndexError, TypeError, ValueError) as exc:
         raise UserError(
-            f"{where}: {path}: a malformed material ({type(exc).__name__}: {cut(exc)}); "
+            f"{_naming(where, path)}: a malformed material ({type(exc).__name__}: {cut(exc)}); "
             "fix or re-export the asset."
         ) from None
 
@@ -87,7 +92,7 @@ def texture_file(path: Path, part: int, which: str, where: str) -> Iterator[tupl
         else:
             found = _gltf_texture(path, part, which)
     except _Fail as exc:
-        raise UserError(f"{where}: {path}: {exc}; fix or re-export the asset.") from None
+        raise UserError(f"{_naming(where, path)}: {exc}; fix or re-export the asset.") from None
     file, label, blob, suffix = found
     if blob is None:
         yield file, label

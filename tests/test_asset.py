@@ -440,7 +440,7 @@ def test_broken_assets_are_one_sentence(tmp_path, name, content, match):
     path.write_bytes(content)
     with pytest.raises(UserError, match=match) as err:
         check_asset(path, TINY)
-    assert "\n" not in str(err.value) and str(path.name) in str(err.value)
+    assert "\n" not in str(err.value) and str(err.value).count(str(path)) == 1
 
 
 def test_view_without_auto_is_refused(write_scene):
