@@ -209,6 +209,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         args.outputs = outs
         report = validate(cfg, objects, modes=modes, tolerance=args.tolerance)
         channels, meta = report_mod.validation_layers(report)
+        meta.update(exr.provenance(cfg.path, out_dir))
         outs.stage(files[0], lambda temp: exr.save(temp, channels, meta))
         for mode, file in zip(report.modes, files[1:], strict=True):
             outs.stage(file, lambda temp, mode=mode: report_mod.save_heatmap(temp, report, mode))

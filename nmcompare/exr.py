@@ -17,8 +17,12 @@ Header attributes of a `render` EXR (`render_metadata`):
 - `version.<package>` (str): versions of nmcompare, mitsuba, drjit, numpy, OpenEXR and
   trimesh.
 
+- `machine` (str, JSON): system, CPU, cores, Dr.Jit threads, Python (`provenance`): what
+  the seconds came from, with no host or user names.
+
 A `validate` EXR (`report.validation_layers`) holds `tolerance_deg` (float), `report`
-(str: the `--json` report) and `angles` (str: what the angle layers mean).
+(str: the `--json` report) and `angles` (str: what the angle layers mean), plus
+`config_path`, `version.<package>` and `machine` as above (`provenance`).
 """
 
 from __future__ import annotations
@@ -116,5 +120,24 @@ def render_metadata(result, out_dir: str | Path) -> dict:
     for mode, image in result.modes.items():
         meta[f"seconds.{mode}"] = float(image.seconds)
     for name, version in result.versions.items():
+        meta[f"version.{name}"] = version
+    meta["machine"] = machine_json()
+    return meta
+
+
+def machine_json() -> str:
+    import json
+
+    from .bench import machine
+
+    return json.dumps(machine(), sort_keys=True)
+
+
+def provenance(config_path: str | Path, out_dir: str | Path) -> dict:
+    """Where a result came from, for outputs other than a render's (which has its own)."""
+    from .render import package_versions
+
+    meta = {"config_path": relative_config_path(config_path, out_dir), "machine": machine_json()}
+    for name, version in package_versions().items():
         meta[f"version.{name}"] = version
     return meta

@@ -171,6 +171,15 @@ def read_exr(path: Path):
         raise bad_file(path, str(err) or type(err).__name__) from None
 
 
+def machine_of(meta: dict) -> dict | None:
+    """The `machine` header (JSON) of a render or validate EXR; None where not recorded."""
+    try:
+        found = json.loads(str(meta["machine"]))
+    except (KeyError, ValueError):
+        return None
+    return found if isinstance(found, dict) else None
+
+
 def versions_of(meta: dict) -> dict[str, str]:
     return {k[len("version.") :]: str(v) for k, v in meta.items() if k.startswith("version.")}
 
@@ -204,6 +213,7 @@ def render_section(path: Path) -> dict | None:
             for m, s in seconds.items()
         ],
         "versions": versions_of(meta),
+        "machine": machine_of(meta),
         "viewer": {"id": "ab-" + slug(name), "layers": layers, "a": modes[0], "b": modes[-1]},
     }
 
@@ -276,6 +286,9 @@ def validate_section(path: Path) -> dict | None:
         "shading": shading,
         "size": [int(w), int(h)],
         "factor": factor,
+        "config_path": str(meta.get("config_path", "")),
+        "versions": versions_of(meta),
+        "machine": machine_of(meta),
         "viewer": {"id": "abn-" + slug(name), "layers": layers, "a": "raster", "b": names[-1]},
     }
 
@@ -550,7 +563,12 @@ def collect(folder: Path) -> dict:
             for r in renders
         ),
         *(
-            {"kind": "validate", "file": v["file"], "scene": f"scene '{v['name']}'", "versions": {}}
+            {
+                "kind": "validate",
+                "file": v["file"],
+                "scene": v["config_path"] or f"scene '{v['name']}'",
+                "versions": v["versions"],
+            }
             for v in validates
         ),
     ]
@@ -598,7 +616,7 @@ def collect(folder: Path) -> dict:
             "nmcompare": __version__,
             "host": f"{platform.system()} {platform.machine()}, Python {platform.python_version()}",
         },
-        "machine": bench["machine"] if bench else None,
+        "machine": bench["machine"] if bench else first_machine(renders, validates),
         "results": results,
         "renders": renders,
         "validates": validates,
@@ -609,6 +627,14 @@ def collect(folder: Path) -> dict:
         "viewers": viewers,
         "max_side": MAX_SIDE,
     }
+
+
+def first_machine(*sections) -> dict | None:
+    for group in sections:
+        for section in group:
+            if section.get("machine"):
+                return section["machine"]
+    return None
 
 
 # ---------------------------------------------------------------- writing the page

@@ -461,3 +461,25 @@ def test_the_page_files_are_package_data():
     shipped = {p.name for g in globs for p in (REPO / "nmcompare").glob(g)}
     assert shipped == {p.name for p in folder.iterdir()} >= {"index.html.j2", "page.js", "page.css"}
     assert re.search(r"\bfetch\(|https?://", page.page_asset("page.js")) is None  # no network
+
+
+def test_header_names_machine_versions_and_scene_of_each_result(loaded, outputs):
+    """Render and validate EXRs record where they came from; the header shows it."""
+    import importlib.metadata
+    import os
+
+    tab, _ = loaded
+    for name in ("cube.exr", "cube.validate.exr"):
+        _, meta = exr.read_layers(outputs / name)
+        assert meta["config_path"] == "../cube.yaml", name
+        assert meta["version.mitsuba"] == importlib.metadata.version("mitsuba"), name
+        assert json.loads(meta["machine"])["cores"] == os.cpu_count(), name
+    rows = tab.eval_on_selector_all(
+        "table.results tbody tr", "els => els.map(e => e.innerText.split('\\t'))"
+    )
+    by_kind = {r[0].strip(): r for r in rows}
+    mitsuba = f"mitsuba {importlib.metadata.version('mitsuba')}"
+    for kind in ("render", "validate"):
+        assert by_kind[kind][2].strip() == "../cube.yaml", by_kind[kind]
+        assert mitsuba in by_kind[kind][3], by_kind[kind]
+    assert f"{os.cpu_count()} cores" in tab.inner_text("header")
