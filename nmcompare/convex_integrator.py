@@ -1,39 +1,52 @@
-"""Direct light on a lone convex object, with visibility known in closed form.
-
-For one convex object (`meshes.is_convex`: the surface lies behind every face's plane),
-a ray leaving a surface point p in a direction w with dot(n_g, w) > 0 starts outside the
-half-space that holds the whole surface and stays outside it, so it hits nothing: it is
-unoccluded exactly then, and nothing can be reflected onto the object. What remains of
-the light transport is the camera ray plus, at its hit,
-
-- every delta light (point, directional) evaluated at every sample through the mode's
-  BSDF (`bsdf.eval`), no random choice among them, no shadow ray;
-- the environment (`constant`), if any, by multiple importance sampling of the BSDF
-  (`bsdf.sample`) and the environment (`sample_direction`), power heuristic, with the same
-  closed-form visibility instead of a ray;
-- the environment seen directly where the camera ray misses.
-
-It only calls the BSDF's `eval`, `sample` and `pdf`, so it works for every shading mode,
-Mitsuba's `normalmap` included. `nmcompare.plan` decides when it applies.
-
-Cost: the four BSDF calls of a sample (two delta lights, `eval_pdf` and `sample`) see the
-same surface point, so their frame and texture work is the same. Three choices let Dr.Jit's
-value numbering (`dr.JitFlag.ValueNumbering`, on by default) merge it into one copy in the
-kernel: with one shape the concrete BSDF (`shape.bsdf()`) is called instead of the
-`BSDFPtr`, so the calls are traced inline rather than as four virtual calls; every call
-gets the same mask (`front`; the per-direction masks are applied afterwards with
-`dr.select`), because a gather under another mask is another operation; and the modes'
-textures look up under the hit mask whatever finer mask a BSDF passes
-(`shaders.HitMaskedTexture`). Camera rays are traced as coherent (Embree's coherent
-mode). Fields of the SurfaceInteraction that no call reads are dead code and never reach
-the kernel, so `RayFlags` need not be narrowed. Measured in benchmarks/bench_plan.py.
-"""
-
 from __future__ import annotations
 
 import functools
 
+import numpy as np
+
 from .backend import load_mitsuba
+
+CLOSED_FORMS = (None, "lambert", "normalmap", "normalmap_shadowed")
+TABLE_SIZE = 2049  # K(c) at c = -1 + 2 i / (TABLE_SIZE - 1); linear interpolation error < 1e-6
+
+
+def shadow_terminator(cos_n, cos_w):
+    """Mitsuba's normalmap shadowing term G (Conty Estevez et al. 2019) for a shading
+    normal at cos_n and a direction at cos_w to the (geometric = local) normal."""
+    tan2_n = (1.0 - cos_n**2) / np.maximum(cos_n**2, 1e-300)
+    alpha2 = np.minimum(0.125 * tan2_n, 1.0)
+    tan2_w = (1.0 - cos_w**2) / np.maximum(cos_w**2, 1e-300)
+    return 2.0 / (1.0 + np.sqrt(1.0 + alpha2 * tan2_w))
+
+
+def lune_factor(c, shadowing: bool = False, order: int = 96):
+    """(1 / pi) * integral over H(n_g) of max(0, n_s . w) [G(w)] dw for n_s . n_g = c, by
+    quadrature: in polar angle theta to n_g the azimuth integral of max(0, a cos phi + b)
+    is closed form, 2 (a sin phi0 + b phi0) with phi0 = arccos(-b / a), and Gauss-Legendre
+    runs on each side of the kink at a = |b|. Without G it is (1 + c) / 2 (the tests hold
+    it to that); with G it is what `lune_factor_table` tabulates."""
+    c = np.clip(np.atleast_1d(np.asarray(c, np.float64)), -1.0, 1.0)
+    s = np.sqrt(1.0 - c * c)
+    kink = np.arctan2(np.abs(c), s)  # a = |b| there: theta_w = atan(|c| / s)
+    x, w = np.polynomial.legendre.leggauss(order)
+    total = np.zeros_like(c)
+    for lo, hi in ((np.zeros_like(c), kink), (kink, np.full_like(c, np.pi / 2))):
+        half = (hi - lo)[:, None] / 2
+        theta = lo[:, None] + half * (x[None, :] + 1.0)
+        a, b = s[:, None] * np.sin(theta), c[:, None] * np.cos(theta)
+        ratio = np.clip(-b / np.maximum(a, 1e-300), -1.0, 1.0)
+        phi0 = np.where(a > np.abs(b), np.arccos(ratio), np.where(b > 0, np.pi, 0.0))
+        azimuth = 2.0 * (a * np.sin(phi0) + b * phi0)
+        if shadowing:
+            azimuth = azimuth * shadow_terminator(c[:, None], np.cos(theta))
+        total += np.sum(w[None, :] * half * azimuth * np.sin(theta), axis=1)
+    return total / np.pi
+
+
+@functools.cache
+def lune_factor_table(shadowing: bool) -> np.ndarray:
+    """K(c) on TABLE_SIZE points of [-1, 1] (float32, for linear interpolation)."""
+    return lune_factor(np.linspace(-1.0, 1.0, TABLE_SIZE), shadowing).astype(np.float32)
 
 
 @functools.cache
@@ -47,10 +60,24 @@ def convex_integrator_class(variant: str):
         return dr.select(a2 + b2 > 0, a2 / (a2 + b2), 0.0)
 
     class ConvexDirectIntegrator(mi.SamplingIntegrator):
-        """Camera ray, delta lights every sample, environment by MIS; no other ray."""
+        """Camera ray, delta lights every sample, the environment in closed form or by MIS;
+        no other ray."""
 
-        def __init__(self, props=None):
+        def __init__(self, props=None, closed_form=None):
             super().__init__(props if props is not None else mi.Properties())
+            if closed_form not in CLOSED_FORMS:
+                raise ValueError(f"closed_form {closed_form!r}: one of {CLOSED_FORMS}")
+            self.closed_form = closed_form
+            self.normal = None
+            if closed_form == "normalmap_shadowed":
+                self.table = mi.Float(lune_factor_table(True))
+
+        def bind(self, parts):
+            """The scene's (shape, Shading) pairs: the closed forms read `Shading.normal`."""
+            if self.closed_form is not None:
+                if len(parts) != 1:
+                    raise ValueError("a closed form needs exactly one object")
+                self.normal = parts[0][1].normal
 
         def sample(self, scene, sampler, ray, medium=None, active=True):
             si = scene.ray_intersect(ray, mi.RayFlags.All, True, active)  # coherent
@@ -65,6 +92,41 @@ def convex_integrator_class(variant: str):
             if env is not None:
                 miss = active & ~si.is_valid()
                 result += dr.select(miss, env.eval(si, miss), 0.0)
+            if self.closed_form is None:
+                return self._mis(scene, env, sampler, si, bsdf, ctx, front, result), active, []
+            if self.normal is None:
+                raise RuntimeError("ConvexDirectIntegrator.bind(parts) was not called")
+            n_s = self.normal(si, front)
+            albedo = bsdf.eval_diffuse_reflectance(si, front)
+            facing = front & (dr.dot(n_s, -ray.d) > 0)  # diffuse: cos_theta_i > 0
+            for emitter in scene.emitters():
+                if mi.has_flag(emitter.flags(), mi.EmitterFlags.Delta):
+                    ds, weight = emitter.sample_direction(si, mi.Point2f(0.5), front)
+                    ok = facing & (dr.dot(n_g, ds.d) > 0) & (ds.pdf > 0)
+                    if self.closed_form == "lambert":
+                        value = albedo * (dr.inv_pi * dr.maximum(dr.dot(n_s, ds.d), 0.0))
+                    else:
+                        value = bsdf.eval(ctx, si, si.to_local(ds.d), front)
+                    result += dr.select(ok, value * weight, 0.0)
+            if env is not None:
+                radiance = env.eval(dr.zeros(mi.SurfaceInteraction3f), front)  # constant
+                result += dr.select(facing, radiance * albedo * self._lune(dr.dot(n_s, n_g)), 0)
+            return result, active, []
+
+        def _lune(self, c):
+            """K(c): (1 / pi) * integral over H(n_g) of the cosine [times G] (see above)."""
+            if self.closed_form != "normalmap_shadowed":
+                return dr.fma(c, 0.5, 0.5)
+            x = dr.clip(dr.fma(c, 0.5, 0.5), 0.0, 1.0) * (TABLE_SIZE - 1)
+            i = dr.minimum(mi.UInt32(x), TABLE_SIZE - 2)
+            t = x - mi.Float(i)
+            k0 = dr.gather(mi.Float, self.table, i)
+            k1 = dr.gather(mi.Float, self.table, i + 1)
+            return dr.lerp(k0, k1, t)
+
+        def _mis(self, scene, env, sampler, si, bsdf, ctx, front, result):
+            """Delta lights through `bsdf.eval`, the environment by MIS."""
+            n_g = si.n
             for emitter in scene.emitters():
                 if mi.has_flag(emitter.flags(), mi.EmitterFlags.Delta):
                     ds, weight = emitter.sample_direction(si, mi.Point2f(0.5), front)
@@ -73,7 +135,7 @@ def convex_integrator_class(variant: str):
                     result += dr.select(ok, value * weight, 0.0)
             if env is not None:
                 result += self._environment(scene, env, sampler, si, bsdf, ctx, front)
-            return result, active, []
+            return result
 
         def _environment(self, scene, env, sampler, si, bsdf, ctx, front):
             """The environment term by MIS; a direction with dot(n_g, w) > 0 escapes."""
@@ -109,6 +171,7 @@ def convex_integrator_class(variant: str):
     return ConvexDirectIntegrator
 
 
-def convex_integrator(mi):
-    """An instance for the current variant, ready to put into a scene dict."""
-    return convex_integrator_class(mi.variant())()
+def convex_integrator(mi, closed_form=None):
+    """An instance for the current variant, ready to put into a scene dict (a closed form
+    needs `bind(parts)` once the scene is built: `scene.build_scene` does it)."""
+    return convex_integrator_class(mi.variant())(closed_form=closed_form)

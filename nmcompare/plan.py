@@ -8,9 +8,13 @@
   geometry (`displaced`: its relief is concave);
 - **depth**: direct light only where nothing can be reflected onto the object, else
   `render.max_depth` (auto: `scene.GENERAL_DEPTH`) with Mitsuba's Russian roulette;
-- **lights**: delta lights evaluated at every sample (convex case); the environment by
-  MIS; a light with zero power, or one that shines only on faces the camera cannot see,
-  is dropped;
+- **lights**: delta lights evaluated at every sample (convex case); a light with zero
+  power, or one that shines only on faces the camera cannot see, is dropped;
+- **environment / shading** (convex case, per mode): a Lambertian BSDF in a shading frame
+  (flat, no_tangent, tbn; Mitsuba's normalmap on a mesh whose vertex normals are its face
+  normals) gets the environment in closed form, zero variance, and its delta lights by
+  formula (`convex_integrator`, `CLOSED_FORM`); any other BSDF gets the environment by MIS
+  of the BSDF and the environment and its delta lights through `bsdf.eval`;
 - **modes**: a mode that cannot differ from an earlier one (no normal map) is rendered once;
 - **outputs**: first-hit normals only when the command needs them;
 - **sampler**: `independent` (see `SAMPLER_REASON` for what was measured).
@@ -61,6 +65,9 @@ class Plan:
     mode_depths: dict[str, int] = field(default_factory=dict)
     """Modes that render other geometry (the relief): Mitsuba's `path` at this depth, while
     the other modes keep `integrator` (the visibility decision is per mode)."""
+    closed_form: dict[str, str] = field(default_factory=dict)
+    """Convex integrator: mode -> its closed form (`convex_integrator.CLOSED_FORMS`); a mode
+    not listed gets the environment by MIS."""
 
     def integrator_dict(self, mi, mode: str | None = None):
         if mode in self.mode_depths:
@@ -68,7 +75,7 @@ class Plan:
         if self.integrator == "convex":
             from .convex_integrator import convex_integrator
 
-            return convex_integrator(mi)
+            return convex_integrator(mi, self.closed_form.get(mode))
         return {"type": "path", "max_depth": self.max_depth}
 
     def sampler_dict(self, spp: int) -> dict:
@@ -86,7 +93,70 @@ class Plan:
             f"dropped {','.join(map(str, self.dropped)) or 'none'}, same {same}, "
             f"outputs {','.join(self.outputs)}"
             + "".join(f", {m}: path max_depth {d}" for m, d in self.mode_depths.items())
+            + "".join(f", {m}: {c}" for m, c in self.closed_form.items())
         )
+
+
+LAMBERT_MODES = ("flat", "no_tangent", "tbn")
+"""Modes whose BSDF is Mitsuba's `diffuse` evaluated with one shading normal, limited to
+the visible hemisphere H(n_g) (`shaders` policy 2 for the perturbed ones)."""
+
+
+def _flat_normals(mesh) -> bool:
+    """Every vertex normal equals its face's normal (to 1e-6): Mitsuba's local frame at a
+    hit (the interpolated normal) is then the geometric one."""
+    p = mesh.corner_positions
+    n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    length = np.linalg.norm(n, axis=1)
+    keep = length > 0
+    face = n[keep] / length[keep, None]
+    corners = mesh.normals[mesh.faces[keep]]
+    return bool(np.all(np.einsum("fi,fki->fk", face, corners) > 1.0 - 1e-6))
+
+
+def closed_forms(config: SceneConfig, obj, mode_list) -> tuple[dict[str, str], dict[str, str]]:
+    """(mode -> closed form, mode -> why not) for a lone convex object (see the module)."""
+    forms, why_not = {}, {}
+    options = config.scene.mitsuba
+    for mode in mode_list:
+        entry = modes_registry.get(mode)
+        if entry.changes_geometry:
+            continue
+        if mode in LAMBERT_MODES or (entry.uses_normal_map and obj.normal_map is None):
+            forms[mode] = "lambert"  # without a map a normal-map mode is `flat`
+        elif mode == "mitsuba" and not _flat_normals(obj.mesh):
+            why_not[mode] = "Mitsuba's normalmap bounds it by the interpolated normal"
+        elif mode == "mitsuba":
+            forms[mode] = "normalmap_shadowed" if options.use_shadowing_function else "normalmap"
+        else:
+            why_not[mode] = "not a Lambertian BSDF"
+    return forms, why_not
+
+
+def _environment_decision(forms, why_not, has_env: bool) -> Decision:
+    if not has_env:
+        text = ", ".join(forms) or "none"
+        return Decision(
+            "environment",
+            "none",
+            f"delta lights by formula (a / pi max(0, n_s . w)) for {text}"
+            + "".join(f"; {m} through bsdf.eval ({r})" for m, r in why_not.items()),
+        )
+    parts = []
+    lambert = [m for m, f in forms.items() if f == "lambert"]
+    if lambert:
+        parts.append(f"{', '.join(lambert)}: L a (1 + n_s . n_g) / 2")
+    for mode, form in forms.items():
+        if form.startswith("normalmap"):
+            shadow = " times its shadowing term, tabulated over n_s . n_g" * (
+                form == "normalmap_shadowed"
+            )
+            parts.append(f"{mode}: the same lune{shadow} (vertex normals = face normals)")
+    mis = [f"{m} by MIS of the BSDF and the environment: {r}" for m, r in why_not.items()]
+    if not forms:
+        return Decision("environment", "by MIS of the BSDF and the environment", "; ".join(mis))
+    choice = "constant, closed form for a Lambertian BSDF on a convex object (zero variance)"
+    return Decision("environment", choice, "; ".join(parts + mis))
 
 
 def _face_planes(mesh):
@@ -198,7 +268,9 @@ def make_plan(
             Decision("depth", f"{depth}", f"{source}; Mitsuba's path, Russian roulette from 5")
         )
 
-    mode_depths = {}
+    mode_depths, forms, why_not = {}, {}, {}
+    if analytic:
+        forms, why_not = closed_forms(config, objects[0], mode_list)
     for mode in geometry_modes:  # the relief is concave: it shadows and lights itself
         mode_depths[mode] = FULL_DEPTH if depth_setting == "auto" else int(depth_setting)
         decisions.append(
@@ -233,7 +305,7 @@ def make_plan(
         how = "evaluated every sample" if analytic else "by Mitsuba's emitter sampling"
         parts.append(f"{len(delta)} delta light{'s' * (len(delta) != 1)} {how}")
     if env:
-        parts.append("environment by MIS of the BSDF and the environment")
+        parts.append("the environment as below" if analytic else "environment by MIS")
     reason = "; ".join(f"light {i} ({lights[i].type}) dropped: {r}" for i, r in dropped.items())
     decisions.append(
         Decision(
@@ -242,6 +314,8 @@ def make_plan(
             reason or ("delta lights: noise-free, no random choice" if analytic else "all kept"),
         )
     )
+    if analytic:
+        decisions.append(_environment_decision(forms, why_not, bool(env)))
     same = _same_as(objects, mode_list)
     if same:
         text = ", ".join(f"{m} same as {o}" for m, o in same.items())
@@ -262,4 +336,5 @@ def make_plan(
         outputs,
         tuple(decisions),
         mode_depths,
+        forms,
     )

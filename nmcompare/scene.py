@@ -298,4 +298,6 @@ def build_scene(
         shading.bind(shape)
         scene[f"object_{obj.index}"] = shape
         parts.append((shape, shading))
+    if hasattr(scene["integrator"], "bind"):  # the convex integrator's closed forms
+        scene["integrator"].bind(parts)
     return mi.load_dict(scene, optimize=False), parts

@@ -236,28 +236,72 @@ def shader_classes(variant: str) -> SimpleNamespace:
         return si.to_world(dr.normalize(n))
 
     class HitMaskedTexture(mi.Texture):
-        """A texture that looks up under the hit mask (`si.is_valid()`), whatever mask the
-        caller passes.
+        """A bitmap texture that looks up under the hit mask (`si.is_valid()`), whatever
+        mask the caller passes, with its resolution as a literal.
 
         A BSDF masks its texture lookup by its own direction test (Mitsuba's `diffuse`
         by `cos_theta_o > 0`), so the lookups of several BSDF calls at one surface point
         are gathers under different masks, which Dr.Jit's value numbering cannot merge.
         Under one mask they are identical and the kernel does them once. The values on
         the lanes the caller masked off are discarded by the caller, as before.
+
+        The lookup is Dr.Jit's `Texture` arithmetic (repeat wrap; bilinear at
+        uv * res - 0.5, or nearest) on texels padded to 4 floats (one packet gather
+        per corner), done here rather than by the inner `bitmap` (kept for `mean`,
+        `max`, `resolution` and as the reference of the tests, within 2e-7): Mitsuba
+        keeps the resolution in opaque variables, so two textures of one size (albedo
+        and normal map) compute their texel indices twice and the wrap divides at run
+        time; as literals the index work of both is one copy. Measured in
+        benchmarks/bench_plan.py (--profile).
         """
 
-        def __init__(self, inner):
+        def __init__(self, inner, texels=None, filter_type="bilinear"):
             super().__init__(mi.Properties())
             self.inner = inner
+            self.packed = None
+            if texels is not None:
+                import numpy as np
+
+                h, w = texels.shape[:2]
+                packed = np.zeros((h, w, 4), np.float32)
+                packed[..., :3] = texels[..., :3]
+                self.packed = mi.Float(packed.ravel())
+                self.shape, self.nearest = (h, w), filter_type == "nearest"
+
+        def _lookup(self, si):
+            active = si.is_valid()
+            if self.packed is None:
+                return self.inner.eval(si, active)
+            h, w = self.shape
+
+            def index(pos, n):  # repeat wrap of an integer texel coordinate
+                i = mi.Int32(dr.clip(pos, -(2.0**30), 2.0**30))
+                i = i & (n - 1) if n & (n - 1) == 0 else i % n
+                return dr.clip(dr.select(i < 0, i + n, i), 0, n - 1)
+
+            def texel(x, y):
+                v = dr.gather(mi.Vector4f, self.packed, mi.UInt32(y * w + x), active)
+                return mi.Color3f(v.x, v.y, v.z)
+
+            u, v = si.uv.x, si.uv.y
+            if self.nearest:
+                return texel(index(dr.floor(u * w), w), index(dr.floor(v * h), h))
+            px, py = dr.fma(u, w, -0.5), dr.fma(v, h, -0.5)
+            fx, fy = dr.floor(px), dr.floor(py)
+            tx, ty = px - fx, py - fy
+            x0, x1 = index(fx, w), index(fx + 1.0, w)
+            y0, y1 = index(fy, h), index(fy + 1.0, h)
+            top = dr.lerp(texel(x0, y0), texel(x1, y0), tx)
+            return dr.lerp(top, dr.lerp(texel(x0, y1), texel(x1, y1), tx), ty)
 
         def eval(self, si, active=True):
-            return self.inner.eval(si, si.is_valid())
+            return self._lookup(si)
 
         def eval_1(self, si, active=True):
             return self.inner.eval_1(si, si.is_valid())
 
         def eval_3(self, si, active=True):
-            return self.inner.eval_3(si, si.is_valid())
+            return mi.Vector3f(self._lookup(si))
 
         def mean(self):
             return self.inner.mean()

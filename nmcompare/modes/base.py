@@ -64,7 +64,7 @@ def texture(mi, texels, filter_type):
     loaded = mi.load_dict(texture_dict(mi, texels, filter_type))
     if texels.shape[:2] == (1, 1):
         return loaded
-    return shader_classes(mi.variant()).HitMaskedTexture(loaded)
+    return shader_classes(mi.variant()).HitMaskedTexture(loaded, texels, filter_type)
 
 
 def nested_bsdf(mi, obj):
