@@ -17,6 +17,7 @@ from scipy import stats
 from test_radiance import (
     ALBEDO,
     CUBE_FACES,
+    TILT,
     expected_radiance,
     face_interiors,
     tilted_scene,
@@ -130,12 +131,152 @@ def test_plan_for_a_lone_convex_object(write_scene):
     assert "environment" not in text["lights"]
 
 
-def test_plan_takes_the_environment_by_mis(write_scene):
+def test_plan_takes_the_environment_in_closed_form_or_by_mis(write_scene):
     lights = [{"type": "constant", "radiance": [0.2, 0.2, 0.2]}]
-    config = load_config(write_scene(scene_dict(lights=lights)))
+    modes_ = ["flat", "no_tangent", "mitsuba", "tbn", "microfacet"]
+    config = load_config(write_scene(scene_dict(lights=lights, modes=modes_)))
     plan = make_plan(config, prepare_objects(config))
     assert plan.lights == (0,)
-    assert decisions(plan)["lights"].startswith("environment by MIS")
+    assert plan.closed_form == {
+        "flat": "lambert",
+        "no_tangent": "lambert",
+        "mitsuba": "normalmap_shadowed",
+        "tbn": "lambert",
+    }
+    text = decisions(plan)["environment"]
+    assert text.startswith("constant, closed form for a Lambertian BSDF on a convex object")
+    assert "microfacet by MIS of the BSDF and the environment: not a Lambertian" in text
+    scene = scene_dict(lights=lights, modes=modes_, mitsuba={"use_shadowing_function": False})
+    no_shadow = load_config(write_scene(scene))
+    assert make_plan(no_shadow, prepare_objects(no_shadow)).closed_form["mitsuba"] == "normalmap"
+    # Without a normal map every mode is flat's diffuse: Lambertian, mitsuba included.
+    plain = scene_dict(lights=lights, objects=[{"mesh": "cube", "albedo": [0.5, 0.5, 0.5]}])
+    plain = load_config(write_scene(plain))
+    assert set(make_plan(plain, prepare_objects(plain)).closed_form.values()) == {"lambert"}
+    assert make_plan(config, prepare_objects(config), name="full").closed_form == {}
+
+
+def test_plan_keeps_mis_for_mitsuba_on_smooth_normals(write_scene):
+    """A convex mesh with interpolated normals: Mitsuba's normalmap bounds its lobe by the
+    interpolated normal, not n_g, so its lune is not the closed form's."""
+    from nmcompare import plan as plan_module
+
+    config = load_config(write_scene(scene_dict(lights=[{"type": "constant"}])))
+    objects = prepare_objects(config)
+    mesh = objects[0].mesh
+    assert plan_module._flat_normals(mesh)
+    bent = mesh.normals + 0.1 * np.roll(mesh.normals, 1, axis=1)
+    mesh.normals[:] = bent / np.linalg.norm(bent, axis=1, keepdims=True)
+    assert not plan_module._flat_normals(mesh)
+    plan = make_plan(config, objects)
+    assert "mitsuba" not in plan.closed_form and plan.closed_form["tbn"] == "lambert"
+    assert "mitsuba by MIS" in decisions(plan)["environment"]
+
+
+def test_lune_formula():
+    """(1 / pi) * integral over H(n_g) of max(0, n_s . w) dw = (1 + n_s . n_g) / 2, n_s
+    below the geometric horizon included: the quadrature to 1e-10 and, independently, a
+    Monte Carlo estimate over uniform directions within 5 standard errors."""
+    from nmcompare.convex_integrator import lune_factor
+
+    c = np.linspace(-1.0, 1.0, 201)
+    np.testing.assert_allclose(lune_factor(c), (1.0 + c) / 2.0, atol=1e-10)
+    rng = np.random.default_rng(11)
+    w = rng.normal(size=(1_000_000, 3))
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    n_g = np.array([0.0, 0.0, 1.0])
+    for theta in (0.0, 40.0, 89.0, 120.0, 170.0):
+        t = np.radians(theta)
+        n_s = np.array([np.sin(t), 0.0, np.cos(t)])
+        f = (w @ n_g > 0) * np.maximum(w @ n_s, 0.0) * 4.0  # 4 pi / pi: uniform pdf
+        assert abs(f.mean() - (1 + np.cos(t)) / 2) < 5 * f.std() / np.sqrt(len(f)) + 1e-12
+
+
+def test_shadowed_lune_table_is_mitsubas_normalmap_integrated():
+    """K(c) of Mitsuba's normalmap with its shadowing term equals Mitsuba's own
+    `bsdf.eval` (albedo 1) integrated over the hemisphere by a midpoint rule, to 2e-4."""
+    import drjit as dr
+
+    from nmcompare.convex_integrator import TABLE_SIZE, lune_factor, lune_factor_table
+
+    n = 1024  # midpoint rule in (cos theta, phi) over the hemisphere of n_g = z
+    mu = (np.arange(n) + 0.5) / n
+    phi = 2 * np.pi * (np.arange(2 * n) + 0.5) / (2 * n)
+    mu, phi = (a.ravel() for a in np.meshgrid(mu, phi, indexing="ij"))
+    sin = np.sqrt(1 - mu**2)
+    wo = mi.Vector3f(*(np.stack([sin * np.cos(phi), sin * np.sin(phi), mu]).astype(np.float32)))
+    table = lune_factor_table(True)
+    for theta in (10.0, 35.0, 60.0, 80.0):
+        t = np.radians(theta)
+        n_local = np.array([np.sin(t), 0.0, np.cos(t)])
+        bsdf = mi.load_dict(
+            {
+                "type": "normalmap",
+                "normalmap": {"type": "rgb", "value": ((n_local + 1) / 2).tolist()},
+                "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 1.0}},
+            }
+        )
+        si = dr.zeros(mi.SurfaceInteraction3f, len(mu))
+        si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
+        si.n, si.t = mi.Vector3f(0, 0, 1), 1.0
+        si.wi = mi.Vector3f(0, 0, 1)
+        si.dp_du = mi.Vector3f(1, 0, 0)
+        value = np.array(bsdf.eval(mi.BSDFContext(), si, wo))[0]
+        integral = value.mean() * 2 * np.pi  # d omega = d mu d phi
+        expected = lune_factor(np.cos(t), shadowing=True)[0]
+        assert abs(integral - expected) < 2e-4, (theta, integral, expected)
+        x = (np.cos(t) + 1) / 2 * (TABLE_SIZE - 1)
+        assert abs(np.interp(x, np.arange(TABLE_SIZE), table) - expected) < 1e-6
+        assert expected < (1 + np.cos(t)) / 2 - 1e-3  # the shadowing term removes energy
+
+
+def env_only_config(write_scene, mode, normal_map):
+    scene = scene_dict(
+        objects=[
+            {"mesh": "cube", "albedo": str(TEXTURES / "cube_diffuse.png"), "normal_map": normal_map}
+        ],
+        lights=[{"type": "constant", "radiance": [1.0, 1.0, 1.0]}],
+        modes=[mode],
+    )
+    scene["camera"].update(width=32, height=32)
+    return load_config(write_scene(scene))
+
+
+def closed_and_mis(config, mode, closed_form=None):
+    """(closed-form images, MIS images) of the convex integrator, SEEDS seeds each, 4 spp."""
+    objects = prepare_objects(config)
+    plan = make_plan(config, objects, [mode])
+
+    def images(form, first_seed):
+        integrator = convex_integrator(mi, form)
+        scene, _ = build_scene(mi, config, objects, mode, integrator=integrator, plan=plan)
+        return per_seed(scene, 4, first_seed)
+
+    return images(closed_form or plan.closed_form[mode], 0), images(None, 1000)
+
+
+@pytest.mark.parametrize("mode", ["flat", "no_tangent", "mitsuba", "tbn"])
+def test_closed_form_environment_equals_mis_within_noise(write_scene, mode):
+    """The environment alone (radiance 1) and the lab's maps: the closed form against the
+    same integrator's MIS estimate, per-pixel z-test."""
+    config = env_only_config(write_scene, mode, str(TEXTURES / "cube_normal.png"))
+    closed, mis = closed_and_mis(config, mode)
+    assert 0.05 < closed.mean() < 0.95
+    share = z_test_share(closed, mis)
+    assert share >= PASS_SHARE, f"{mode}: {share:.4f} of pixels pass"
+
+
+def test_closed_form_z_test_has_teeth(write_scene):
+    """A 60-degree tilt under `mitsuba`: its shadowed closed form passes against MIS, the
+    Lambert form (the shadowing term ignored) fails."""
+    from nmcompare.furnace import tilt_texel
+
+    config = env_only_config(write_scene, "mitsuba", tilt_texel(60.0))
+    closed, mis = closed_and_mis(config, "mitsuba")
+    assert z_test_share(closed, mis) >= PASS_SHARE
+    wrong, _ = closed_and_mis(config, "mitsuba", "lambert")
+    share = z_test_share(wrong, mis)
+    assert share < PASS_SHARE, f"the Lambert form on mitsuba passed ({share:.4f})"
 
 
 def test_plan_drops_lights_nothing_visible_receives(write_scene):
@@ -159,9 +300,8 @@ def test_plan_drops_lights_nothing_visible_receives(write_scene):
     assert "light 2 (point) dropped" in decisions(plan)["lights"]
     # Dropping them changes nothing: the same integrator with every light gives the same image.
     scene, _ = build_scene(mi, config, objects, "tbn", sampler=PIXEL_CENTRE, plan=plan)
-    every, _ = build_scene(
-        mi, config, objects, "tbn", integrator=convex_integrator(mi), sampler=PIXEL_CENTRE
-    )
+    same = convex_integrator(mi, plan.closed_form["tbn"])
+    every, _ = build_scene(mi, config, objects, "tbn", integrator=same, sampler=PIXEL_CENTRE)
     dropped = np.array(mi.render(scene, spp=1))
     kept = np.array(mi.render(every, spp=1))
     assert kept.max() > 0.05
@@ -208,24 +348,56 @@ def test_plan_visibility_and_depth_decisions(write_scene):
     ].startswith("radiance (")
 
 
+def shading_normal(mode: str, face: int) -> np.ndarray:
+    """World shading normal of test_radiance's tilted texel on a cube face (as there)."""
+    _, n, t = CUBE_FACES[face]
+    n, t = np.array(n, float), np.array(t, float)
+    m = TILT / np.linalg.norm(TILT)
+    return m if mode == "no_tangent" else t * m[0] + np.cross(n, t) * m[1] + n * m[2]
+
+
 @pytest.mark.parametrize("shadowing", [False, True])
 def test_convex_integrator_reproduces_analytic_radiance(write_scene, shadowing):
-    """Delta lights only, one sample at each pixel centre: the closed form to 1e-5."""
+    """One sample at each pixel centre, both ways to shade: delta lights alone give the
+    closed form to 1e-5; with a constant environment the closed forms add L a K(n_s . n_g)
+    (K = (1 + c) / 2, or the shadowed lune for mitsuba), to 1e-5 as well."""
+    from nmcompare.convex_integrator import lune_factor
+
     config = tilted_scene(write_scene, shadowing)
     result = render(config, spp=1)  # for the face masks and first-hit positions
     objects = result.objects
     interiors = face_interiors(result)
     assert sorted(interiors) == [0, 2, 4]
+    env = 0.3
+    with_env = load_config(write_scene(lit_scene_dict(config, env), "env.yaml"))
+    plan = make_plan(config, objects)
     for mode in config.scene.modes:
-        scene, _ = build_scene(
-            mi, config, objects, mode, integrator=convex_integrator(mi), sampler=PIXEL_CENTRE
-        )
-        image = np.array(mi.render(scene, spp=1))[..., :3]
-        for face, mask in interiors.items():
-            expected = expected_radiance(mode, face, shadowing)
-            scale = ALBEDO / np.pi * 2.0
-            err = np.abs(image[mask] - expected).max(axis=0) / scale
-            assert err.max() <= 1e-5, f"{mode} face {CUBE_FACES[face][0]}: {err.max():.2e}"
+        for form, cfg in ((None, config), (plan.closed_form[mode], config), ("env", with_env)):
+            closed = plan.closed_form[mode] if form == "env" else form
+            integrator = convex_integrator(mi, closed)
+            scene, _ = build_scene(
+                mi, cfg, objects, mode, integrator=integrator, sampler=PIXEL_CENTRE
+            )
+            image = np.array(mi.render(scene, spp=1))[..., :3]
+            for face, mask in interiors.items():
+                expected = expected_radiance(mode, face, shadowing)
+                if form == "env":
+                    c = shading_normal(mode, face) @ np.array(CUBE_FACES[face][1], float)
+                    k = lune_factor(c, shadowing and mode == "mitsuba")[0]
+                    expected = expected + env * ALBEDO * k
+                scale = ALBEDO / np.pi * 2.0
+                err = np.abs(image[mask] - expected).max(axis=0) / scale
+                what = f"{mode} {form} face {CUBE_FACES[face][0]}"
+                assert err.max() <= 1e-5, f"{what}: {err.max():.2e}"
+
+
+def lit_scene_dict(config, env: float) -> str:
+    """The config's scene text with a constant environment of radiance `env` added."""
+    import yaml
+
+    scene = yaml.safe_load(config.text)
+    scene["lights"].append({"type": "constant", "radiance": [env] * 3})
+    return yaml.safe_dump(scene)
 
 
 def test_convex_integrator_point_light_per_pixel(write_scene):
