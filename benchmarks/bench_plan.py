@@ -8,10 +8,12 @@ target error is seconds x RMSE^2 up to a constant; the reference's own noise add
 RMSEs, which makes the measured ratio an underestimate). Also the camera-rays-only cost
 (Mitsuba's `aov` integrator) for scale. `x CPU s` is the equal-spp ratio of process CPU
 seconds (all Dr.Jit threads), which waits on a shared machine do not inflate.
-`--samplers` compares samplers for `auto` at equal spp on the scene without its
-environment, where the integrand left is the pixel footprint.
+`--samplers` compares samplers for `auto` at equal spp (RMSE and seconds): with the
+environment in closed form the integrand left is the pixel footprint. `--profile` splits
+a sample's CPU seconds per mode into stages (`STAGES`), round robin with the rest.
 
     .venv/bin/python benchmarks/bench_plan.py [scenes/cube.yaml] [--size 256] [--spp 64]
+        [--repeats 5] [--profile] [--samplers]
 """
 
 from __future__ import annotations
@@ -53,23 +55,118 @@ def rmse(image, reference):
     return float(np.sqrt(np.mean((image - reference) ** 2)))
 
 
-def compare_samplers(mi, config, objects, args):
-    scene_cfg = config.scene.model_copy(
-        update={"lights": [li for li in config.scene.lights if li.type != "constant"]}
-    )
-    config = type(config)(scene_cfg, config.path, config.text)
-    plan = make_plan(config, objects, ["tbn"])
-    ref_scene, _ = build_scene(mi, config, objects, "tbn", plan=plan)
-    reference = np.mean(
-        [render(mi, ref_scene, args.ref_spp, 5000 + k)[0] for k in range(args.ref_seeds)], axis=0
-    )
-    print(f"\nsamplers, plan auto, tbn, no environment, {args.spp} spp, RMSE over 4 seeds:")
-    for name in ("independent", "stratified", "multijitter", "ldsampler", "orthogonal"):
-        scene, _ = build_scene(
-            mi, config, objects, "tbn", sampler={"type": name, "sample_count": args.spp}, plan=plan
+SAMPLERS = ("independent", "stratified", "multijitter", "ldsampler", "orthogonal")
+
+
+def compare_samplers(mi, config, objects, modes, args):
+    """RMSE at equal spp and seconds per sampler, plan auto, against an independent-sampler
+    auto reference at --ref-spp (auto equals full: tests/test_plan.py)."""
+    plan = make_plan(config, objects, modes)
+    print(f"\nsamplers, plan auto, {args.spp} spp, RMSE over 4 seeds (seconds: median):")
+    for mode in modes:
+        ref_scene, _ = build_scene(mi, config, objects, mode, plan=plan)
+        reference = np.mean(
+            [render(mi, ref_scene, args.ref_spp, 5000 + k)[0] for k in range(args.ref_seeds)],
+            axis=0,
         )
-        errors = [rmse(render(mi, scene, args.spp, k)[0], reference) for k in range(4)]
-        print(f"  {name:<12} RMSE {statistics.mean(errors):.5f}")
+        scenes = {
+            name: build_scene(
+                mi,
+                config,
+                objects,
+                mode,
+                sampler={"type": name, "sample_count": args.spp},
+                plan=plan,
+            )[0]
+            for name in SAMPLERS
+        }
+        for scene in scenes.values():
+            render(mi, scene, args.spp, 0)
+        errors = {name: [] for name in SAMPLERS}
+        seconds = {name: [] for name in SAMPLERS}
+        for k in range(4):
+            for name, scene in scenes.items():
+                image, t = render(mi, scene, args.spp, 1 + k)
+                errors[name].append(rmse(image, reference))
+                seconds[name].append(t)
+        line = ", ".join(
+            f"{n} {statistics.mean(errors[n]):.5f} / {statistics.median(seconds[n]):.3f} s"
+            for n in SAMPLERS
+        )
+        print(f"  {mode:<11} {line}")
+
+
+STAGES = ("camera rays", "+ albedo, n_s", "auto", "MIS, no env", "MIS")
+"""--profile: camera ray and hit only; plus the closed forms' inputs (albedo and shading
+normal: the texture lookups and the mode's frame); the plan's integrator; the MIS
+integrator (`closed_form=None`) without and with the environment (its BSDF-sample and
+env-sample half)."""
+
+
+def profile_integrators(mi, plan, mode):
+    """{stage: integrator} for `STAGES` (see there)."""
+    import drjit as dr
+
+    from nmcompare.convex_integrator import convex_integrator
+
+    class Stage(mi.SamplingIntegrator):
+        def __init__(self, inputs: bool):
+            super().__init__(mi.Properties())
+            self.inputs, self.normal = inputs, None
+
+        def bind(self, parts):
+            self.normal = parts[0][1].normal
+
+        def sample(self, scene, sampler, ray, medium=None, active=True):
+            si = scene.ray_intersect(ray, mi.RayFlags.All, True, active)
+            front = active & si.is_valid() & (dr.dot(si.n, -ray.d) > 0)
+            value = mi.Spectrum(1.0)
+            if self.inputs:
+                albedo = scene.shapes()[0].bsdf().eval_diffuse_reflectance(si, front)
+                value = albedo * dr.dot(self.normal(si, front), -ray.d)
+            return dr.select(front, value, 0.0), active, []
+
+        def aov_names(self):
+            return []
+
+        def to_string(self):
+            return "Stage[]"
+
+    class NoEnv(type(convex_integrator(mi))):
+        def _environment(self, *args):
+            return mi.Spectrum(0.0)
+
+    return {
+        "camera rays": Stage(False),
+        "+ albedo, n_s": Stage(True),
+        "auto": plan.integrator_dict(mi, mode),
+        "MIS, no env": NoEnv(),
+        "MIS": convex_integrator(mi),
+    }
+
+
+def profile(mi, config, objects, modes, args):
+    """Median process CPU seconds per mode and stage, round robin, and `full` for scale."""
+    plans = {name: make_plan(config, objects, modes, name) for name in ("auto", "full")}
+    scenes = {}
+    for mode in modes:
+        for stage, integrator in profile_integrators(mi, plans["auto"], mode).items():
+            scenes[(mode, stage)] = build_scene(
+                mi, config, objects, mode, integrator=integrator, plan=plans["auto"]
+            )[0]
+        scenes[(mode, "full")] = build_scene(mi, config, objects, mode, plan=plans["full"])[0]
+    for scene in scenes.values():
+        render(mi, scene, args.spp, 0)
+    cpu = {key: [] for key in scenes}
+    for r in range(args.repeats):
+        for key, scene in scenes.items():
+            render(mi, scene, args.spp, 100 + r)
+            cpu[key].append(CPU_SECONDS[-1])
+    print(f"\nprofile: process CPU seconds at {args.spp} spp (median of {args.repeats}):")
+    print(f"{'mode':<11}" + "".join(f"{s:>15}" for s in (*STAGES, "full")))
+    for mode in modes:
+        row = "".join(f"{statistics.median(cpu[(mode, s)]):15.4f}" for s in (*STAGES, "full"))
+        print(f"{mode:<11}{row}")
 
 
 def main(argv=None):
@@ -82,6 +179,7 @@ def main(argv=None):
     parser.add_argument("--ref-seeds", type=int, default=2)
     parser.add_argument("--modes", default=None)
     parser.add_argument("--samplers", action="store_true")
+    parser.add_argument("--profile", action="store_true")
     args = parser.parse_args(argv)
     config = load_config(args.config)
     config.scene.camera.width = config.scene.camera.height = args.size
@@ -154,8 +252,10 @@ def main(argv=None):
             f"worst speed-up {name}: {worst[name]:.2f} "
             f"(floor {floor:.1f}: {'ok' if ok else 'UNDER'})"
         )
+    if args.profile:
+        profile(mi, config, objects, modes, args)
     if args.samplers:
-        compare_samplers(mi, config, objects, args)
+        compare_samplers(mi, config, objects, modes, args)
     return 1 if failed else 0
 
 

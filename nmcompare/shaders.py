@@ -173,7 +173,9 @@ def shader_classes(variant: str) -> SimpleNamespace:
         gathers by `si.prim_index` and 12 multiply-adds. Recomputing the barycentric
         coordinates from the corner positions at every hit cost twelve gathers and about
         50 operations more, and two `eval_attribute` calls through `si.shape` would each
-        pay a virtual call and repeat that work.
+        pay a virtual call and repeat that work. Where every G is zero (each triangle's
+        corners share one tangent and sign, as on the cube's faces) only c is kept: one
+        gather, the same values.
         """
 
         def bind(self, mesh):
@@ -192,12 +194,19 @@ def shader_classes(variant: str) -> SimpleNamespace:
                 ],
                 axis=1,
             )
-            self.tangent_plane = mi.Float(affine_interpolants(positions, values, faces).ravel())
+            planes = affine_interpolants(positions, values, faces)
+            self.tangent_plane = mi.Float(planes.ravel())
+            self.tangent_constant = None
+            if not np.any(planes[:, :4, :3]):
+                self.tangent_constant = mi.Float(np.ascontiguousarray(planes[:, :4, 3]).ravel())
 
         def interpolated_tangent(self, si, active):
             """(T, sign) at the hit, as Mesh::eval_attribute_3 / _1 interpolate them."""
             if not hasattr(self, "tangent_plane"):
                 raise RuntimeError("TangentSpaceBSDF.bind(mesh) must be called before rendering")
+            if self.tangent_constant is not None:
+                v = dr.gather(mi.Vector4f, self.tangent_constant, si.prim_index, active)
+                return mi.Vector3f(v.x, v.y, v.z), v.w
             base = si.prim_index * 5
             p0 = dr.gather(mi.Vector4f, self.tangent_plane, base + 4, active)
             rel = si.p - mi.Point3f(p0.x, p0.y, p0.z)

@@ -521,3 +521,20 @@ def test_tbn_tangent_interpolant_matches_eval_attribute():
     np.testing.assert_allclose(np.array(t).T, want_t, atol=2e-5)
     np.testing.assert_allclose(np.array(sign), want_sign, atol=2e-5)
     assert np.abs(want_t - want_t[:1]).max() > 0.5  # the tangents do vary
+    assert bsdf.tangent_constant is None
+    # Corners of each triangle sharing one tangent and sign: one gather, the same values.
+    per_face = rng.normal(size=(10, 3)).astype(np.float32)
+    positions = positions[faces].reshape(-1, 3)  # unshared corners
+    flat = mi.Mesh("f", 30, 10)
+    params = mi.traverse(flat)
+    params["vertex_positions"] = mi.Float(positions.astype(np.float32).ravel())
+    params["faces"] = mi.UInt32(np.arange(30, dtype=np.uint32))
+    params.update()
+    flat.add_attribute(TANGENT_ATTRIBUTE, 3, mi.Float(np.repeat(per_face, 3, axis=0).ravel()))
+    flat.add_attribute(SIGN_ATTRIBUTE, 1, mi.Float(np.repeat(signs[:10], 3)))
+    bsdf.bind(flat)
+    assert bsdf.tangent_constant is not None
+    si.p = mi.Point3f(*np.einsum("ik,ikj->ij", b, positions.reshape(10, 3, 3)[prim]).T)
+    t, sign = bsdf.interpolated_tangent(si, True)
+    np.testing.assert_array_equal(np.array(t).T, per_face[prim])
+    np.testing.assert_array_equal(np.array(sign), signs[:10][prim])
