@@ -17,7 +17,8 @@
   of the BSDF and the environment and its delta lights through `bsdf.eval`;
 - **modes**: a mode that cannot differ from an earlier one (no normal map) is rendered once;
 - **outputs**: first-hit normals only when the command needs them;
-- **sampler**: `independent` (see `SAMPLER_REASON` for what was measured).
+- **sampler**: `ldsampler` where the convex integrator runs and spp is a power of two
+  (`sampler_decision`: what was measured), else `independent`.
 
 The `full` plan is the comparison point: Mitsuba's `path` at depth `FULL_DEPTH`, the
 `independent` sampler, every light, every mode rendered.
@@ -34,11 +35,35 @@ from .config import SceneConfig
 
 PLANS = ("auto", "full")
 FULL_DEPTH = 8
-SAMPLER_REASON = (
-    "independent: kept for now; without an environment ldsampler, multijitter and stratified "
-    "measured 3.6-4.5x lower RMSE at 64 spp (benchmarks/bench_plan.py --samplers), but they "
-    "round spp to powers of 2 or squares, so switching is left to a follow-up"
+LOW_DISCREPANCY = "ldsampler"
+MEASURED = (
+    "benchmarks/bench_plan.py --samplers, cube.yaml 256x256 at 64 spp: RMSE 3.2-4.7x lower "
+    "than independent (tbn 0.00164 -> 0.00035), the same seconds within noise"
 )
+
+
+def _power_of_4(n: int) -> bool:
+    return n > 0 and n & (n - 1) == 0 and (n.bit_length() - 1) % 2 == 0
+
+
+def sampler_decision(analytic: bool, spp: int, pixels: int, command: str) -> tuple[str, str]:
+    """(sampler, reason): with visibility and the environment in closed form the integrand
+    left is the pixel footprint (texture and edges), where a scrambled low-discrepancy
+    sampler lowers the error at equal spp (a different seed is a different scramble, so
+    seeds stay independent). Mitsuba 3.9's `ldsampler` rounds a sample count up to a
+    power of 4, so it is taken only where every render pass (`budget.pass_spp`) has
+    one; `nmcompare bench` keeps `independent`, whose error its model (RMSE ~ 1 /
+    sqrt(spp), the reference sized from the 1-spp variance) describes."""
+    from .budget import pass_spp
+
+    if not analytic:
+        return "independent", "Mitsuba's path: bounces of many dimensions"
+    if command == "bench":
+        return "independent", "bench's error model assumes independent samples"
+    passes = pass_spp(pixels, spp)
+    if passes.extra or not _power_of_4(passes.base):
+        return "independent", f"{spp} spp is not a power of 4 per pass (ldsampler rounds up)"
+    return LOW_DISCREPANCY, f"the pixel footprint is all that is left; {MEASURED}"
 
 
 @dataclass(frozen=True)
@@ -229,8 +254,10 @@ def make_plan(
     mode_list: list[str] | None = None,
     name: str = "auto",
     command: str = "render",
+    spp: int | None = None,
 ) -> Plan:
-    """The plan `name` ("auto" or "full") for a prepared scene and the modes to render."""
+    """The plan `name` ("auto" or "full") for a prepared scene and the modes to render at
+    `spp` (default: the config's)."""
     mode_list = list(mode_list or config.scene.modes)
     if name == "full":
         return full_plan(config, mode_list, command)
@@ -324,12 +351,15 @@ def make_plan(
         decisions.append(Decision("modes", "every mode rendered", "each can differ"))
     outputs = _outputs(command)
     decisions.append(Decision("outputs", ", ".join(outputs), _outputs_reason(command)))
-    decisions.append(Decision("sampler", "independent", SAMPLER_REASON.split(": ", 1)[1]))
+    cam = config.scene.camera
+    spp = int(spp or config.scene.render.spp)
+    sampler, why_sampler = sampler_decision(analytic, spp, cam.width * cam.height, command)
+    decisions.append(Decision("sampler", sampler, why_sampler))
     return Plan(
         "auto",
         integrator,
         depth,
-        "independent",
+        sampler,
         tuple(kept),
         dropped,
         same,

@@ -213,7 +213,7 @@ def render(
         objects = prepare_objects(config)
         budget.check_fits(budget.estimate_job(config, modes, spp, objects), str(config.path))
     if not isinstance(plan, Plan):
-        plan = make_plan(config, objects, modes, plan)
+        plan = make_plan(config, objects, modes, plan, spp=spp)
     mi = load_mitsuba(settings.variant)
     images: dict[str, ModeImage] = {}
     hit = None

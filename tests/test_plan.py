@@ -124,7 +124,7 @@ def decisions(plan) -> dict[str, str]:
 def test_plan_for_a_lone_convex_object(write_scene):
     config = load_config(write_scene(scene_dict()))
     plan = make_plan(config, prepare_objects(config))
-    assert (plan.integrator, plan.max_depth, plan.sampler) == ("convex", 2, "independent")
+    assert (plan.integrator, plan.max_depth, plan.sampler) == ("convex", 2, "ldsampler")
     text = decisions(plan)
     assert text["visibility"].startswith("analytic") and "one convex object" in text["visibility"]
     assert "1 delta light evaluated every sample" in text["lights"]
@@ -171,6 +171,21 @@ def test_plan_keeps_mis_for_mitsuba_on_smooth_normals(write_scene):
     plan = make_plan(config, objects)
     assert "mitsuba" not in plan.closed_form and plan.closed_form["tbn"] == "lambert"
     assert "mitsuba by MIS" in decisions(plan)["environment"]
+
+
+def test_sampler_decision(write_scene):
+    """ldsampler for the convex integrator at a power-of-4 spp; independent otherwise, for
+    bench, and for Mitsuba's path."""
+    config = load_config(write_scene(scene_dict()))
+    objects = prepare_objects(config)
+    assert make_plan(config, objects, spp=64).sampler == "ldsampler"
+    plan = make_plan(config, objects, spp=32)
+    assert plan.sampler == "independent"
+    assert "32 spp is not a power of 4" in decisions(plan)["sampler"]
+    assert make_plan(config, objects, command="bench").sampler == "independent"
+    assert make_plan(config, objects, name="full").sampler == "independent"
+    panel = load_config(REPO / "scenes/mirrored.yaml")
+    assert make_plan(panel, prepare_objects(panel)).sampler == "independent"
 
 
 def test_lune_formula():
