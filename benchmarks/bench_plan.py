@@ -2,10 +2,13 @@
 
 For each mode of the scene: the median of N warm renders per plan, taken round robin
 (so drift on a shared machine hits both alike); the RMSE of each plan at that spp
-against a converged reference (`full` at --ref-spp, independent seeds); and from both
-the ratio of seconds to reach the same RMSE (RMSE^2 falls like 1/spp, so the time to a
-target error is seconds x RMSE^2 up to a constant; the reference's own noise adds to both
-RMSEs, which makes the measured ratio an underestimate). Also the camera-rays-only cost
+against a converged reference (`reference_images`: the convex integrator with the
+`independent` sampler at --ref-spp, --ref-seeds seeds of its own; auto equals full in
+expectation, tests/test_plan.py), less the reference's own noise (its MSE, estimated from
+the spread of its seeds, is subtracted); and from both the ratio of seconds to reach the
+same RMSE (RMSE^2 falls like 1/spp, so the time to a target error is seconds x RMSE^2 up
+to a constant; a low-discrepancy sampler's error falls faster, so for auto this
+understates the gain). Also the camera-rays-only cost
 (Mitsuba's `aov` integrator) for scale. `x CPU s` is the equal-spp ratio of process CPU
 seconds (all Dr.Jit threads), which waits on a shared machine do not inflate.
 `--samplers` compares samplers for `auto` at equal spp (RMSE and seconds): with the
@@ -51,8 +54,22 @@ def render(mi, scene, spp, seed):
     return np.array(image, dtype=np.float64)[..., :3], seconds
 
 
-def rmse(image, reference):
-    return float(np.sqrt(np.mean((image - reference) ** 2)))
+def rmse(image, reference, ref_mse: float = 0.0):
+    """RMSE against `reference`, less the reference's own noise (its MSE `ref_mse`)."""
+    return float(np.sqrt(max(np.mean((image - reference) ** 2) - ref_mse, 0.0)))
+
+
+def reference_images(mi, config, objects, mode, plan, args, chunk: int = 256):
+    """(mean image, its MSE against the truth): the plan's integrator (auto: the convex
+    one) with the independent sampler, --ref-seeds x --ref-spp samples per pixel in renders
+    of at most `chunk` spp, each its own seed (a bounded wavefront); the MSE of the mean is
+    the renders' per-pixel variance / their count."""
+    spp = min(args.ref_spp, chunk)
+    count = args.ref_seeds * -(-args.ref_spp // spp)
+    sampler = {"type": "independent", "sample_count": spp}
+    scene, _ = build_scene(mi, config, objects, mode, sampler=sampler, plan=plan)
+    images = np.stack([render(mi, scene, spp, 9000 + k)[0] for k in range(count)])
+    return images.mean(axis=0), float(np.mean(images.var(axis=0, ddof=1)) / count)
 
 
 SAMPLERS = ("independent", "stratified", "multijitter", "ldsampler", "orthogonal")
@@ -64,11 +81,7 @@ def compare_samplers(mi, config, objects, modes, args):
     plan = make_plan(config, objects, modes)
     print(f"\nsamplers, plan auto, {args.spp} spp, RMSE over 4 seeds (seconds: median):")
     for mode in modes:
-        ref_scene, _ = build_scene(mi, config, objects, mode, plan=plan)
-        reference = np.mean(
-            [render(mi, ref_scene, args.ref_spp, 5000 + k)[0] for k in range(args.ref_seeds)],
-            axis=0,
-        )
+        reference, ref_mse = reference_images(mi, config, objects, mode, plan, args)
         scenes = {
             name: build_scene(
                 mi,
@@ -87,7 +100,7 @@ def compare_samplers(mi, config, objects, modes, args):
         for k in range(4):
             for name, scene in scenes.items():
                 image, t = render(mi, scene, args.spp, 1 + k)
-                errors[name].append(rmse(image, reference))
+                errors[name].append(rmse(image, reference, ref_mse))
                 seconds[name].append(t)
         line = ", ".join(
             f"{n} {statistics.mean(errors[n]):.5f} / {statistics.median(seconds[n]):.3f} s"
@@ -175,7 +188,7 @@ def main(argv=None):
     parser.add_argument("--size", type=int, default=256, help="image width and height")
     parser.add_argument("--spp", type=int, default=64)
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--ref-spp", type=int, default=1024)
+    parser.add_argument("--ref-spp", type=int, default=4096)
     parser.add_argument("--ref-seeds", type=int, default=2)
     parser.add_argument("--modes", default=None)
     parser.add_argument("--samplers", action="store_true")
@@ -191,8 +204,8 @@ def main(argv=None):
     print(
         f"{config.path.name}: {args.size}x{args.size}, {args.spp} spp, {args.repeats} warm "
         f"renders per plan and mode, round robin; {os.cpu_count()} cores, "
-        f"{dr.thread_count()} Dr.Jit threads, mitsuba {mi.__version__}; reference: full at "
-        f"{args.ref_spp} spp x {args.ref_seeds} seeds"
+        f"{dr.thread_count()} Dr.Jit threads, mitsuba {mi.__version__}; reference: auto, "
+        f"independent sampler, {args.ref_spp} spp x {args.ref_seeds} seeds, its noise subtracted"
     )
     plans = {name: make_plan(config, objects, modes, name) for name in ("auto", "full")}
     scenes = {
@@ -209,19 +222,15 @@ def main(argv=None):
     cpu_times = {key: [] for key in scenes}
     errors = {key: [] for key in scenes}
     aov_times = []
-    references = {}
-    for mode in modes:
-        ref_scene = scenes[(mode, "full")]
-        references[mode] = np.mean(
-            [render(mi, ref_scene, args.ref_spp, 9000 + k)[0] for k in range(args.ref_seeds)],
-            axis=0,
-        )
+    references = {
+        mode: reference_images(mi, config, objects, mode, plans["auto"], args) for mode in modes
+    }
     for r in range(args.repeats):
         for key, scene in scenes.items():
             image, seconds = render(mi, scene, args.spp, 100 + r)
             times[key].append(seconds)
             cpu_times[key].append(CPU_SECONDS[-1])
-            errors[key].append(rmse(image, references[key[0]]))
+            errors[key].append(rmse(image, *references[key[0]]))
         aov_times.append(render(mi, aov, args.spp, 100 + r)[1])
     print(
         f"{'mode':<11} {'auto (s)':>9} {'full (s)':>9} {'x at spp':>9} {'auto RMSE':>10} "
