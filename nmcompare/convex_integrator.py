@@ -103,15 +103,26 @@ def convex_integrator_class(variant: str):
                 if mi.has_flag(emitter.flags(), mi.EmitterFlags.Delta):
                     ds, weight = emitter.sample_direction(si, mi.Point2f(0.5), front)
                     ok = facing & (dr.dot(n_g, ds.d) > 0) & (ds.pdf > 0)
-                    if self.closed_form == "lambert":
-                        value = albedo * (dr.inv_pi * dr.maximum(dr.dot(n_s, ds.d), 0.0))
-                    else:
-                        value = bsdf.eval(ctx, si, si.to_local(ds.d), front)
-                    result += dr.select(ok, value * weight, 0.0)
+                    cosine = dr.maximum(dr.dot(n_s, ds.d), 0.0)
+                    if self.closed_form == "normalmap_shadowed":
+                        cosine *= self._shadowing(si.to_local(n_s), si.to_local(ds.d))
+                    result += dr.select(ok, albedo * (dr.inv_pi * cosine) * weight, 0.0)
             if env is not None:
                 radiance = env.eval(dr.zeros(mi.SurfaceInteraction3f), front)  # constant
                 result += dr.select(facing, radiance * albedo * self._lune(dr.dot(n_s, n_g)), 0)
             return result, active, []
+
+        @staticmethod
+        def _shadowing(n_local, wo_local):
+            """Mitsuba's `eval_shadow_terminator` (normalmap_helpers.h), both vectors in the
+            unperturbed shading frame."""
+
+            def tan2(v):
+                cos2 = dr.square(v.z)
+                return dr.maximum(1.0 - cos2, 0.0) / cos2
+
+            alpha2 = dr.minimum(0.125 * tan2(n_local), 1.0)
+            return 2.0 / (1.0 + dr.sqrt(1.0 + alpha2 * tan2(wo_local)))
 
         def _lune(self, c):
             """K(c): (1 / pi) * integral over H(n_g) of the cosine [times G] (see above)."""
