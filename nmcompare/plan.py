@@ -37,8 +37,8 @@ PLANS = ("auto", "full")
 FULL_DEPTH = 8
 LOW_DISCREPANCY = "ldsampler"
 MEASURED = (
-    "benchmarks/bench_plan.py --samplers, cube.yaml 256x256 at 64 spp: RMSE 3.2-4.7x lower "
-    "than independent (tbn 0.00164 -> 0.00035), the same seconds within noise"
+    "benchmarks/bench_plan.py --samplers, cube.yaml 256x256 at 64 spp: RMSE 3.7-8.8x lower "
+    "than independent (tbn 0.00162 -> 0.00020), the same seconds within noise"
 )
 
 
