@@ -213,6 +213,11 @@ def main(argv=None):
         for mode in modes
         for name, plan in plans.items()
     }
+    same = {"type": "independent", "sample_count": args.spp}  # auto with full's sampler
+    for mode in modes:
+        scenes[(mode, "auto/ind")] = build_scene(
+            mi, config, objects, mode, sampler=same, plan=plans["auto"]
+        )[0]
     aov, _ = build_scene(
         mi, config, objects, modes[0], integrator={"type": "aov", "aovs": "nn:sh_normal"}
     )
@@ -233,24 +238,29 @@ def main(argv=None):
             errors[key].append(rmse(image, *references[key[0]]))
         aov_times.append(render(mi, aov, args.spp, 100 + r)[1])
     print(
-        f"{'mode':<11} {'auto (s)':>9} {'full (s)':>9} {'x at spp':>9} {'auto RMSE':>10} "
-        f"{'full RMSE':>10} {'x at RMSE':>10} {'auto/aov':>9} {'x CPU s':>8}"
+        f"auto: the plan (sampler {plans['auto'].sampler}); auto/ind: the plan with full's "
+        "independent sampler (the transport alone); x: full's seconds over auto's"
+    )
+    print(
+        f"{'mode':<11} {'auto (s)':>9} {'ind (s)':>8} {'full (s)':>9} {'x at spp':>9} "
+        f"{'x ind':>6} {'auto RMSE':>10} {'ind RMSE':>9} {'full RMSE':>10} {'x at RMSE':>10} "
+        f"{'auto/aov':>9} {'x CPU s':>8} {'x CPU ind':>9}"
     )
     aov_median = statistics.median(aov_times)
     worst = {"equal spp": np.inf, "equal RMSE": np.inf}
     for mode in modes:
-        ta, tf = (statistics.median(times[(mode, n)]) for n in ("auto", "full"))
-        ea, ef = (statistics.mean(errors[(mode, n)]) for n in ("auto", "full"))
-        at_spp = tf / ta
-        at_cpu = statistics.median(cpu_times[(mode, "full")]) / statistics.median(
-            cpu_times[(mode, "auto")]
-        )
-        at_rmse = (tf * ef**2) / (ta * ea**2)
+        t = {n: statistics.median(times[(mode, n)]) for n in ("auto", "auto/ind", "full")}
+        e = {n: statistics.mean(errors[(mode, n)]) for n in ("auto", "auto/ind", "full")}
+        c = {n: statistics.median(cpu_times[(mode, n)]) for n in ("auto", "auto/ind", "full")}
+        at_spp = t["full"] / t["auto"]
+        at_rmse = (t["full"] * e["full"] ** 2) / (t["auto"] * e["auto"] ** 2)
         worst["equal spp"] = min(worst["equal spp"], at_spp)
         worst["equal RMSE"] = min(worst["equal RMSE"], at_rmse)
         print(
-            f"{mode:<11} {ta:9.3f} {tf:9.3f} {at_spp:9.2f} {ea:10.5f} {ef:10.5f} "
-            f"{at_rmse:10.2f} {ta / aov_median:9.2f} {at_cpu:8.2f}"
+            f"{mode:<11} {t['auto']:9.3f} {t['auto/ind']:8.3f} {t['full']:9.3f} {at_spp:9.2f} "
+            f"{t['full'] / t['auto/ind']:6.2f} {e['auto']:10.5f} {e['auto/ind']:9.5f} "
+            f"{e['full']:10.5f} {at_rmse:10.1f} {t['auto'] / aov_median:9.2f} "
+            f"{c['full'] / c['auto']:8.2f} {c['full'] / c['auto/ind']:9.2f}"
         )
     print(f"camera rays only (aov integrator): {aov_median:.3f} s")
     failed = False
