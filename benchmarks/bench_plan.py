@@ -2,16 +2,21 @@
 
 For each mode of the scene: the median of N warm renders per plan, taken round robin
 (so drift on a shared machine hits both alike); the RMSE of each plan at that spp
-against a converged reference (`full` at --ref-spp, independent seeds); and from both
-the ratio of seconds to reach the same RMSE (RMSE^2 falls like 1/spp, so the time to a
-target error is seconds x RMSE^2 up to a constant; the reference's own noise adds to both
-RMSEs, which makes the measured ratio an underestimate). Also the camera-rays-only cost
+against a converged reference (`reference_images`: the convex integrator with the
+`independent` sampler at --ref-spp, --ref-seeds seeds of its own; auto equals full in
+expectation, tests/test_plan.py), less the reference's own noise (its MSE, estimated from
+the spread of its seeds, is subtracted); and from both the ratio of seconds to reach the
+same RMSE (RMSE^2 falls like 1/spp, so the time to a target error is seconds x RMSE^2 up
+to a constant; a low-discrepancy sampler's error falls faster, so for auto this
+understates the gain). Also the camera-rays-only cost
 (Mitsuba's `aov` integrator) for scale. `x CPU s` is the equal-spp ratio of process CPU
 seconds (all Dr.Jit threads), which waits on a shared machine do not inflate.
-`--samplers` compares samplers for `auto` at equal spp on the scene without its
-environment, where the integrand left is the pixel footprint.
+`--samplers` compares samplers for `auto` at equal spp (RMSE and seconds): with the
+environment in closed form the integrand left is the pixel footprint. `--profile` splits
+a sample's CPU seconds per mode into stages (`STAGES`), round robin with the rest.
 
     .venv/bin/python benchmarks/bench_plan.py [scenes/cube.yaml] [--size 256] [--spp 64]
+        [--repeats 5] [--profile] [--samplers]
 """
 
 from __future__ import annotations
@@ -49,27 +54,132 @@ def render(mi, scene, spp, seed):
     return np.array(image, dtype=np.float64)[..., :3], seconds
 
 
-def rmse(image, reference):
-    return float(np.sqrt(np.mean((image - reference) ** 2)))
+def rmse(image, reference, ref_mse: float = 0.0):
+    """RMSE against `reference`, less the reference's own noise (its MSE `ref_mse`)."""
+    return float(np.sqrt(max(np.mean((image - reference) ** 2) - ref_mse, 0.0)))
 
 
-def compare_samplers(mi, config, objects, args):
-    scene_cfg = config.scene.model_copy(
-        update={"lights": [li for li in config.scene.lights if li.type != "constant"]}
-    )
-    config = type(config)(scene_cfg, config.path, config.text)
-    plan = make_plan(config, objects, ["tbn"])
-    ref_scene, _ = build_scene(mi, config, objects, "tbn", plan=plan)
-    reference = np.mean(
-        [render(mi, ref_scene, args.ref_spp, 5000 + k)[0] for k in range(args.ref_seeds)], axis=0
-    )
-    print(f"\nsamplers, plan auto, tbn, no environment, {args.spp} spp, RMSE over 4 seeds:")
-    for name in ("independent", "stratified", "multijitter", "ldsampler", "orthogonal"):
-        scene, _ = build_scene(
-            mi, config, objects, "tbn", sampler={"type": name, "sample_count": args.spp}, plan=plan
+def reference_images(mi, config, objects, mode, plan, args, chunk: int = 256):
+    """(mean image, its MSE against the truth): the plan's integrator (auto: the convex
+    one) with the independent sampler, --ref-seeds x --ref-spp samples per pixel in renders
+    of at most `chunk` spp, each its own seed (a bounded wavefront); the MSE of the mean is
+    the renders' per-pixel variance / their count."""
+    spp = min(args.ref_spp, chunk)
+    count = args.ref_seeds * -(-args.ref_spp // spp)
+    sampler = {"type": "independent", "sample_count": spp}
+    scene, _ = build_scene(mi, config, objects, mode, sampler=sampler, plan=plan)
+    images = np.stack([render(mi, scene, spp, 9000 + k)[0] for k in range(count)])
+    return images.mean(axis=0), float(np.mean(images.var(axis=0, ddof=1)) / count)
+
+
+SAMPLERS = ("independent", "stratified", "multijitter", "ldsampler", "orthogonal")
+
+
+def compare_samplers(mi, config, objects, modes, args):
+    """RMSE at equal spp and seconds per sampler, plan auto, against an independent-sampler
+    auto reference at --ref-spp (auto equals full: tests/test_plan.py)."""
+    plan = make_plan(config, objects, modes)
+    print(f"\nsamplers, plan auto, {args.spp} spp, RMSE over 4 seeds (seconds: median):")
+    for mode in modes:
+        reference, ref_mse = reference_images(mi, config, objects, mode, plan, args)
+        scenes = {
+            name: build_scene(
+                mi,
+                config,
+                objects,
+                mode,
+                sampler={"type": name, "sample_count": args.spp},
+                plan=plan,
+            )[0]
+            for name in SAMPLERS
+        }
+        for scene in scenes.values():
+            render(mi, scene, args.spp, 0)
+        errors = {name: [] for name in SAMPLERS}
+        seconds = {name: [] for name in SAMPLERS}
+        for k in range(4):
+            for name, scene in scenes.items():
+                image, t = render(mi, scene, args.spp, 1 + k)
+                errors[name].append(rmse(image, reference, ref_mse))
+                seconds[name].append(t)
+        line = ", ".join(
+            f"{n} {statistics.mean(errors[n]):.5f} / {statistics.median(seconds[n]):.3f} s"
+            for n in SAMPLERS
         )
-        errors = [rmse(render(mi, scene, args.spp, k)[0], reference) for k in range(4)]
-        print(f"  {name:<12} RMSE {statistics.mean(errors):.5f}")
+        print(f"  {mode:<11} {line}")
+
+
+STAGES = ("camera rays", "+ albedo, n_s", "auto", "MIS, no env", "MIS")
+"""--profile: camera ray and hit only; plus the closed forms' inputs (albedo and shading
+normal: the texture lookups and the mode's frame); the plan's integrator; the MIS
+integrator (`closed_form=None`) without and with the environment (its BSDF-sample and
+env-sample half)."""
+
+
+def profile_integrators(mi, plan, mode):
+    """{stage: integrator} for `STAGES` (see there)."""
+    import drjit as dr
+
+    from nmcompare.convex_integrator import convex_integrator
+
+    class Stage(mi.SamplingIntegrator):
+        def __init__(self, inputs: bool):
+            super().__init__(mi.Properties())
+            self.inputs, self.normal = inputs, None
+
+        def bind(self, parts):
+            self.normal = parts[0][1].normal
+
+        def sample(self, scene, sampler, ray, medium=None, active=True):
+            si = scene.ray_intersect(ray, mi.RayFlags.All, True, active)
+            front = active & si.is_valid() & (dr.dot(si.n, -ray.d) > 0)
+            value = mi.Spectrum(1.0)
+            if self.inputs:
+                albedo = scene.shapes()[0].bsdf().eval_diffuse_reflectance(si, front)
+                value = albedo * dr.dot(self.normal(si, front), -ray.d)
+            return dr.select(front, value, 0.0), active, []
+
+        def aov_names(self):
+            return []
+
+        def to_string(self):
+            return "Stage[]"
+
+    class NoEnv(type(convex_integrator(mi))):
+        def _environment(self, *args):
+            return mi.Spectrum(0.0)
+
+    return {
+        "camera rays": Stage(False),
+        "+ albedo, n_s": Stage(True),
+        "auto": plan.integrator_dict(mi, mode),
+        "MIS, no env": NoEnv(),
+        "MIS": convex_integrator(mi),
+    }
+
+
+def profile(mi, config, objects, modes, args):
+    """Median process CPU seconds per mode and stage, round robin, and `full` for scale."""
+    plans = {name: make_plan(config, objects, modes, name) for name in ("auto", "full")}
+    scenes = {}
+    for mode in modes:
+        for stage, integrator in profile_integrators(mi, plans["auto"], mode).items():
+            scenes[(mode, stage)] = build_scene(
+                mi, config, objects, mode, integrator=integrator, plan=plans["auto"]
+            )[0]
+        scenes[(mode, "full")] = build_scene(mi, config, objects, mode, plan=plans["full"])[0]
+    for scene in scenes.values():
+        render(mi, scene, args.spp, 0)
+    cpu = {key: [] for key in scenes}
+    for r in range(args.repeats):
+        for key, scene in scenes.items():
+            render(mi, scene, args.spp, 100 + r)
+            cpu[key].append(CPU_SECONDS[-1])
+    print(f"\nprofile: process CPU seconds at {args.spp} spp (median of {args.repeats}):")
+    print(f"{'mode':<11}" + "".join(f"{s:>15}" for s in (*STAGES, "full")))
+    for mode in modes:
+        row = "".join(f"{statistics.median(cpu[(mode, s)]):15.4f}" for s in (*STAGES, "full"))
+        print(f"{mode:<11}{row}")
 
 
 def main(argv=None):
@@ -78,10 +188,11 @@ def main(argv=None):
     parser.add_argument("--size", type=int, default=256, help="image width and height")
     parser.add_argument("--spp", type=int, default=64)
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--ref-spp", type=int, default=1024)
+    parser.add_argument("--ref-spp", type=int, default=4096)
     parser.add_argument("--ref-seeds", type=int, default=2)
     parser.add_argument("--modes", default=None)
     parser.add_argument("--samplers", action="store_true")
+    parser.add_argument("--profile", action="store_true")
     args = parser.parse_args(argv)
     config = load_config(args.config)
     config.scene.camera.width = config.scene.camera.height = args.size
@@ -93,8 +204,8 @@ def main(argv=None):
     print(
         f"{config.path.name}: {args.size}x{args.size}, {args.spp} spp, {args.repeats} warm "
         f"renders per plan and mode, round robin; {os.cpu_count()} cores, "
-        f"{dr.thread_count()} Dr.Jit threads, mitsuba {mi.__version__}; reference: full at "
-        f"{args.ref_spp} spp x {args.ref_seeds} seeds"
+        f"{dr.thread_count()} Dr.Jit threads, mitsuba {mi.__version__}; reference: auto, "
+        f"independent sampler, {args.ref_spp} spp x {args.ref_seeds} seeds, its noise subtracted"
     )
     plans = {name: make_plan(config, objects, modes, name) for name in ("auto", "full")}
     scenes = {
@@ -102,6 +213,11 @@ def main(argv=None):
         for mode in modes
         for name, plan in plans.items()
     }
+    same = {"type": "independent", "sample_count": args.spp}  # auto with full's sampler
+    for mode in modes:
+        scenes[(mode, "auto/ind")] = build_scene(
+            mi, config, objects, mode, sampler=same, plan=plans["auto"]
+        )[0]
     aov, _ = build_scene(
         mi, config, objects, modes[0], integrator={"type": "aov", "aovs": "nn:sh_normal"}
     )
@@ -111,39 +227,40 @@ def main(argv=None):
     cpu_times = {key: [] for key in scenes}
     errors = {key: [] for key in scenes}
     aov_times = []
-    references = {}
-    for mode in modes:
-        ref_scene = scenes[(mode, "full")]
-        references[mode] = np.mean(
-            [render(mi, ref_scene, args.ref_spp, 9000 + k)[0] for k in range(args.ref_seeds)],
-            axis=0,
-        )
+    references = {
+        mode: reference_images(mi, config, objects, mode, plans["auto"], args) for mode in modes
+    }
     for r in range(args.repeats):
         for key, scene in scenes.items():
             image, seconds = render(mi, scene, args.spp, 100 + r)
             times[key].append(seconds)
             cpu_times[key].append(CPU_SECONDS[-1])
-            errors[key].append(rmse(image, references[key[0]]))
+            errors[key].append(rmse(image, *references[key[0]]))
         aov_times.append(render(mi, aov, args.spp, 100 + r)[1])
     print(
-        f"{'mode':<11} {'auto (s)':>9} {'full (s)':>9} {'x at spp':>9} {'auto RMSE':>10} "
-        f"{'full RMSE':>10} {'x at RMSE':>10} {'auto/aov':>9} {'x CPU s':>8}"
+        f"auto: the plan (sampler {plans['auto'].sampler}); auto/ind: the plan with full's "
+        "independent sampler (the transport alone); x: full's seconds over auto's"
+    )
+    print(
+        f"{'mode':<11} {'auto (s)':>9} {'ind (s)':>8} {'full (s)':>9} {'x at spp':>9} "
+        f"{'x ind':>6} {'auto RMSE':>10} {'ind RMSE':>9} {'full RMSE':>10} {'x at RMSE':>10} "
+        f"{'auto/aov':>9} {'x CPU s':>8} {'x CPU ind':>9}"
     )
     aov_median = statistics.median(aov_times)
     worst = {"equal spp": np.inf, "equal RMSE": np.inf}
     for mode in modes:
-        ta, tf = (statistics.median(times[(mode, n)]) for n in ("auto", "full"))
-        ea, ef = (statistics.mean(errors[(mode, n)]) for n in ("auto", "full"))
-        at_spp = tf / ta
-        at_cpu = statistics.median(cpu_times[(mode, "full")]) / statistics.median(
-            cpu_times[(mode, "auto")]
-        )
-        at_rmse = (tf * ef**2) / (ta * ea**2)
+        t = {n: statistics.median(times[(mode, n)]) for n in ("auto", "auto/ind", "full")}
+        e = {n: statistics.mean(errors[(mode, n)]) for n in ("auto", "auto/ind", "full")}
+        c = {n: statistics.median(cpu_times[(mode, n)]) for n in ("auto", "auto/ind", "full")}
+        at_spp = t["full"] / t["auto"]
+        at_rmse = (t["full"] * e["full"] ** 2) / (t["auto"] * e["auto"] ** 2)
         worst["equal spp"] = min(worst["equal spp"], at_spp)
         worst["equal RMSE"] = min(worst["equal RMSE"], at_rmse)
         print(
-            f"{mode:<11} {ta:9.3f} {tf:9.3f} {at_spp:9.2f} {ea:10.5f} {ef:10.5f} "
-            f"{at_rmse:10.2f} {ta / aov_median:9.2f} {at_cpu:8.2f}"
+            f"{mode:<11} {t['auto']:9.3f} {t['auto/ind']:8.3f} {t['full']:9.3f} {at_spp:9.2f} "
+            f"{t['full'] / t['auto/ind']:6.2f} {e['auto']:10.5f} {e['auto/ind']:9.5f} "
+            f"{e['full']:10.5f} {at_rmse:10.1f} {t['auto'] / aov_median:9.2f} "
+            f"{c['full'] / c['auto']:8.2f} {c['full'] / c['auto/ind']:9.2f}"
         )
     print(f"camera rays only (aov integrator): {aov_median:.3f} s")
     failed = False
@@ -154,8 +271,10 @@ def main(argv=None):
             f"worst speed-up {name}: {worst[name]:.2f} "
             f"(floor {floor:.1f}: {'ok' if ok else 'UNDER'})"
         )
+    if args.profile:
+        profile(mi, config, objects, modes, args)
     if args.samplers:
-        compare_samplers(mi, config, objects, args)
+        compare_samplers(mi, config, objects, modes, args)
     return 1 if failed else 0
 
 

@@ -8,12 +8,17 @@
   geometry (`displaced`: its relief is concave);
 - **depth**: direct light only where nothing can be reflected onto the object, else
   `render.max_depth` (auto: `scene.GENERAL_DEPTH`) with Mitsuba's Russian roulette;
-- **lights**: delta lights evaluated at every sample (convex case); the environment by
-  MIS; a light with zero power, or one that shines only on faces the camera cannot see,
-  is dropped;
+- **lights**: delta lights evaluated at every sample (convex case); a light with zero
+  power, or one that shines only on faces the camera cannot see, is dropped;
+- **environment / shading** (convex case, per mode): a Lambertian BSDF in a shading frame
+  (flat, no_tangent, tbn; Mitsuba's normalmap on a mesh whose vertex normals are its face
+  normals) gets the environment in closed form, zero variance, and its delta lights by
+  formula (`convex_integrator`, `CLOSED_FORM`); any other BSDF gets the environment by MIS
+  of the BSDF and the environment and its delta lights through `bsdf.eval`;
 - **modes**: a mode that cannot differ from an earlier one (no normal map) is rendered once;
 - **outputs**: first-hit normals only when the command needs them;
-- **sampler**: `independent` (see `SAMPLER_REASON` for what was measured).
+- **sampler**: `ldsampler` where the convex integrator runs and spp is a power of two
+  (`sampler_decision`: what was measured), else `independent`.
 
 The `full` plan is the comparison point: Mitsuba's `path` at depth `FULL_DEPTH`, the
 `independent` sampler, every light, every mode rendered.
@@ -30,11 +35,35 @@ from .config import SceneConfig
 
 PLANS = ("auto", "full")
 FULL_DEPTH = 8
-SAMPLER_REASON = (
-    "independent: kept for now; without an environment ldsampler, multijitter and stratified "
-    "measured 3.6-4.5x lower RMSE at 64 spp (benchmarks/bench_plan.py --samplers), but they "
-    "round spp to powers of 2 or squares, so switching is left to a follow-up"
+LOW_DISCREPANCY = "ldsampler"
+MEASURED = (
+    "benchmarks/bench_plan.py --samplers, cube.yaml 256x256 at 64 spp: RMSE 3.7-8.8x lower "
+    "than independent (tbn 0.00162 -> 0.00020) for 5-15% more seconds per sample"
 )
+
+
+def _power_of_4(n: int) -> bool:
+    return n > 0 and n & (n - 1) == 0 and (n.bit_length() - 1) % 2 == 0
+
+
+def sampler_decision(analytic: bool, spp: int, pixels: int, command: str) -> tuple[str, str]:
+    """(sampler, reason): with visibility and the environment in closed form the integrand
+    left is the pixel footprint (texture and edges), where a scrambled low-discrepancy
+    sampler lowers the error at equal spp (a different seed is a different scramble, so
+    seeds stay independent). Mitsuba 3.9's `ldsampler` rounds a sample count up to a
+    power of 4, so it is taken only where every render pass (`budget.pass_spp`) has
+    one; `nmcompare bench` keeps `independent`, whose error its model (RMSE ~ 1 /
+    sqrt(spp), the reference sized from the 1-spp variance) describes."""
+    from .budget import pass_spp
+
+    if not analytic:
+        return "independent", "Mitsuba's path: bounces of many dimensions"
+    if command == "bench":
+        return "independent", "bench's error model assumes independent samples"
+    passes = pass_spp(pixels, spp)
+    if passes.extra or not _power_of_4(passes.base):
+        return "independent", f"{spp} spp is not a power of 4 per pass (ldsampler rounds up)"
+    return LOW_DISCREPANCY, f"the pixel footprint is all that is left; {MEASURED}"
 
 
 @dataclass(frozen=True)
@@ -61,6 +90,9 @@ class Plan:
     mode_depths: dict[str, int] = field(default_factory=dict)
     """Modes that render other geometry (the relief): Mitsuba's `path` at this depth, while
     the other modes keep `integrator` (the visibility decision is per mode)."""
+    closed_form: dict[str, str] = field(default_factory=dict)
+    """Convex integrator: mode -> its closed form (`convex_integrator.CLOSED_FORMS`); a mode
+    not listed gets the environment by MIS."""
 
     def integrator_dict(self, mi, mode: str | None = None):
         if mode in self.mode_depths:
@@ -68,7 +100,7 @@ class Plan:
         if self.integrator == "convex":
             from .convex_integrator import convex_integrator
 
-            return convex_integrator(mi)
+            return convex_integrator(mi, self.closed_form.get(mode))
         return {"type": "path", "max_depth": self.max_depth}
 
     def sampler_dict(self, spp: int) -> dict:
@@ -86,7 +118,70 @@ class Plan:
             f"dropped {','.join(map(str, self.dropped)) or 'none'}, same {same}, "
             f"outputs {','.join(self.outputs)}"
             + "".join(f", {m}: path max_depth {d}" for m, d in self.mode_depths.items())
+            + "".join(f", {m}: {c}" for m, c in self.closed_form.items())
         )
+
+
+LAMBERT_MODES = ("flat", "no_tangent", "tbn")
+"""Modes whose BSDF is Mitsuba's `diffuse` evaluated with one shading normal, limited to
+the visible hemisphere H(n_g) (`shaders` policy 2 for the perturbed ones)."""
+
+
+def _flat_normals(mesh) -> bool:
+    """Every vertex normal equals its face's normal (to 1e-6): Mitsuba's local frame at a
+    hit (the interpolated normal) is then the geometric one."""
+    p = mesh.corner_positions
+    n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    length = np.linalg.norm(n, axis=1)
+    keep = length > 0
+    face = n[keep] / length[keep, None]
+    corners = mesh.normals[mesh.faces[keep]]
+    return bool(np.all(np.einsum("fi,fki->fk", face, corners) > 1.0 - 1e-6))
+
+
+def closed_forms(config: SceneConfig, obj, mode_list) -> tuple[dict[str, str], dict[str, str]]:
+    """(mode -> closed form, mode -> why not) for a lone convex object (see the module)."""
+    forms, why_not = {}, {}
+    options = config.scene.mitsuba
+    for mode in mode_list:
+        entry = modes_registry.get(mode)
+        if entry.changes_geometry:
+            continue
+        if mode in LAMBERT_MODES or (entry.uses_normal_map and obj.normal_map is None):
+            forms[mode] = "lambert"  # without a map a normal-map mode is `flat`
+        elif mode == "mitsuba" and not _flat_normals(obj.mesh):
+            why_not[mode] = "Mitsuba's normalmap bounds it by the interpolated normal"
+        elif mode == "mitsuba":
+            forms[mode] = "normalmap_shadowed" if options.use_shadowing_function else "normalmap"
+        else:
+            why_not[mode] = "not a Lambertian BSDF"
+    return forms, why_not
+
+
+def _environment_decision(forms, why_not, has_env: bool) -> Decision:
+    if not has_env:
+        text = ", ".join(forms) or "none"
+        return Decision(
+            "environment",
+            "none",
+            f"delta lights by formula (a / pi max(0, n_s . w)) for {text}"
+            + "".join(f"; {m} through bsdf.eval ({r})" for m, r in why_not.items()),
+        )
+    parts = []
+    lambert = [m for m, f in forms.items() if f == "lambert"]
+    if lambert:
+        parts.append(f"{', '.join(lambert)}: L a (1 + n_s . n_g) / 2")
+    for mode, form in forms.items():
+        if form.startswith("normalmap"):
+            shadow = " times its shadowing term, tabulated over n_s . n_g" * (
+                form == "normalmap_shadowed"
+            )
+            parts.append(f"{mode}: the same lune{shadow} (vertex normals = face normals)")
+    mis = [f"{m} by MIS of the BSDF and the environment: {r}" for m, r in why_not.items()]
+    if not forms:
+        return Decision("environment", "by MIS of the BSDF and the environment", "; ".join(mis))
+    choice = "constant, closed form for a Lambertian BSDF on a convex object (zero variance)"
+    return Decision("environment", choice, "; ".join(parts + mis))
 
 
 def _face_planes(mesh):
@@ -159,8 +254,10 @@ def make_plan(
     mode_list: list[str] | None = None,
     name: str = "auto",
     command: str = "render",
+    spp: int | None = None,
 ) -> Plan:
-    """The plan `name` ("auto" or "full") for a prepared scene and the modes to render."""
+    """The plan `name` ("auto" or "full") for a prepared scene and the modes to render at
+    `spp` (default: the config's)."""
     mode_list = list(mode_list or config.scene.modes)
     if name == "full":
         return full_plan(config, mode_list, command)
@@ -198,7 +295,9 @@ def make_plan(
             Decision("depth", f"{depth}", f"{source}; Mitsuba's path, Russian roulette from 5")
         )
 
-    mode_depths = {}
+    mode_depths, forms, why_not = {}, {}, {}
+    if analytic:
+        forms, why_not = closed_forms(config, objects[0], mode_list)
     for mode in geometry_modes:  # the relief is concave: it shadows and lights itself
         mode_depths[mode] = FULL_DEPTH if depth_setting == "auto" else int(depth_setting)
         decisions.append(
@@ -233,7 +332,7 @@ def make_plan(
         how = "evaluated every sample" if analytic else "by Mitsuba's emitter sampling"
         parts.append(f"{len(delta)} delta light{'s' * (len(delta) != 1)} {how}")
     if env:
-        parts.append("environment by MIS of the BSDF and the environment")
+        parts.append("the environment as below" if analytic else "environment by MIS")
     reason = "; ".join(f"light {i} ({lights[i].type}) dropped: {r}" for i, r in dropped.items())
     decisions.append(
         Decision(
@@ -242,6 +341,8 @@ def make_plan(
             reason or ("delta lights: noise-free, no random choice" if analytic else "all kept"),
         )
     )
+    if analytic:
+        decisions.append(_environment_decision(forms, why_not, bool(env)))
     same = _same_as(objects, mode_list)
     if same:
         text = ", ".join(f"{m} same as {o}" for m, o in same.items())
@@ -250,16 +351,20 @@ def make_plan(
         decisions.append(Decision("modes", "every mode rendered", "each can differ"))
     outputs = _outputs(command)
     decisions.append(Decision("outputs", ", ".join(outputs), _outputs_reason(command)))
-    decisions.append(Decision("sampler", "independent", SAMPLER_REASON.split(": ", 1)[1]))
+    cam = config.scene.camera
+    spp = int(spp or config.scene.render.spp)
+    sampler, why_sampler = sampler_decision(analytic, spp, cam.width * cam.height, command)
+    decisions.append(Decision("sampler", sampler, why_sampler))
     return Plan(
         "auto",
         integrator,
         depth,
-        "independent",
+        sampler,
         tuple(kept),
         dropped,
         same,
         outputs,
         tuple(decisions),
         mode_depths,
+        forms,
     )

@@ -173,7 +173,9 @@ def shader_classes(variant: str) -> SimpleNamespace:
         gathers by `si.prim_index` and 12 multiply-adds. Recomputing the barycentric
         coordinates from the corner positions at every hit cost twelve gathers and about
         50 operations more, and two `eval_attribute` calls through `si.shape` would each
-        pay a virtual call and repeat that work.
+        pay a virtual call and repeat that work. Where every G is zero (each triangle's
+        corners share one tangent and sign, as on the cube's faces) only c is kept: one
+        gather, the same values.
         """
 
         def bind(self, mesh):
@@ -192,12 +194,19 @@ def shader_classes(variant: str) -> SimpleNamespace:
                 ],
                 axis=1,
             )
-            self.tangent_plane = mi.Float(affine_interpolants(positions, values, faces).ravel())
+            planes = affine_interpolants(positions, values, faces)
+            self.tangent_plane = mi.Float(planes.ravel())
+            self.tangent_constant = None
+            if not np.any(planes[:, :4, :3]):
+                self.tangent_constant = mi.Float(np.ascontiguousarray(planes[:, :4, 3]).ravel())
 
         def interpolated_tangent(self, si, active):
             """(T, sign) at the hit, as Mesh::eval_attribute_3 / _1 interpolate them."""
             if not hasattr(self, "tangent_plane"):
                 raise RuntimeError("TangentSpaceBSDF.bind(mesh) must be called before rendering")
+            if self.tangent_constant is not None:
+                v = dr.gather(mi.Vector4f, self.tangent_constant, si.prim_index, active)
+                return mi.Vector3f(v.x, v.y, v.z), v.w
             base = si.prim_index * 5
             p0 = dr.gather(mi.Vector4f, self.tangent_plane, base + 4, active)
             rel = si.p - mi.Point3f(p0.x, p0.y, p0.z)
@@ -236,28 +245,72 @@ def shader_classes(variant: str) -> SimpleNamespace:
         return si.to_world(dr.normalize(n))
 
     class HitMaskedTexture(mi.Texture):
-        """A texture that looks up under the hit mask (`si.is_valid()`), whatever mask the
-        caller passes.
+        """A bitmap texture that looks up under the hit mask (`si.is_valid()`), whatever
+        mask the caller passes, with its resolution as a literal.
 
         A BSDF masks its texture lookup by its own direction test (Mitsuba's `diffuse`
         by `cos_theta_o > 0`), so the lookups of several BSDF calls at one surface point
         are gathers under different masks, which Dr.Jit's value numbering cannot merge.
         Under one mask they are identical and the kernel does them once. The values on
         the lanes the caller masked off are discarded by the caller, as before.
+
+        The lookup is Dr.Jit's `Texture` arithmetic (repeat wrap; bilinear at
+        uv * res - 0.5, or nearest) on texels padded to 4 floats (one packet gather
+        per corner), done here rather than by the inner `bitmap` (kept for `mean`,
+        `max`, `resolution` and as the reference of the tests, within 2e-7): Mitsuba
+        keeps the resolution in opaque variables, so two textures of one size (albedo
+        and normal map) compute their texel indices twice and the wrap divides at run
+        time; as literals the index work of both is one copy. Measured in
+        benchmarks/bench_plan.py (--profile).
         """
 
-        def __init__(self, inner):
+        def __init__(self, inner, texels=None, filter_type="bilinear"):
             super().__init__(mi.Properties())
             self.inner = inner
+            self.packed = None
+            if texels is not None:
+                import numpy as np
+
+                h, w = texels.shape[:2]
+                packed = np.zeros((h, w, 4), np.float32)
+                packed[..., :3] = texels[..., :3]
+                self.packed = mi.Float(packed.ravel())
+                self.shape, self.nearest = (h, w), filter_type == "nearest"
+
+        def _lookup(self, si):
+            active = si.is_valid()
+            if self.packed is None:
+                return self.inner.eval(si, active)
+            h, w = self.shape
+
+            def index(pos, n):  # repeat wrap of an integer texel coordinate
+                i = mi.Int32(dr.clip(pos, -(2.0**30), 2.0**30))
+                i = i & (n - 1) if n & (n - 1) == 0 else i % n
+                return dr.clip(dr.select(i < 0, i + n, i), 0, n - 1)
+
+            def texel(x, y):
+                v = dr.gather(mi.Vector4f, self.packed, mi.UInt32(y * w + x), active)
+                return mi.Color3f(v.x, v.y, v.z)
+
+            u, v = si.uv.x, si.uv.y
+            if self.nearest:
+                return texel(index(dr.floor(u * w), w), index(dr.floor(v * h), h))
+            px, py = dr.fma(u, w, -0.5), dr.fma(v, h, -0.5)
+            fx, fy = dr.floor(px), dr.floor(py)
+            tx, ty = px - fx, py - fy
+            x0, x1 = index(fx, w), index(fx + 1.0, w)
+            y0, y1 = index(fy, h), index(fy + 1.0, h)
+            top = dr.lerp(texel(x0, y0), texel(x1, y0), tx)
+            return dr.lerp(top, dr.lerp(texel(x0, y1), texel(x1, y1), tx), ty)
 
         def eval(self, si, active=True):
-            return self.inner.eval(si, si.is_valid())
+            return self._lookup(si)
 
         def eval_1(self, si, active=True):
             return self.inner.eval_1(si, si.is_valid())
 
         def eval_3(self, si, active=True):
-            return self.inner.eval_3(si, si.is_valid())
+            return mi.Vector3f(self._lookup(si))
 
         def mean(self):
             return self.inner.mean()
