@@ -14,9 +14,10 @@ seconds (all Dr.Jit threads), which waits on a shared machine do not inflate.
 `--samplers` compares samplers for `auto` at equal spp (RMSE and seconds): with the
 environment in closed form the integrand left is the pixel footprint. `--profile` splits
 a sample's CPU seconds per mode into stages (`STAGES`), round robin with the rest.
+`--loop` measures what Mitsuba's render loop itself costs (`loop_overhead`).
 
     .venv/bin/python benchmarks/bench_plan.py [scenes/cube.yaml] [--size 256] [--spp 64]
-        [--repeats 5] [--profile] [--samplers]
+        [--repeats 5] [--profile] [--samplers] [--loop]
 """
 
 from __future__ import annotations
@@ -182,6 +183,99 @@ def profile(mi, config, objects, modes, args):
         print(f"{mode:<11}{row}")
 
 
+def minimal_render(mi, scene, spp, seed):
+    """`mi.render` of a `SamplingIntegrator` with only what a box filter of radius 0.5
+    needs: the same sampler draws for positions (so the same image to float rounding),
+    `sample_ray` without differentials, and one scatter-add of RGB / spp per sample into
+    its own pixel (no alpha, no weight channel, no film). Timing only."""
+    import drjit as dr
+
+    sensor, integrator = scene.sensors()[0], scene.integrator()
+    sampler = sensor.sampler().clone()
+    sampler.set_sample_count(spp)
+    sampler.set_samples_per_wavefront(spp)
+    width, height = sensor.film().crop_size()
+    sampler.seed(seed, width * height * spp)
+    pixel = dr.arange(mi.UInt32, width * height * spp) // spp
+    y = pixel // width
+    position = mi.Vector2f(mi.Float(pixel - y * width), mi.Float(y)) + sampler.next_2d()
+    scale = dr.rcp(mi.ScalarVector2f(width, height))
+    ray, weight = sensor.sample_ray(0.0, 0.0, position * scale, mi.Point2f(0.5))
+    value = integrator.sample(scene, sampler, ray, None, mi.Bool(True))[0] * weight
+    image = dr.zeros(mi.Float, width * height * 3)
+    for c in range(3):  # one kernel: a block_sum per channel would trace the sample 3 times
+        dr.scatter_add(image, value[c] / spp, pixel * 3 + c)
+    return mi.TensorXf(image, (height, width, 3))
+
+
+def loop_overhead(mi, config, objects, modes, args):
+    """Median seconds, round robin: Mitsuba's render loop with an integrator that returns
+    a constant (sampler positions and camera ray then fall away: the film's scatter-add and
+    develop), one that returns the camera ray's direction (positions, ray, film), the
+    `aov` integrator (plus the hit and shading normal), and per mode the plan's
+    integrator through `mi.render` and through `minimal_render`; `full` for the ratio."""
+    import drjit as dr
+
+    class Constant(mi.SamplingIntegrator):
+        def __init__(self, use_ray: bool):
+            super().__init__(mi.Properties())
+            self.use_ray = use_ray
+
+        def sample(self, scene, sampler, ray, medium=None, active=True):
+            return mi.Spectrum(ray.d.z if self.use_ray else 0.5), active, []
+
+        def aov_names(self):
+            return []
+
+        def to_string(self):
+            return "Constant[]"
+
+    plans = {name: make_plan(config, objects, modes, name) for name in ("auto", "full")}
+    sampler = plans["auto"].sampler_dict(args.spp)
+    mode = modes[0]
+
+    def stock(scene):
+        return lambda seed: mi.render(scene, spp=args.spp, seed=seed)
+
+    calls = {}
+    for name, integrator in (
+        ("loop, constant", Constant(False)),
+        ("loop + camera ray", Constant(True)),
+        ("aov", {"type": "aov", "aovs": "nn:sh_normal"}),
+    ):
+        scene = build_scene(mi, config, objects, mode, integrator=integrator, sampler=sampler)
+        calls[(mode, name)] = stock(scene[0])
+    for mode in modes:
+        auto = build_scene(mi, config, objects, mode, plan=plans["auto"])[0]
+        calls[(mode, "auto")] = stock(auto)
+        calls[(mode, "auto minimal")] = lambda seed, s=auto: minimal_render(mi, s, args.spp, seed)
+        calls[(mode, "full")] = stock(build_scene(mi, config, objects, mode, plan=plans["full"])[0])
+
+    def seconds(call, seed):
+        start = time.perf_counter()
+        dr.eval(call(seed))
+        dr.sync_thread()
+        return time.perf_counter() - start
+
+    for call in calls.values():
+        seconds(call, 0)
+    times = {key: [] for key in calls}
+    for r in range(args.repeats):
+        for key, call in calls.items():
+            times[key].append(seconds(call, 100 + r))
+    t = {key: statistics.median(v) for key, v in times.items()}
+    print(f"\nrender loop, sampler {plans['auto'].sampler}, median seconds of {args.repeats}:")
+    for name in ("loop, constant", "loop + camera ray", "aov"):
+        print(f"  {name:<18} {t[(modes[0], name)]:.3f} s ({modes[0]})")
+    for m in modes:
+        a, b, f = (t[(m, n)] for n in ("auto", "auto minimal", "full"))
+        same = np.abs(np.array(calls[(m, "auto")](7)) - np.array(calls[(m, "auto minimal")](7)))
+        print(
+            f"  {m:<11} auto {a:.3f} s, auto minimal loop {b:.3f} s, full {f:.3f} s: "
+            f"x at spp {f / a:.2f} -> {f / b:.2f} (same seed: max |difference| {same.max():.1e})"
+        )
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("config", nargs="?", default=str(REPO / "scenes" / "cube.yaml"))
@@ -193,6 +287,7 @@ def main(argv=None):
     parser.add_argument("--modes", default=None)
     parser.add_argument("--samplers", action="store_true")
     parser.add_argument("--profile", action="store_true")
+    parser.add_argument("--loop", action="store_true")
     args = parser.parse_args(argv)
     config = load_config(args.config)
     config.scene.camera.width = config.scene.camera.height = args.size
@@ -275,6 +370,8 @@ def main(argv=None):
         profile(mi, config, objects, modes, args)
     if args.samplers:
         compare_samplers(mi, config, objects, modes, args)
+    if args.loop:
+        loop_overhead(mi, config, objects, modes, args)
     return 1 if failed else 0
 
 
