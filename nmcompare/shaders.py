@@ -42,33 +42,38 @@ SIGN_ATTRIBUTE = "vertex_tangent_sign"  # 1 float: w = +1 or -1, B = w * cross(N
 BEND_EPSILON = 1e-2
 
 
-def affine_interpolants(positions, values, faces):
+def affine_interpolants(positions, values, faces, chunk: int = 1 << 16):
     """Per triangle, the affine map p -> value that interpolates `values` (V, 4) linearly.
 
     Returns (F, 5, 4) float32: rows 0-3 are (g_k, c_k) with value_k(p) = c_k + g_k . (p - p0),
     row 4 is (p0, 0). g_k = (v1 - v0)_k w_u + (v2 - v0)_k w_v, where w_u, w_v are the
     gradients of the barycentric coordinates u, v in the triangle's plane (from the inverse
     Gram matrix of its edges). A degenerate triangle gets g = 0 (the value at corner 0).
+    Computed in float64 `chunk` faces at a time (each face on its own, so the same values):
+    at once, the float64 temporaries of 1M triangles peaked at 0.6 GiB over the output.
     """
     import numpy as np
 
-    p0, p1, p2 = (positions[faces[:, k]] for k in range(3))
-    v0, v1, v2 = (values[faces[:, k]] for k in range(3))
-    du, dv = p1 - p0, p2 - p0
-    a11 = np.einsum("ij,ij->i", du, du)
-    a12 = np.einsum("ij,ij->i", du, dv)
-    a22 = np.einsum("ij,ij->i", dv, dv)
-    det = a11 * a22 - a12 * a12
-    ok = det > 1e-30 * np.maximum(a11 * a22, 1e-300)
-    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)[:, None]
-    w_u = (a22[:, None] * du - a12[:, None] * dv) * inv
-    w_v = (a11[:, None] * dv - a12[:, None] * du) * inv
-    g = (v1 - v0)[:, :, None] * w_u[:, None, :] + (v2 - v0)[:, :, None] * w_v[:, None, :]
-    out = np.zeros((len(faces), 5, 4))
-    out[:, :4, :3] = g
-    out[:, :4, 3] = v0
-    out[:, 4, :3] = p0
-    return out.astype(np.float32)
+    out = np.zeros((len(faces), 5, 4), np.float32)
+    for start in range(0, len(faces), chunk):
+        f = faces[start : start + chunk]
+        p0, p1, p2 = (positions[f[:, k]] for k in range(3))
+        v0, v1, v2 = (values[f[:, k]] for k in range(3))
+        du, dv = p1 - p0, p2 - p0
+        a11 = np.einsum("ij,ij->i", du, du)
+        a12 = np.einsum("ij,ij->i", du, dv)
+        a22 = np.einsum("ij,ij->i", dv, dv)
+        det = a11 * a22 - a12 * a12
+        ok = det > 1e-30 * np.maximum(a11 * a22, 1e-300)
+        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)[:, None]
+        w_u = (a22[:, None] * du - a12[:, None] * dv) * inv
+        w_v = (a11[:, None] * dv - a12[:, None] * du) * inv
+        g = (v1 - v0)[:, :, None] * w_u[:, None, :] + (v2 - v0)[:, :, None] * w_v[:, None, :]
+        block = out[start : start + chunk]
+        block[:, :4, :3] = g
+        block[:, :4, 3] = v0
+        block[:, 4, :3] = p0
+    return out
 
 
 @functools.cache
@@ -244,6 +249,45 @@ def shader_classes(variant: str) -> SimpleNamespace:
             n = dr.select(flip, mi.Vector3f(-n.x, -n.y, n.z), n)
         return si.to_world(dr.normalize(n))
 
+    class Packed:
+        """Holds one packed texel array; textures keep it alive, the cache only weakly."""
+
+        __slots__ = ("__weakref__", "array")
+
+        def __init__(self, array):
+            self.array = array
+
+    import weakref
+
+    packed_cache = weakref.WeakValueDictionary()  # id(texels) -> Packed
+
+    def packed_texels(texels) -> Packed:
+        """`texels` padded to 4 floats per texel as a Dr.Jit array, shared by the textures
+        of one texels array (a model's albedo and normal map serve the `flat` scene and
+        every mode's BSDFs): one 256 MB copy of a 4k map per texture held five at once
+        (validate of benchmarks/bench_assets.py: peak RSS 3.46 GiB; shared: 2.66 GiB).
+        Dropped when the last texture or the texels array goes; the texels must not be
+        changed in place after a texture is made of them."""
+        import numpy as np
+
+        key = id(texels)
+        held = packed_cache.get(key)
+        if held is not None:
+            return held
+        h, w = texels.shape[:2]
+        packed = np.zeros((h, w, 4), np.float32)
+        packed[..., :3] = texels[..., :3]
+        held = Packed(mi.Float(packed.ravel()))
+        del packed
+        try:  # an id is reused only after its array is freed: forget it then
+            weakref.finalize(texels, packed_cache.pop, key, None)
+        except TypeError:  # not weak-referenceable: not shared
+            return held
+        packed_cache[key] = held
+        return held
+
+    packed_texels.cache = packed_cache  # for the tests
+
     class HitMaskedTexture(mi.Texture):
         """A bitmap texture that looks up under the hit mask (`si.is_valid()`), whatever
         mask the caller passes, with its resolution as a literal.
@@ -269,13 +313,9 @@ def shader_classes(variant: str) -> SimpleNamespace:
             self.inner = inner
             self.packed = None
             if texels is not None:
-                import numpy as np
-
-                h, w = texels.shape[:2]
-                packed = np.zeros((h, w, 4), np.float32)
-                packed[..., :3] = texels[..., :3]
-                self.packed = mi.Float(packed.ravel())
-                self.shape, self.nearest = (h, w), filter_type == "nearest"
+                self.held = packed_texels(texels)  # keeps the shared array alive
+                self.packed = self.held.array
+                self.shape, self.nearest = texels.shape[:2], filter_type == "nearest"
 
         def _lookup(self, si):
             active = si.is_valid()
@@ -332,6 +372,7 @@ def shader_classes(variant: str) -> SimpleNamespace:
 
     return SimpleNamespace(
         HitMaskedTexture=HitMaskedTexture,
+        packed_texels=packed_texels,
         PerturbedNormalBSDF=PerturbedNormalBSDF,
         TangentSpaceBSDF=TangentSpaceBSDF,
         WorldSpaceBSDF=WorldSpaceBSDF,

@@ -200,3 +200,55 @@ def test_viewer_behind_the_surface_sees_the_nested_bsdf_unperturbed():
     ctx = mi.BSDFContext()
     for wo in ([0.0, 0.0, -1.0], [0.2, 0.1, -0.7], [0.0, 0.0, 1.0]):
         assert np.all(np.array(bsdf.eval(ctx, si, vec(unit(wo)))) == 0)
+
+
+def test_textures_of_one_texel_array_share_one_packed_copy():
+    """A 4k map's 256 MB padded copy exists once per texels array (the `flat` scene and each
+    mode's BSDFs look up the same albedo and normal map), not once per texture; it goes
+    with the last texture, and the cache forgets an array once it is freed."""
+    import gc
+    import weakref
+
+    from nmcompare.modes.base import texture
+
+    rng = np.random.default_rng(5)
+    texels = rng.random((4, 8, 3)).astype(np.float32)
+    a, b = texture(mi, texels, "bilinear"), texture(mi, texels, "nearest")
+    other = texture(mi, texels.copy(), "bilinear")
+    assert a.packed is b.packed and other.packed is not a.packed
+    np.testing.assert_array_equal(np.array(other.packed), np.array(a.packed))
+    padded = np.array(a.packed).reshape(4, 8, 4)
+    np.testing.assert_array_equal(padded[..., :3], texels)
+    assert np.all(padded[..., 3] == 0)
+
+    packed_texels = shader_classes(mi.variant()).packed_texels
+    held = weakref.ref(a.held)
+    del a, b
+    gc.collect()
+    assert held() is None  # no texture of `texels` left: the copy is freed
+
+    short_lived = rng.random((2, 2, 3)).astype(np.float32)
+    keep = packed_texels(short_lived)
+    key = id(short_lived)
+    assert packed_texels.cache.get(key) is keep
+    del short_lived
+    gc.collect()
+    assert key not in packed_texels.cache  # a later array with this id gets its own copy
+
+
+def test_affine_interpolants_by_chunks_equal_all_at_once():
+    """Chunking the float64 work over faces (to bound its temporaries) changes no bit,
+    degenerate triangles included."""
+    from nmcompare.shaders import affine_interpolants
+
+    rng = np.random.default_rng(6)
+    positions, values = rng.normal(size=(50, 3)), rng.normal(size=(50, 4))
+    faces = rng.integers(0, 50, (203, 3))
+    faces[:5, 2] = faces[:5, 1]  # degenerate: g = 0
+    whole = affine_interpolants(positions, values, faces, chunk=len(faces))
+    for chunk in (1, 7, 64):
+        got = affine_interpolants(positions, values, faces, chunk=chunk)
+        assert got.dtype == np.float32
+        np.testing.assert_array_equal(got.view(np.uint32), whole.view(np.uint32))
+    assert np.all(whole[:5, :4, :3] == 0) and np.any(whole[5:, :4, :3] != 0)
+    np.testing.assert_array_equal(whole[:, 4, :3], positions[faces[:, 0]].astype(np.float32))
