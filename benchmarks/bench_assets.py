@@ -8,14 +8,13 @@ Writes (in a temporary folder) a displaced UV sphere with a mirrored half as bin
 editors write them) and a 256x256, 4 spp scene using them. Then it times the prepare
 stages in-process (load, tangents, convexity, textures) and runs `nmcompare render` and
 `nmcompare validate` (all four modes) as subprocesses, printing wall seconds and peak RSS
-of each (os.wait4). Floors from issue 7: everything completes, peak RSS under 4 GiB,
-prepare under 15 s. Figures on a shared machine are noisy.
+of each (os.wait4, from a small launcher: see LAUNCHER). Floors from issue 7: everything
+completes, peak RSS under 4 GiB, prepare under 15 s. Figures on a shared machine are noisy.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import struct
 import subprocess
 import sys
@@ -171,16 +170,34 @@ def prepare_stages(scene_path: Path) -> dict[str, float]:
     return times
 
 
+LAUNCHER = (
+    "import os, subprocess, sys\n"
+    "proc = subprocess.Popen(sys.argv[2:])\n"
+    "_, status, usage = os.wait4(proc.pid, 0)\n"
+    "open(sys.argv[1], 'w').write(str(usage.ru_maxrss))\n"
+    "sys.exit(os.waitstatus_to_exitcode(status))\n"
+)
+"""Runs the measured command from a small process. Linux's exec keeps the high-water RSS of
+the memory it replaces, and Python's subprocess starts children with vfork, so a child of
+this script reports at least this script's own peak (about 2.6 GiB after the in-process
+prepare) as its ru_maxrss; a child of the launcher starts from the launcher's ~10 MB."""
+
+
 def run_measured(args: list[str]) -> tuple[int, float, float, str]:
     """(exit code, wall seconds, peak RSS GiB, last output line) of one child process."""
-    t = time.perf_counter()
-    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    out = proc.stdout.read()
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    wall = time.perf_counter() - t
-    lines = [line for line in out.strip().splitlines() if line.strip()] or [""]
-    return proc.returncode, wall, usage.ru_maxrss * 1024 / GIB, lines[-1][:160]
+    with tempfile.TemporaryDirectory() as tmp:
+        rss_file = Path(tmp) / "maxrss"
+        t = time.perf_counter()
+        proc = subprocess.run(
+            [sys.executable, "-c", LAUNCHER, str(rss_file), *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        wall = time.perf_counter() - t
+        maxrss_kib = int(rss_file.read_text())
+    lines = [line for line in proc.stdout.strip().splitlines() if line.strip()] or [""]
+    return proc.returncode, wall, maxrss_kib * 1024 / GIB, lines[-1][:160]
 
 
 def main() -> None:

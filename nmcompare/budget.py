@@ -40,6 +40,10 @@ images kept. Estimate / measured: 1.13, 1.00, 1.05, 1.00 at those four; 1.03 at 
 in flat and tbn (2309 MiB, not used in the fit); 1.18 at 256x256 with two 4096x4096 8-bit
 textures (1811 MiB: 51 B/texel measured, 60 modelled). So 16384x16384 (2^28 px) needs about
 54 GiB in one mode and 73 GiB in four: more than a 24 GiB machine has.
+Checked with benchmarks/bench_assets.py (1M triangles, two 4096x4096 maps, 256x256, 2 cores,
+`/usr/bin/time -v`): validate (mitsuba, tbn) measured 2.13 GiB, estimated 2.54; render (four
+modes) 1.73 GiB, estimated 2.52. Before the modes' textures shared one padded texel copy
+(`shaders.packed_texels`) validate peaked at 3.46 GiB, over this estimate.
 """
 
 from __future__ import annotations
