@@ -92,6 +92,20 @@ def read_regular(path: str | Path, limit: int | None = None, length: int | None 
     return data if length is None else data[:length]
 
 
+def data_uri(uri: str) -> tuple[str, bytes]:
+    """(media type, bytes) of a base64 `data:` URI (glTF buffers and images); ValueError
+    with what is wrong, for the caller to name its key."""
+    import base64
+
+    head, _, payload = uri.partition(",")
+    if not head.endswith(";base64"):
+        raise ValueError("a data: URI that is not base64")
+    try:
+        return head[5:].split(";")[0], base64.b64decode(payload, validate=True)
+    except ValueError:
+        raise ValueError("a bad base64 data: URI") from None
+
+
 def confined(folder: Path, uri: str) -> Path:
     """The file a relative URI names inside `folder`; `ValueError` (a phrase) for an
     absolute path, a scheme (`file:`, `http:`) or a path that leaves the folder."""

@@ -22,7 +22,6 @@ OBJ (.mtl, Wavefront's spec)
 
 from __future__ import annotations
 
-import base64
 import contextlib
 import tempfile
 from collections.abc import Iterator
@@ -206,15 +205,11 @@ def _gltf_texture(path: Path, part: int, which: str):
     uri = image.get("uri")
     if uri is not None:
         if uri.startswith("data:"):
-            head, _, payload = uri.partition(",")
-            if not head.endswith(";base64"):
-                raise _Fail(f"images[{s}] has a data: URI that is not base64")
             try:
-                blob = base64.b64decode(payload, validate=True)
-            except ValueError:
-                raise _Fail(f"images[{s}] has a bad base64 data: URI") from None
-            suffix = _MIME_SUFFIX.get(head[5:].split(";")[0], suffix)
-            return None, label, blob, suffix
+                mime, blob = inputs.data_uri(uri)
+            except ValueError as exc:
+                raise _Fail(f"images[{s}] has {exc}") from None
+            return None, label, blob, _MIME_SUFFIX.get(mime, suffix)
         try:
             return inputs.confined(path.parent, uri), f"{label} ({uri})", None, None
         except ValueError as exc:

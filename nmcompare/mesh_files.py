@@ -59,7 +59,6 @@ Supplied tangents (glTF TANGENT) and the V flip
 
 from __future__ import annotations
 
-import base64
 import json
 import re
 import struct
@@ -727,13 +726,10 @@ def _buffers(doc: dict, path: Path, glb_bin: bytes | None) -> list[bytes]:
                 raise _Bad(f"buffers[{i}] has no uri and there is no GLB BIN chunk")
             blob = glb_bin
         elif uri.startswith("data:"):
-            head, _, payload = uri.partition(",")
-            if not head.endswith(";base64"):
-                raise _Bad(f"buffers[{i}] has a data: URI that is not base64")
             try:
-                blob = base64.b64decode(payload, validate=True)
-            except ValueError:
-                raise _Bad(f"buffers[{i}] has a bad base64 data: URI") from None
+                _, blob = inputs.data_uri(uri)
+            except ValueError as exc:
+                raise _Bad(f"buffers[{i}] has {exc}") from None
         else:
             try:
                 target = inputs.confined(path.parent, uri)

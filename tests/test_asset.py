@@ -246,6 +246,22 @@ def test_image_outside_the_asset_folder_is_refused(tmp_path):
         prepare_objects(config_for_asset(path, TINY))
 
 
+@pytest.mark.parametrize(
+    ("uri", "match"),
+    [
+        ("data:image/png,AAAA", r"images\[0\] has a data: URI that is not base64"),
+        ("data:image/png;base64,@@@@", r"images\[0\] has a bad base64 data: URI"),
+    ],
+)
+def test_image_data_uri_errors_name_the_image(tmp_path, uri, match):
+    path = write_gltf(tmp_path / "m.gltf", [quad_prim(0)], [material("a", base=0)], [b""], "data")
+    doc = json.loads(path.read_text())
+    doc["images"][0]["uri"] = uri
+    path.write_text(json.dumps(doc))
+    with pytest.raises(UserError, match=match):
+        prepare_objects(config_for_asset(path, TINY))
+
+
 def test_each_primitive_keeps_its_maps_and_a_primitive_without_one_is_not_checked(tmp_path):
     red, green = np.zeros((8, 8, 3)), np.zeros((8, 8, 3))
     red[..., 0], green[..., 1] = 255, 255

@@ -544,3 +544,17 @@ def test_binary_ply_faces_of_one_size_fan_like_the_per_face_rule(tmp_path, corne
     struct.pack_into("<i", bad, nv * 20 + 5 * (1 + 4 * corners) + 1 + 4, nv)  # face 5, corner 1
     with pytest.raises(UserError, match="face 5 indexes outside the 12 vertices"):
         load(write(tmp_path, "bad.ply", head.encode() + bytes(bad)))
+
+
+@pytest.mark.parametrize(
+    ("uri", "match"),
+    [
+        ("data:application/octet-stream,AAAA", r"buffers\[0\] has a data: URI that is not base64"),
+        ("data:application/octet-stream;base64,@@@@", r"buffers\[0\] has a bad base64 data: URI"),
+    ],
+)
+def test_gltf_buffer_data_uri_errors_name_the_buffer(tmp_path, uri, match):
+    doc = json.loads((MESHES / "tangent_panel.gltf").read_text())
+    doc["buffers"][0]["uri"] = uri
+    with pytest.raises(UserError, match=match):
+        load(write(tmp_path, "m.gltf", json.dumps(doc)))
