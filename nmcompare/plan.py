@@ -38,7 +38,8 @@ FULL_DEPTH = 8
 LOW_DISCREPANCY = "ldsampler"
 MEASURED = (
     "benchmarks/bench_plan.py --samplers, cube.yaml 256x256 at 64 spp: RMSE 3.7-8.8x lower "
-    "than independent (tbn 0.00162 -> 0.00020) for 5-15% more seconds per sample"
+    "than independent (tbn 0.00162 -> 0.00020) for 0-15% more seconds per sample "
+    "(quiet and loaded runs)"
 )
 
 
