@@ -230,8 +230,11 @@ def cli_validate(args, out_console) -> int:
         return max((s["p99"] for s in r["modes"].values()), default=0.0)
 
     shown = sorted(islands, key=worst, reverse=True)
+    left_out = 0
     if not args.verbose:
-        shown = [r for r in shown if r["status"] != "agrees"][:20] or shown[:5]
+        wanted = [r for r in shown if r["status"] != "agrees"]
+        left_out = max(0, len(wanted) - 20)
+        shown = wanted[:20] or shown[:5]
     table = Table(title=f"{row['asset']}: {len(detail['views'])} views, per UV island")
     for column in ("part", "material", "island", "px", "area seen", "status"):
         table.add_column(column, justify="right" if column in ("px", "area seen") else "left")
@@ -251,6 +254,8 @@ def cli_validate(args, out_console) -> int:
             "; ".join(sorted(short_cause(c) for c in causes)),
         )
     out_console.print(table)
+    if left_out:
+        out_console.print(f"({left_out} more islands that do not agree; --verbose lists every one)")
     cov = row["coverage"]
     out_console.print(
         f"{row['asset']}: {row['verdict']}; {row['primitives']} primitive(s), "

@@ -26,7 +26,11 @@ DEFAULT_VIEW = (3.0, 2.5, 4.0)
 
 
 def bounding_sphere(points: list[np.ndarray]) -> tuple[np.ndarray, float]:
-    """(centre, radius) of the box-centred sphere around every point (float64)."""
+    """(centre, radius) of the box-centred sphere around every point (float64); parts with
+    no points are ignored (the caller refuses a model with none)."""
+    points = [p for p in points if len(p)]
+    if not points:
+        raise ValueError("no vertices to frame")
     lo = np.min([p.min(axis=0) for p in points], axis=0)
     hi = np.max([p.max(axis=0) for p in points], axis=0)
     centre = (lo + hi) / 2

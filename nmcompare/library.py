@@ -71,11 +71,16 @@ class Asset:
 
     @property
     def id(self) -> str:
-        """Its output folder's name: `sub/b.glb` -> `sub__b_glb`, safe and collision-free."""
-        stem, dot, suffix = self.name.rpartition(".")
-        text = f"{stem}_{suffix}" if dot else self.name
-        text = re.sub(r"[^A-Za-z0-9._-]", "_", text.replace("/", "__"))
-        return "_" + text[1:] if text.startswith(".") else text
+        return asset_id(self.name)
+
+
+def asset_id(name: str) -> str:
+    """An asset's output folder name: `sub/b.glb` -> `sub__b_glb`, safe and collision-free
+    (the report page links rows to it through this same function)."""
+    stem, dot, suffix = name.rpartition(".")
+    text = f"{stem}_{suffix}" if dot else name
+    text = re.sub(r"[^A-Za-z0-9._-]", "_", text.replace("/", "__"))
+    return "_" + text[1:] if text.startswith(".") else text
 
 
 @dataclasses.dataclass(frozen=True)

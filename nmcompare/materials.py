@@ -270,6 +270,8 @@ def _read_mtl(path: Path, libs: list[str]) -> dict[str, dict]:
             if not tokens:
                 continue
             tag, rest = tokens[0], tokens[1:]
+            # Exporters differ in case (`map_bump`, `map_kd`, `Map_Kd`): one spelling each.
+            tag = _MTL_TAGS.get(tag.lower(), tag)
             if tag == "newmtl":
                 current = materials.setdefault(" ".join(rest), {})
             elif current is None:
@@ -284,6 +286,8 @@ def _read_mtl(path: Path, libs: list[str]) -> dict[str, dict]:
     return materials
 
 
+_MTL_TAGS = {"newmtl": "newmtl", "kd": "Kd", "map_kd": "map_Kd", "norm": "norm",
+             "map_bump": "map_Bump", "bump": "bump"}  # fmt: skip
 _MAP_OPTIONS = {"-bm": 1, "-boost": 1, "-mm": 2, "-texres": 1, "-clamp": 1, "-blendu": 1,
                 "-blendv": 1, "-imfchan": 1, "-cc": 1, "-type": 1}  # fmt: skip
 

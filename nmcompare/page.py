@@ -519,9 +519,10 @@ def assets_section(path: Path) -> dict:
 
 
 def asset_id(asset: str) -> str:
-    """The folder of an asset's outputs (INTERFACE_13: '/' -> '__', 'x.glb' -> 'x_glb')."""
-    stem, dot, suffix = asset.replace("/", "__").rpartition(".")
-    return f"{stem}_{suffix}" if dot else suffix
+    """The folder of an asset's outputs, named as `nmcompare.library` names it."""
+    from .library import asset_id as library_id
+
+    return library_id(asset)
 
 
 def slug(name: str) -> str:

@@ -93,6 +93,12 @@ def _select_part(loaded, part: int, where: str) -> tuple[Mesh, np.ndarray | None
             "to the number of glTF triangle primitives (or OBJ materials) minus 1."
         )
     faces = loaded.mesh.faces[loaded.parts == part]
+    if not len(faces):
+        label = loaded.part_info[part][0]
+        raise UserError(
+            f"{where}: part {part} ({label}) has no triangles (a primitive with fewer than 3 "
+            "indices, or only degenerate ones); remove it from the file or re-export it."
+        )
     used, compact = np.unique(faces, return_inverse=True)
     m = loaded.mesh
     mesh = Mesh(

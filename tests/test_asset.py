@@ -217,7 +217,7 @@ def test_gltf_material_factor_and_normal_scale(tmp_path, suffix, image_mode):
     check_texels(prepare_objects(config)[0], factor, 0.5)
 
 
-@pytest.mark.parametrize("key", ["norm", "map_Bump -bm 0.5"])
+@pytest.mark.parametrize("key", ["norm", "map_Bump -bm 0.5", "map_bump -bm 0.5", "NORM"])
 def test_obj_mtl_kd_times_map_and_normal_scale(tmp_path, key):
     (tmp_path / "albedo.png").write_bytes(png(albedo_codes()))
     (tmp_path / "normal.png").write_bytes(png(normal_codes()))
@@ -259,6 +259,16 @@ def test_image_data_uri_errors_name_the_image(tmp_path, uri, match):
     doc["images"][0]["uri"] = uri
     path.write_text(json.dumps(doc))
     with pytest.raises(UserError, match=match):
+        prepare_objects(config_for_asset(path, TINY))
+
+
+def test_a_primitive_without_triangles_is_one_sentence(tmp_path):
+    """Two indices in a TRIANGLES primitive (exporters write such strays): refused, naming
+    the part, not a traceback from framing an empty part."""
+    p, n, uv, _, _ = quad_prim(0)
+    stray = (p, n, uv, np.array([0, 1]), 0)
+    path = write_gltf(tmp_path / "m.gltf", [quad_prim(0), stray], [material("a")], [])
+    with pytest.raises(UserError, match=r"part 1 \(.*\) has no triangles"):
         prepare_objects(config_for_asset(path, TINY))
 
 

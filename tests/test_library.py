@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -362,3 +363,22 @@ def test_a_worker_killed_mid_write_leaves_the_earlier_outputs(boxes, tmp_path):
     assert plain["verdict"] == "error" and "SIGKILL" in plain["error"]
     assert (tmp_path / "plain_glb" / "plain.glb.asset.json").read_bytes() == earlier
     assert sorted(p.name for p in (tmp_path / "plain_glb").iterdir()) == ["plain.glb.asset.json"]
+
+
+def test_the_report_links_every_asset_row_to_the_folder_the_library_wrote(tmp_path):
+    """Names with spaces or a leading dot are sanitised into the folder name; the page's
+    links must point at the folders that exist (one naming function for both)."""
+    from nmcompare.cli import main
+
+    root = tmp_path / "lib"
+    (root / "a b").mkdir(parents=True)
+    write_box(root / "my crate.glb")
+    write_box(root / "a b" / ".hidden.gltf")
+    out = tmp_path / "out"
+    proc = nmcompare(root, "--out", out, "--jobs", "1", *ASSET_FLAGS)
+    assert proc.returncode == 0, proc.stderr
+    assert main(["report", str(out)]) == 0
+    html = (out / "index.html").read_text()
+    links = sorted(set(re.findall(r'<a href="([^"#]+)/">', html)))
+    made = sorted(p.name for p in out.iterdir() if p.is_dir())
+    assert links == made and len(made) == 2, (links, made)
