@@ -157,8 +157,41 @@ def _expand(given: Path, prefix: bool) -> list[Asset]:
                 f"The pattern '{cut(given)}' matches no {', '.join(ASSET_SUFFIXES)} file; check "
                 "it, or quote it so the shell does not expand it."
             )
-        return [Asset(f.absolute(), _as_given(f)) for f in files]
+        base = _glob_base(given)
+        # as in a folder, links to folders are not followed (Python's `**` follows them)
+        files = [f for f in files if not _through_link(f, base)]
+        return [Asset(f.absolute(), _glob_name(f, base)) for f in files]
     raise UserError(f"'{cut(given)}' does not exist; name a mesh file, a folder or a glob.")
+
+
+def _glob_base(pattern: Path) -> Path:
+    """The folder a glob searches under: its leading parts without a wildcard."""
+    parts = []
+    for part in pattern.parts[:-1]:
+        if GLOB_CHARS.search(part):
+            break
+        parts.append(part)
+    return Path(*parts) if parts else Path(".")
+
+
+def _through_link(path: Path, base: Path) -> bool:
+    """Whether a folder between `base` and `path` is a symbolic link."""
+    base = base.absolute()
+    for folder in path.absolute().parents:
+        if folder == base or not folder.is_relative_to(base):
+            return False
+        if folder.is_symlink():
+            return True
+    return False
+
+
+def _glob_name(path: Path, base: Path) -> str:
+    """A glob match is called by its path below the glob's own folder (as a folder's files
+    are), so `/d/**/*.glb` names `v1/x.glb` and `v2/x.glb`, not `x.glb` twice."""
+    try:
+        return Path(os.path.normpath(path.absolute().relative_to(base.absolute()))).as_posix()
+    except ValueError:
+        return _as_given(path)
 
 
 def _as_given(path: Path) -> str:

@@ -79,6 +79,8 @@ def test_discovery_walks_sorted_and_stays_in_the_folder(folder):
     assert ids == ["broken_glb", "panel_glb", "quad_obj", "sub__mirrored_obj", "sub__panel_gltf"]
     glob = library.discover([str(folder / "**" / "*.gl*")])
     assert [a.path.name for a in glob] == ["broken.glb", "panel.glb", "panel.gltf"]
+    # named below the glob's own folder, like a folder's files, wherever the shell stands
+    assert [a.name for a in glob] == ["broken.glb", "panel.glb", "sub/panel.gltf"]
     # The same file twice is one asset; a scene file or a missing path is refused.
     assert len(library.discover([folder / "panel.glb", folder / "panel.glb"])) == 1
     for bad in ([folder / "notes.yaml"], [folder / "missing.glb"], [folder / "*.fbx"]):
@@ -89,6 +91,14 @@ def test_discovery_walks_sorted_and_stays_in_the_folder(folder):
 def test_a_link_inside_the_folder_counts(folder):
     (folder / "again.glb").symlink_to(folder / "panel.glb")
     assert "again.glb" in [a.name for a in library.discover([folder])]
+
+
+def test_a_glob_over_two_folders_keeps_their_names_apart(tmp_path):
+    for name in ("v1", "v2"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "x.obj").write_text(QUAD)
+    assets = library.discover([str(tmp_path / "**" / "x.obj")])
+    assert [a.name for a in assets] == ["v1/x.obj", "v2/x.obj"]
 
 
 def test_two_folders_may_hold_the_same_name(tmp_path):
