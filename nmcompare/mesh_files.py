@@ -947,7 +947,12 @@ def _read_gltf(data: bytes, path: Path, binary: bool) -> _Raw:
         if mat is not None:
             try:
                 material = _item(doc.get("materials"), mat, f"{label}.material")
-                tex_set = _int(material.get("normalTexture", {}).get("texCoord", 0), "texCoord")
+                # The UV set of the normal map, else of the base colour (materials.py
+                # refuses a material whose two textures name different sets).
+                texture = material.get("normalTexture") or material.get(
+                    "pbrMetallicRoughness", {}
+                ).get("baseColorTexture", {})
+                tex_set = _int(texture.get("texCoord", 0), "texCoord")
             except (_Bad, AttributeError):
                 raise _Bad(f"{label} names a missing or malformed material {quote(mat)}") from None
         key = f"TEXCOORD_{tex_set}"

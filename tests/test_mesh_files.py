@@ -558,3 +558,27 @@ def test_gltf_buffer_data_uri_errors_name_the_buffer(tmp_path, uri, match):
     doc["buffers"][0]["uri"] = uri
     with pytest.raises(UserError, match=match):
         load(write(tmp_path, "m.gltf", json.dumps(doc)))
+
+
+def test_gltf_uv_set_follows_the_base_colour_when_there_is_no_normal_map(tmp_path):
+    """A material whose only texture reads TEXCOORD_1 gets TEXCOORD_1 (here: the positions'
+    x and y, so the two sets differ), not TEXCOORD_0."""
+    doc = json.loads((MESHES / "tangent_panel.gltf").read_text())
+    prim = doc["meshes"][0]["primitives"][0]
+    blob = base64.b64decode(doc["buffers"][0]["uri"].split(",", 1)[1])
+    uv1 = gltf_raw_accessor(doc, blob, prim["attributes"]["POSITION"])[:, :2].astype("<f4")
+    uri = "data:application/octet-stream;base64," + base64.b64encode(uv1.tobytes()).decode()
+    doc["buffers"].append({"byteLength": uv1.nbytes, "uri": uri})
+    doc["bufferViews"].append({"buffer": 1, "byteOffset": 0, "byteLength": uv1.nbytes})
+    view = len(doc["bufferViews"]) - 1
+    doc["accessors"].append({"bufferView": view, "componentType": 5126, "count": len(uv1),
+                             "type": "VEC2"})  # fmt: skip
+    prim["attributes"]["TEXCOORD_1"] = len(doc["accessors"]) - 1
+    doc["materials"] = [{"pbrMetallicRoughness": {"baseColorTexture": {"index": 0, "texCoord": 1}}}]
+    prim["material"] = 0
+    m = load(write(tmp_path, "m.gltf", json.dumps(doc))).mesh
+    np.testing.assert_allclose(m.uvs[:, 0], m.positions[:, 0], atol=1e-6)
+    np.testing.assert_allclose(m.uvs[:, 1], 1 - m.positions[:, 1], atol=1e-6)
+    doc["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"]["texCoord"] = 0
+    m0 = load(write(tmp_path, "m0.gltf", json.dumps(doc))).mesh
+    assert not np.allclose(m0.uvs[:, 0], m0.positions[:, 0], atol=1e-3)
