@@ -687,7 +687,8 @@ def command(args, console, out_console) -> int:
             memory_gib=args.memory_gib,
             on_row=progress,
         )
-    where = f"Dask {args.dask}" if args.dask else f"{args.jobs or os.cpu_count()} jobs"
+    used = min(args.jobs or os.cpu_count() or 1, max(1, len(rows)))  # as validate_library
+    where = f"Dask {args.dask}" if args.dask else f"{used} job{'s' * (used != 1)}"
     title = f"{len(rows)} assets ({where})"
     shown = console if args.json else out_console  # --json: stdout holds only JSON Lines
     if args.json:

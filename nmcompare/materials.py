@@ -308,6 +308,8 @@ def _map(tokens: list[str], lib: str, lineno: int) -> dict:
                 out["scale"] = float(tokens[i + 1])
             except (IndexError, ValueError):
                 raise _Fail(f"{lib} line {lineno}: -bm needs a number") from None
+            if not 0 <= out["scale"] <= 1e6:  # the range the scene's normal_scale takes
+                raise _Fail(f"{lib} line {lineno}: -bm {tokens[i + 1]} is not in 0..1e6")
         i += 1 + _MAP_OPTIONS[option]
     if i >= len(tokens):
         raise _Fail(f"{lib} line {lineno}: the map names no file")

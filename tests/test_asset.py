@@ -515,3 +515,12 @@ def test_bad_options_are_one_sentence(tmp_path, options, match):
     path = cube_asset(tmp_path)
     with pytest.raises(UserError, match=match):
         config_for_asset(path, options)
+
+
+def test_a_negative_bump_multiplier_names_the_mtl_line(tmp_path):
+    (tmp_path / "n.png").write_bytes(png(normal_codes()))
+    (tmp_path / "neg.mtl").write_text("newmtl a\nnorm -bm -2 n.png\n")
+    path = tmp_path / "neg.obj"
+    path.write_text("mtllib neg.mtl\nusemtl a\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nf 1/1 2/1 3/1\n")
+    with pytest.raises(UserError, match=r"neg.mtl line 2: -bm -2 is not in 0..1e6"):
+        check_asset(path, TINY)
