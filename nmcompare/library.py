@@ -36,6 +36,7 @@ import json
 import os
 import pickle
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -444,6 +445,7 @@ def validate_library(
     memory_gib: float | None = None,
     worker: str = DEFAULT_WORKER,
     on_row: Callable[[dict], None] | None = None,
+    on_commit: Callable[[], None] | None = None,
 ) -> list[dict]:
     """Validate every asset `paths` names; one row per asset, sorted by asset.
 
@@ -465,20 +467,60 @@ def validate_library(
     threads = (
         max(1, (os.cpu_count() or 1) // parallel) if backend is None and parallel > 1 else None
     )
-    job_list = [
-        Job(a.name, str(a.path), str(out_dir / a.id), options, worker, timeout_s, memory_gib,
-            threads)
-        for a in assets
-    ]  # fmt: skip
     with outputs.output_lock(out_dir):
-        if backend is None:
-            rows = _run_local(job_list, parallel, on_row)
-        else:
-            rows = _run_dask(job_list, backend, jobs, on_row)
-        rows.sort(key=lambda row: row["asset"])
-        text = "".join(json.dumps(row, sort_keys=True) + "\n" for row in rows)
-        outputs.atomic_write(out_dir / JSONL_NAME, lambda temp: Path(temp).write_text(text))
+        # The run's outputs are one set: every asset writes under a hidden staging folder,
+        # and only when all are done are their folders and assets.jsonl moved into OUT
+        # together; a failure or a signal before that leaves OUT as it was.
+        staging = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=out_dir))
+        try:
+            job_list = [
+                Job(a.name, str(a.path), str(staging / a.id), options, worker, timeout_s,
+                    memory_gib, threads)
+                for a in assets
+            ]  # fmt: skip
+            if backend is None:
+                rows = _run_local(job_list, parallel, on_row)
+            else:
+                rows = _run_dask(job_list, backend, jobs, on_row)
+            rows.sort(key=lambda row: row["asset"])
+            text = "".join(json.dumps(row, sort_keys=True) + "\n" for row in rows)
+            (staging / JSONL_NAME).write_text(text)
+            _commit(staging, out_dir, [a.id for a in assets], on_commit)
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
     return rows
+
+
+STAGING_PREFIX = ".nmcompare-staging-"
+
+
+def _commit(staging: Path, out_dir: Path, ids: list[str], on_commit=None) -> None:
+    """Move the staged asset folders and assets.jsonl into OUT, signals held back; an asset
+    that wrote nothing (its row is an error) keeps an earlier run's folder, so nothing is
+    lost. A rename that fails puts the earlier folders back."""
+    moved: list[tuple[Path, Path | None]] = []  # (new place, earlier folder set aside)
+    with outputs.deferred_signals():
+        try:
+            for asset_id in ids:
+                new = staging / asset_id
+                if not new.is_dir() or not any(new.iterdir()):
+                    continue
+                target, aside = out_dir / asset_id, None
+                if target.exists():
+                    aside = staging / f".earlier-{asset_id}"
+                    target.rename(aside)
+                new.rename(target)
+                moved.append((target, aside))
+            os.replace(staging / JSONL_NAME, out_dir / JSONL_NAME)
+            if on_commit is not None:  # before a held-back signal is raised
+                on_commit()
+        except BaseException:
+            for target, aside in reversed(moved):
+                with contextlib.suppress(OSError):
+                    shutil.rmtree(target)
+                    if aside is not None:
+                        aside.rename(target)
+            raise
 
 
 def check_limits(jobs, timeout_s, memory_gib) -> None:
@@ -668,11 +710,10 @@ def command(args, console, out_console) -> int:
     check_options(assets[0].path.with_suffix(".obj"), options)
     done: list[dict] = []
     status = console.status(f"validating {len(assets)} assets ...")
-    # For main()'s sentence on a signal: once one asset is done, its folder in OUT is new.
+    # For main()'s sentence on a signal: OUT changes only when the whole run is committed.
     args.outputs = types.SimpleNamespace(out_dir=Path(args.out), committed=False)
 
     def progress(row: dict) -> None:
-        args.outputs.committed = True
         done.append(row)
         status.update(f"validated {len(done)} of {len(assets)} assets (last: {row['asset']})")
 
@@ -686,6 +727,7 @@ def command(args, console, out_console) -> int:
             timeout_s=args.timeout,
             memory_gib=args.memory_gib,
             on_row=progress,
+            on_commit=lambda: setattr(args.outputs, "committed", True),
         )
     used = min(args.jobs or os.cpu_count() or 1, max(1, len(rows)))  # as validate_library
     where = f"Dask {args.dask}" if args.dask else f"{used} job{'s' * (used != 1)}"

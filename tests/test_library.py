@@ -359,6 +359,13 @@ def test_sigterm_stops_every_worker(folder, tmp_path):
     _, alive = psutil.wait_procs(workers, timeout=10)
     assert not alive
     assert not (tmp_path / "out" / ".nmcompare.lock").exists()
+    # The run's outputs are one set: assets that finished before the signal are not in OUT,
+    # and the staging folder is gone (OUT, created by this run, is removed again).
+    left = (
+        sorted(p.name for p in (tmp_path / "out").iterdir()) if (tmp_path / "out").exists() else []
+    )
+    assert left == [], left
+    assert "left as it was" in err
 
 
 def test_a_worker_killed_mid_write_leaves_the_earlier_outputs(boxes, tmp_path):
