@@ -32,23 +32,9 @@ out_console = Console(highlight=False, width=max(120, shutil.get_terminal_size()
 
 
 def parse_modes(text: str | None, config_path: Path) -> list[str] | None:
-    if text is None:
-        return None
-    modes = [m.strip() for m in text.split(",") if m.strip()]
-    for mode in modes:
-        if mode not in MODES:
-            raise UserError(
-                f"--modes: unknown mode '{mode}' (for {config_path}); "
-                f"use a comma-separated list of {', '.join(MODES)}."
-            )
-    if not modes:
-        raise UserError(f"--modes is empty; use a comma-separated list of {', '.join(MODES)}.")
-    for mode in modes:
-        if modes.count(mode) > 1:  # the same rule as the YAML's `modes`
-            raise UserError(
-                f"--modes lists '{mode}' twice (for {config_path}); each mode may be listed once."
-            )
-    return modes
+    from .modes import parse_list
+
+    return None if text is None else parse_list(text, MODES, f" (for {config_path})")
 
 
 def print_notes(cfg) -> None:
@@ -258,19 +244,10 @@ def cmd_stress(args: argparse.Namespace) -> int:
 def cmd_furnace(args: argparse.Namespace) -> int:
     """White furnace per mode; exit 1 when a checked row misses its derived value."""
     from . import furnace
+    from .modes import parse_list
 
-    known = sorted({row.mode for row in furnace.FURNACE_ROWS})
-    modes = None
-    if args.modes is not None:
-        modes = [m.strip() for m in args.modes.split(",") if m.strip()]
-        for mode in modes:
-            if mode not in known:
-                raise UserError(
-                    f"--modes: '{mode}' has no furnace row; use a comma-separated list of "
-                    f"{', '.join(known)}."
-                )
-        if not modes:
-            raise UserError(f"--modes is empty; use a comma-separated list of {', '.join(known)}.")
+    known = [m for m in MODES if any(row.mode == m for row in furnace.FURNACE_ROWS)]
+    modes = None if args.modes is None else parse_list(args.modes, known, " (for furnace)")
     out_dir = outputs.ensure_output_dir(args.out)
     outputs.check_targets(out_dir, furnace.FURNACE_OUTPUTS)
     with outputs.output_lock(out_dir), outputs.OutputSet(out_dir) as outs:

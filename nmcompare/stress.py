@@ -353,17 +353,9 @@ def select_modes(text: str | None, quick: bool) -> list[str]:
     """--modes as a list (every mode by default; --quick leaves out geometry modes)."""
     if text is None:
         return [m for m in NAMES if not (quick and REGISTRY[m].changes_geometry)]
-    modes = [m.strip() for m in text.split(",") if m.strip()]
-    for mode in modes:
-        if mode not in NAMES:
-            raise UserError(
-                f"--modes: unknown mode '{mode}'; use a comma-separated list of {', '.join(NAMES)}."
-            )
-        if modes.count(mode) > 1:
-            raise UserError(f"--modes lists '{mode}' twice; each mode may be listed once.")
-    if not modes:
-        raise UserError(f"--modes is empty; use a comma-separated list of {', '.join(NAMES)}.")
-    return modes
+    from .modes import parse_list
+
+    return parse_list(text)
 
 
 # --- running ------------------------------------------------------------------------------

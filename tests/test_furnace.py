@@ -81,5 +81,7 @@ def test_furnace_refuses_a_mode_it_has_no_row_for(tmp_path, capsys):
 
     out = tmp_path / "out"
     assert main(["furnace", "--modes", "displaced", "--out", str(out)]) == 2
-    assert "'displaced' has no furnace row" in capsys.readouterr().err
+    assert "unknown mode 'displaced' (for furnace)" in capsys.readouterr().err
+    assert main(["furnace", "--modes", "tbn,tbn", "--out", str(out)]) == 2
+    assert "--modes lists 'tbn' twice (for furnace)" in capsys.readouterr().err
     assert not out.exists()

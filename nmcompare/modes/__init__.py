@@ -31,3 +31,22 @@ def get(name: str) -> Mode:
 
 
 __all__ = ["DEFAULT_MODES", "NAMES", "REGISTRY", "TANGENT_MODES", "Mode", "Shading", "get"]
+
+
+def parse_list(text: str, allowed=NAMES, where: str = "") -> list[str]:
+    """`--modes a,b` as a list: each one of `allowed`, each once, at least one. `where`
+    names what the flag is for (" (for scene.yaml)"), so the sentence points at it."""
+    from ..errors import UserError
+
+    choices = ", ".join(allowed)
+    modes = [m.strip() for m in text.split(",") if m.strip()]
+    for mode in modes:
+        if mode not in allowed:
+            raise UserError(
+                f"--modes: unknown mode '{mode}'{where}; use a comma-separated list of {choices}."
+            )
+        if modes.count(mode) > 1:  # the same rule as the YAML's `modes`
+            raise UserError(f"--modes lists '{mode}' twice{where}; each mode may be listed once.")
+    if not modes:
+        raise UserError(f"--modes is empty{where}; use a comma-separated list of {choices}.")
+    return modes
