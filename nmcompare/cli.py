@@ -430,8 +430,10 @@ def main(argv: list[str] | None = None) -> int:
             )
         else:
             outputs.remove_created_dirs()
+            folder = getattr(args, "out", None) or getattr(args, "dir", None)  # report: DIR
             console.print(
-                f"nmcompare: interrupted; {args.out} was left as it was.",
+                "nmcompare: interrupted"
+                + (f"; {folder} was left as it was." if folder is not None else "."),
                 markup=False,
                 soft_wrap=True,
             )

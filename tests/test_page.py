@@ -483,3 +483,19 @@ def test_header_names_machine_versions_and_scene_of_each_result(loaded, outputs)
         assert by_kind[kind][2].strip() == "../cube.yaml", by_kind[kind]
         assert mitsuba in by_kind[kind][3], by_kind[kind]
     assert f"{os.cpu_count()} cores" in tab.inner_text("header")
+
+
+def test_an_interrupted_report_leaves_the_earlier_page(outputs, tmp_path, monkeypatch, capsys):
+    """SIGINT while the page is staged (the outputs module's test hook): exit 130, one
+    sentence naming DIR, the earlier index.html byte for byte, no temporary left."""
+    from nmcompare.cli import main
+
+    shutil.copy(outputs / "bench.json", tmp_path / "bench.json")
+    assert main(["report", str(tmp_path)]) == 0
+    earlier = (tmp_path / "index.html").read_bytes()
+    monkeypatch.setenv("NMCOMPARE_TEST_SIGNAL_AT", "stage:index.html:SIGINT")
+    assert main(["report", str(tmp_path)]) == 130
+    err = capsys.readouterr().err
+    assert f"interrupted; {tmp_path} was left as it was." in err and "Traceback" not in err
+    assert (tmp_path / "index.html").read_bytes() == earlier
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bench.json", "index.html"]
