@@ -15,9 +15,11 @@ seconds (all Dr.Jit threads), which waits on a shared machine do not inflate.
 environment in closed form the integrand left is the pixel footprint. `--profile` splits
 a sample's CPU seconds per mode into stages (`STAGES`), round robin with the rest.
 `--loop` measures what Mitsuba's render loop itself costs (`loop_overhead`).
+`--first-hit` times the camera ray's hit (Embree against `first_hit`'s planes) on closed
+convex meshes of 4 to 80 triangles (`first_hit_sizes`: where `first_hit.TEST_LIMIT` comes from).
 
     .venv/bin/python benchmarks/bench_plan.py [scenes/cube.yaml] [--size 256] [--spp 64]
-        [--repeats 5] [--profile] [--samplers] [--loop]
+        [--repeats 5] [--profile] [--samplers] [--loop] [--first-hit]
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "tests"))  # tests/polytopes.py: the convex meshes
 
 from nmcompare.backend import load_mitsuba  # noqa: E402
 from nmcompare.config import load_config  # noqa: E402
@@ -276,6 +279,92 @@ def loop_overhead(mi, config, objects, modes, args):
         )
 
 
+def first_hit_sizes(mi, config, args):
+    """Median seconds, round robin, of an integrator that only finds the camera ray's hit
+    and reads its surface interaction, by Embree and by `first_hit` (no triangle limit),
+    on closed convex meshes of growing size; the first render's seconds (kernel compile,
+    not cached across processes for a new mesh) and how often the two disagree."""
+    import types
+
+    import drjit as dr
+    from polytopes import icosphere, octahedron, prism, random_hull, scaled, tetrahedron
+
+    from nmcompare import first_hit
+    from nmcompare.meshes import cube
+    from nmcompare.scene import mitsuba_mesh, sensor_dict
+
+    class Hit(mi.SamplingIntegrator):
+        def __init__(self, polytope):
+            super().__init__(mi.Properties())
+            self.polytope = polytope
+
+        def sample(self, scene, sampler, ray, medium=None, active=True):
+            if self.polytope is None:
+                si = scene.ray_intersect(ray, mi.RayFlags.All, True, active)
+            else:
+                si = first_hit.ray_intersect(mi, scene.shapes()[0], self.polytope, ray, active)
+            value = si.uv.x + si.n.x + si.sh_frame.n.y + mi.Float(si.prim_index)
+            return mi.Spectrum(dr.select(si.is_valid(), value, -1.0)), active, []
+
+        def aov_names(self):
+            return []
+
+        def to_string(self):
+            return "Hit[]"
+
+    radius = 3**0.5  # the cube's circumradius: the same screen size for every mesh
+    meshes = {
+        "tetrahedron": scaled(tetrahedron(), radius),
+        "octahedron": scaled(octahedron(), radius),
+        "triangular prism": scaled(prism(3), radius),
+        "cube": cube(),
+        "hexagonal prism": scaled(prism(6), radius),
+        "icosahedron": scaled(icosphere(0), radius),
+        "hull of 30 points": scaled(random_hull(30, 2), radius),
+        "icosphere 1": scaled(icosphere(1), radius),
+    }
+    sampler = {"type": "independent", "sample_count": args.spp}
+    calls, polytopes = {}, {}
+    for name, mesh in meshes.items():
+        polytope, _ = first_hit.polytope(mesh.positions.astype(np.float32), mesh.faces, 10**9)
+        polytopes[name] = polytope
+        bsdf = mi.load_dict({"type": "diffuse"})
+        shape = mitsuba_mesh(mi, types.SimpleNamespace(index=0), bsdf, mesh)
+        for how, poly in (("embree", None), ("planes", polytope)):
+            scene = mi.load_dict(
+                {
+                    "type": "scene",
+                    "integrator": Hit(poly),
+                    "sensor": sensor_dict(mi, config, sampler),
+                    "mesh": shape,
+                }
+            )
+            calls[(name, how)] = scene
+
+    def seconds(scene, seed):
+        start = time.perf_counter()
+        image = mi.render(scene, spp=args.spp, seed=seed)
+        dr.eval(image)
+        dr.sync_thread()
+        return time.perf_counter() - start, np.array(image)[..., 0]
+
+    first = {key: seconds(scene, 0) for key, scene in calls.items()}
+    times = {key: [] for key in calls}
+    for r in range(args.repeats):
+        for key, scene in calls.items():
+            times[key].append(seconds(scene, 100 + r)[0])
+    print(f"\nfirst hit, {args.size}^2 at {args.spp} spp, median seconds of {args.repeats}:")
+    for name, mesh in meshes.items():
+        e, p = (statistics.median(times[(name, h)]) for h in ("embree", "planes"))
+        differ = np.mean(np.abs(first[(name, "embree")][1] - first[(name, "planes")][1]) > 1e-4)
+        print(
+            f"  {name:<18} {len(mesh.faces):4d} triangles, {len(polytopes[name].normals):3d} "
+            f"planes: embree {e:.3f} s, planes {p:.3f} s "
+            f"(x {e / p:.2f}; first render {first[(name, 'planes')][0]:.2f} s against "
+            f"{first[(name, 'embree')][0]:.2f} s; pixels differing > 1e-4: {differ:.4%})"
+        )
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("config", nargs="?", default=str(REPO / "scenes" / "cube.yaml"))
@@ -288,12 +377,16 @@ def main(argv=None):
     parser.add_argument("--samplers", action="store_true")
     parser.add_argument("--profile", action="store_true")
     parser.add_argument("--loop", action="store_true")
+    parser.add_argument("--first-hit", action="store_true")
     args = parser.parse_args(argv)
     config = load_config(args.config)
     config.scene.camera.width = config.scene.camera.height = args.size
     mi = load_mitsuba(config.scene.render.variant)
     import drjit as dr
 
+    if args.first_hit:
+        first_hit_sizes(mi, config, args)
+        return 0
     objects = prepare_objects(config)
     modes = args.modes.split(",") if args.modes else list(config.scene.modes)
     print(

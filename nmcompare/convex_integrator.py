@@ -4,6 +4,7 @@ import functools
 
 import numpy as np
 
+from . import first_hit
 from .backend import load_mitsuba
 
 CLOSED_FORMS = (None, "lambert", "normalmap", "normalmap_shadowed")
@@ -61,26 +62,33 @@ def convex_integrator_class(variant: str):
 
     class ConvexDirectIntegrator(mi.SamplingIntegrator):
         """Camera ray, delta lights every sample, the environment in closed form or by MIS;
-        no other ray."""
+        no other ray. Given a `first_hit.Polytope` the camera ray's hit is found from its
+        planes instead of by Embree."""
 
-        def __init__(self, props=None, closed_form=None):
+        def __init__(self, props=None, closed_form=None, polytope=None):
             super().__init__(props if props is not None else mi.Properties())
             if closed_form not in CLOSED_FORMS:
                 raise ValueError(f"closed_form {closed_form!r}: one of {CLOSED_FORMS}")
             self.closed_form = closed_form
+            self.polytope = polytope
             self.normal = None
             if closed_form == "normalmap_shadowed":
                 self.table = mi.Float(lune_factor_table(True))
 
         def bind(self, parts):
             """The scene's (shape, Shading) pairs: the closed forms read `Shading.normal`."""
+            if self.polytope is not None and len(parts) != 1:
+                raise ValueError("the analytic first hit needs exactly one object")
             if self.closed_form is not None:
                 if len(parts) != 1:
                     raise ValueError("a closed form needs exactly one object")
                 self.normal = parts[0][1].normal
 
         def sample(self, scene, sampler, ray, medium=None, active=True):
-            si = scene.ray_intersect(ray, mi.RayFlags.All, True, active)  # coherent
+            if self.polytope is None:
+                si = scene.ray_intersect(ray, mi.RayFlags.All, True, active)  # coherent
+            else:
+                si = first_hit.ray_intersect(mi, scene.shapes()[0], self.polytope, ray, active)
             hit = active & si.is_valid()
             ctx = mi.BSDFContext()
             shapes = scene.shapes()
@@ -182,7 +190,7 @@ def convex_integrator_class(variant: str):
     return ConvexDirectIntegrator
 
 
-def convex_integrator(mi, closed_form=None):
+def convex_integrator(mi, closed_form=None, polytope=None):
     """An instance for the current variant, ready to put into a scene dict (a closed form
     needs `bind(parts)` once the scene is built: `scene.build_scene` does it)."""
-    return convex_integrator_class(mi.variant())(closed_form=closed_form)
+    return convex_integrator_class(mi.variant())(closed_form=closed_form, polytope=polytope)

@@ -6,6 +6,8 @@
   dot(n_g, w) > 0, so no shadow ray and no secondary ray is needed (`convex_integrator`);
   anything else gets Mitsuba's `path`, and so, per mode, does a mode that renders other
   geometry (`displaced`: its relief is concave);
+- **first hit**: on a closed convex mesh of few triangles the camera ray's hit is found
+  from the face planes (`first_hit`), not by Embree;
 - **depth**: direct light only where nothing can be reflected onto the object, else
   `render.max_depth` (auto: `scene.GENERAL_DEPTH`) with Mitsuba's Russian roulette;
 - **lights**: delta lights evaluated at every sample (convex case); a light with zero
@@ -30,6 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import first_hit
 from . import modes as modes_registry
 from .config import SceneConfig
 
@@ -40,6 +43,12 @@ MEASURED = (
     "benchmarks/bench_plan.py --samplers, cube.yaml 256x256 at 64 spp: RMSE 3.7-8.8x lower "
     "than independent (tbn 0.00162 -> 0.00020) for 0-15% more seconds per sample "
     "(quiet and loaded runs)"
+)
+
+
+FIRST_HIT_MEASURED = (
+    f"faster than Embree up to {first_hit.TEST_LIMIT} plane and triangle tests per ray "
+    "(benchmarks/bench_plan.py --first-hit)"
 )
 
 
@@ -94,6 +103,8 @@ class Plan:
     closed_form: dict[str, str] = field(default_factory=dict)
     """Convex integrator: mode -> its closed form (`convex_integrator.CLOSED_FORMS`); a mode
     not listed gets the environment by MIS."""
+    polytope: first_hit.Polytope | None = None
+    """Convex integrator: the lone object's planes for the analytic first hit, else Embree."""
 
     def integrator_dict(self, mi, mode: str | None = None):
         if mode in self.mode_depths:
@@ -101,7 +112,7 @@ class Plan:
         if self.integrator == "convex":
             from .convex_integrator import convex_integrator
 
-            return convex_integrator(mi, self.closed_form.get(mode))
+            return convex_integrator(mi, self.closed_form.get(mode), self.polytope)
         return {"type": "path", "max_depth": self.max_depth}
 
     def sampler_dict(self, spp: int) -> dict:
@@ -117,7 +128,8 @@ class Plan:
             f"{self.name}: integrator {self.integrator}, max_depth {self.max_depth}, "
             f"sampler {self.sampler}, lights {','.join(map(str, self.lights)) or 'none'}, "
             f"dropped {','.join(map(str, self.dropped)) or 'none'}, same {same}, "
-            f"outputs {','.join(self.outputs)}"
+            f"outputs {','.join(self.outputs)}, "
+            f"first hit {'analytic' if self.polytope is not None else 'embree'}"
             + "".join(f", {m}: path max_depth {d}" for m, d in self.mode_depths.items())
             + "".join(f", {m}: {c}" for m, c in self.closed_form.items())
         )
@@ -297,8 +309,23 @@ def make_plan(
         )
 
     mode_depths, forms, why_not = {}, {}, {}
+    polytope = None
     if analytic:
         forms, why_not = closed_forms(config, objects[0], mode_list)
+        polytope, why_hit = first_hit.polytope(
+            objects[0].mesh.positions.astype(np.float32), objects[0].mesh.faces
+        )
+        if polytope is not None:
+            decisions.append(
+                Decision(
+                    "first hit",
+                    f"analytic, {polytope.describe()}",
+                    f"{why_hit}: a ray enters through the plane of largest entry t, no BVH; "
+                    f"{FIRST_HIT_MEASURED}",
+                )
+            )
+        else:
+            decisions.append(Decision("first hit", "Embree (Mitsuba's ray_intersect)", why_hit))
     for mode in geometry_modes:  # the relief is concave: it shadows and lights itself
         mode_depths[mode] = FULL_DEPTH if depth_setting == "auto" else int(depth_setting)
         decisions.append(
@@ -368,4 +395,5 @@ def make_plan(
         tuple(decisions),
         mode_depths,
         forms,
+        polytope,
     )

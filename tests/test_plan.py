@@ -10,6 +10,8 @@ degrees of freedom (conservative for the sum of two variances). Images are tiny
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from conftest import REPO, TEXTURES, scene_dict
@@ -315,7 +317,7 @@ def test_plan_drops_lights_nothing_visible_receives(write_scene):
     assert "light 2 (point) dropped" in decisions(plan)["lights"]
     # Dropping them changes nothing: the same integrator with every light gives the same image.
     scene, _ = build_scene(mi, config, objects, "tbn", sampler=PIXEL_CENTRE, plan=plan)
-    same = convex_integrator(mi, plan.closed_form["tbn"])
+    same = convex_integrator(mi, plan.closed_form["tbn"], plan.polytope)
     every, _ = build_scene(mi, config, objects, "tbn", integrator=same, sampler=PIXEL_CENTRE)
     dropped = np.array(mi.render(scene, spp=1))
     kept = np.array(mi.render(every, spp=1))
@@ -386,10 +388,12 @@ def test_convex_integrator_reproduces_analytic_radiance(write_scene, shadowing):
     env = 0.3
     with_env = load_config(write_scene(lit_scene_dict(config, env), "env.yaml"))
     plan = make_plan(config, objects)
+    assert plan.polytope is not None
     for mode in config.scene.modes:
-        for form, cfg in ((None, config), (plan.closed_form[mode], config), ("env", with_env)):
+        cases = ((None, config), (plan.closed_form[mode], config), ("env", with_env))
+        for (form, cfg), hit in itertools.product(cases, (None, plan.polytope)):
             closed = plan.closed_form[mode] if form == "env" else form
-            integrator = convex_integrator(mi, closed)
+            integrator = convex_integrator(mi, closed, hit)  # first hit: Embree or planes
             scene, _ = build_scene(
                 mi, cfg, objects, mode, integrator=integrator, sampler=PIXEL_CENTRE
             )
@@ -402,7 +406,7 @@ def test_convex_integrator_reproduces_analytic_radiance(write_scene, shadowing):
                     expected = expected + env * ALBEDO * k
                 scale = ALBEDO / np.pi * 2.0
                 err = np.abs(image[mask] - expected).max(axis=0) / scale
-                what = f"{mode} {form} face {CUBE_FACES[face][0]}"
+                what = f"{mode} {form} face {CUBE_FACES[face][0]}, planes {hit is not None}"
                 assert err.max() <= 1e-5, f"{what}: {err.max():.2e}"
 
 
@@ -430,15 +434,19 @@ def test_convex_integrator_point_light_per_pixel(write_scene):
     d2 = np.sum(to_light**2, axis=-1)
     cos = np.sum(hit.geo_normal * to_light, axis=-1) / np.sqrt(d2)
     expected = ALBEDO / np.pi * intensity * (np.maximum(cos, 0) / d2)[..., None]
-    scene, _ = build_scene(
-        mi, config, result.objects, "flat", integrator=convex_integrator(mi), sampler=PIXEL_CENTRE
-    )
-    image = np.array(mi.render(scene, spp=1))[..., :3]
     inner = face_interiors(result)
     mask = np.any(list(inner.values()), axis=0)
     assert mask.sum() > 500
     peak = expected[mask].max()
-    assert np.abs(image[mask] - expected[mask]).max() <= 1e-5 * peak
+    polytope = make_plan(config, result.objects).polytope
+    assert polytope is not None
+    for hit in (None, polytope):  # Embree's first hit, then the planes'
+        integrator = convex_integrator(mi, None, hit)
+        scene, _ = build_scene(
+            mi, config, result.objects, "flat", integrator=integrator, sampler=PIXEL_CENTRE
+        )
+        image = np.array(mi.render(scene, spp=1))[..., :3]
+        assert np.abs(image[mask] - expected[mask]).max() <= 1e-5 * peak
 
 
 def test_cli_plan_prints_each_decision(write_scene, capsys):
