@@ -113,29 +113,34 @@ def compare_samplers(mi, config, objects, modes, args):
         print(f"  {mode:<11} {line}")
 
 
-STAGES = ("camera rays", "+ albedo, n_s", "auto", "MIS, no env", "MIS")
-"""--profile: camera ray and hit only; plus the closed forms' inputs (albedo and shading
-normal: the texture lookups and the mode's frame); the plan's integrator; the MIS
-integrator (`closed_form=None`) without and with the environment (its BSDF-sample and
-env-sample half)."""
+STAGES = ("rays, Embree", "camera rays", "+ albedo, n_s", "auto", "MIS, no env", "MIS")
+"""--profile: camera ray and hit only, by Embree and by the plan's first hit (`first_hit`
+where the plan takes it; every later stage uses the plan's); plus the closed forms' inputs
+(albedo and shading normal: the texture lookups and the mode's frame); the plan's
+integrator; the MIS integrator (`closed_form=None`) without and with the environment (its
+BSDF-sample and env-sample half)."""
 
 
 def profile_integrators(mi, plan, mode):
     """{stage: integrator} for `STAGES` (see there)."""
     import drjit as dr
 
+    from nmcompare import first_hit
     from nmcompare.convex_integrator import convex_integrator
 
     class Stage(mi.SamplingIntegrator):
-        def __init__(self, inputs: bool):
+        def __init__(self, inputs: bool, polytope):
             super().__init__(mi.Properties())
-            self.inputs, self.normal = inputs, None
+            self.inputs, self.polytope, self.normal = inputs, polytope, None
 
         def bind(self, parts):
             self.normal = parts[0][1].normal
 
         def sample(self, scene, sampler, ray, medium=None, active=True):
-            si = scene.ray_intersect(ray, mi.RayFlags.All, True, active)
+            if self.polytope is None:
+                si = scene.ray_intersect(ray, mi.RayFlags.All, True, active)
+            else:
+                si = first_hit.ray_intersect(mi, scene.shapes()[0], self.polytope, ray, active)
             front = active & si.is_valid() & (dr.dot(si.n, -ray.d) > 0)
             value = mi.Spectrum(1.0)
             if self.inputs:
@@ -154,11 +159,12 @@ def profile_integrators(mi, plan, mode):
             return mi.Spectrum(0.0)
 
     return {
-        "camera rays": Stage(False),
-        "+ albedo, n_s": Stage(True),
+        "rays, Embree": Stage(False, None),
+        "camera rays": Stage(False, plan.polytope),
+        "+ albedo, n_s": Stage(True, plan.polytope),
         "auto": plan.integrator_dict(mi, mode),
-        "MIS, no env": NoEnv(),
-        "MIS": convex_integrator(mi),
+        "MIS, no env": NoEnv(polytope=plan.polytope),
+        "MIS": convex_integrator(mi, None, plan.polytope),
     }
 
 
@@ -180,9 +186,9 @@ def profile(mi, config, objects, modes, args):
             render(mi, scene, args.spp, 100 + r)
             cpu[key].append(CPU_SECONDS[-1])
     print(f"\nprofile: process CPU seconds at {args.spp} spp (median of {args.repeats}):")
-    print(f"{'mode':<11}" + "".join(f"{s:>15}" for s in (*STAGES, "full")))
+    print(f"{'mode':<11}" + "".join(f"{s:>14}" for s in (*STAGES, "full")))
     for mode in modes:
-        row = "".join(f"{statistics.median(cpu[(mode, s)]):15.4f}" for s in (*STAGES, "full"))
+        row = "".join(f"{statistics.median(cpu[(mode, s)]):14.4f}" for s in (*STAGES, "full"))
         print(f"{mode:<11}{row}")
 
 
