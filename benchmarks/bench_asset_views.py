@@ -1,13 +1,15 @@
 """`nmcompare validate model.glb` on a production-sized asset at the default 14 views.
 
 Run: `.venv/bin/python benchmarks/bench_asset_views.py [--rings 500] [--segments 1000]
-[--texture 4096] [--views 14] [--profile] [--keep DIR]`.
+[--texture 4096] [--views 14] [--primitives 1] [--profile] [--keep DIR]`.
 
 Writes a GLB of bench_assets.py's displaced UV sphere (2 * rings * segments triangles, a
 mirrored half) whose material names a 4096^2 8-bit albedo PNG and a 16-bit normal-map PNG
-(files beside it), then runs `nmcompare validate model.glb --views N` as a subprocess and
-prints wall seconds and peak RSS (os.wait4). `--profile` also runs the same validation
-in-process under cProfile and prints where the time goes. Shared machine: figures are noisy.
+(files beside it), split over `--primitives` glTF primitives of that one material, each
+with its own vertices (as exporters write a model of many parts), then runs `nmcompare
+validate model.glb --views N` as a subprocess and prints wall seconds and peak RSS
+(os.wait4). `--profile` also runs the same validation in-process under cProfile and
+prints where the time goes. Shared machine: figures are noisy.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve
 from bench_assets import displaced_sphere, run_measured, write_textures  # noqa: E402
 
 
-def write_glb(path: Path, pos, normals, uv, faces) -> None:
+def write_glb(path: Path, pos, normals, uv, faces, primitives: int = 1) -> None:
     blob, views, accessors = bytearray(), [], []
 
     def add(a: np.ndarray, kind: str, ctype: int) -> None:
@@ -42,26 +44,22 @@ def write_glb(path: Path, pos, normals, uv, faces) -> None:
 
     gl_uv = uv.copy()
     gl_uv[:, 1] = 1 - gl_uv[:, 1]  # glTF's top-left origin
-    add(pos, "VEC3", 5126)
-    add(normals, "VEC3", 5126)
-    add(gl_uv, "VEC2", 5126)
-    add(faces.reshape(-1), "SCALAR", 5125)
+    prims = []
+    for chunk in np.array_split(np.arange(len(faces)), primitives):
+        used, local = np.unique(faces[chunk], return_inverse=True)
+        first = len(accessors)
+        add(pos[used], "VEC3", 5126)
+        add(normals[used], "VEC3", 5126)
+        add(gl_uv[used], "VEC2", 5126)
+        add(local.reshape(-1), "SCALAR", 5125)
+        attributes = {"POSITION": first, "NORMAL": first + 1, "TEXCOORD_0": first + 2}
+        prims.append({"attributes": attributes, "indices": first + 3, "material": 0})
     doc = {
         "asset": {"version": "2.0"},
         "scene": 0,
         "scenes": [{"nodes": [0]}],
         "nodes": [{"mesh": 0}],
-        "meshes": [
-            {
-                "primitives": [
-                    {
-                        "attributes": {"POSITION": 0, "NORMAL": 1, "TEXCOORD_0": 2},
-                        "indices": 3,
-                        "material": 0,
-                    }
-                ]
-            }
-        ],
+        "meshes": [{"primitives": prims}],
         "materials": [
             {
                 "name": "bumpy",
@@ -88,6 +86,7 @@ def main() -> None:
     parser.add_argument("--segments", type=int, default=1000)
     parser.add_argument("--texture", type=int, default=4096)
     parser.add_argument("--views", type=int, default=14)
+    parser.add_argument("--primitives", type=int, default=1)
     parser.add_argument("--size", type=int, default=256)
     parser.add_argument("--profile", action="store_true")
     parser.add_argument("--keep", type=Path, help="write the assets here and keep them")
@@ -96,11 +95,13 @@ def main() -> None:
         folder = args.keep or Path(tmp)
         folder.mkdir(parents=True, exist_ok=True)
         t = time.perf_counter()
-        write_glb(folder / "model.glb", *displaced_sphere(args.rings, args.segments))
+        mesh = displaced_sphere(args.rings, args.segments)
+        write_glb(folder / "model.glb", *mesh, primitives=args.primitives)
         write_textures(folder, args.texture)
         print(
             f"assets written in {time.perf_counter() - t:.1f} s: "
-            f"{2 * args.rings * args.segments} triangles, {args.texture}^2 textures"
+            f"{2 * args.rings * args.segments} triangles in {args.primitives} primitive(s), "
+            f"{args.texture}^2 textures"
         )
         cli = [sys.executable, "-m", "nmcompare.cli", "validate", str(folder / "model.glb")]
         flags = ["--views", str(args.views), "--size", str(args.size)]

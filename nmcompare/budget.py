@@ -187,9 +187,11 @@ def estimate_job(config, modes: list[str], spp: int, objects=None, validate=Fals
     """`estimate` for a scene; without prepared `objects` textures and meshes count 0."""
     cam = config.scene.camera
     texels = vertices = faces = 0
+    counted = set()  # parts sharing an image share its textures (`scene.SharedInputs`)
     for obj in objects or ():
         for image in (obj.albedo, obj.normal_map):
-            if image is not None and image.shape[:2] != (1, 1):
+            if image is not None and image.shape[:2] != (1, 1) and id(image) not in counted:
+                counted.add(id(image))
                 texels += image.shape[0] * image.shape[1]
         vertices += len(obj.mesh.positions)
         faces += len(obj.mesh.faces)

@@ -79,27 +79,55 @@ def read_parts(path: Path, where: str) -> list[PartMaterial]:
         ) from None
 
 
-@contextlib.contextmanager
-def texture_file(path: Path, part: int, which: str, where: str) -> Iterator[tuple[Path, str]]:
-    """(image file, its description) for a part's `albedo` or `normal` texture: the file
-    itself, or a temporary copy of an embedded image (data: URI or GLB bufferView), so
-    that every image goes through `nmcompare.textures`' one reader and its checks."""
+@dataclass(frozen=True)
+class TextureEntry:
+    """Where one part's image is: a file, or the bytes of an embedded one."""
+
+    file: Path | None
+    label: str  # e.g. "model.glb images[2] (bricks.png)" or "bricks.png (material wall)"
+    blob: bytes | None
+    suffix: str | None
+
+    @property
+    def identity(self) -> tuple[str, str]:
+        """Equal for parts that name the same image (a file, or one embedded image)."""
+        return ("file", str(self.file)) if self.file is not None else ("embedded", self.label)
+
+
+def texture_entry(
+    path: Path, part: int, which: str, where: str, cache: dict | None = None
+) -> TextureEntry:
+    """A part's `albedo` or `normal` image. `cache` (a dict the caller keeps while it reads
+    one scene) holds each file's parsed document, so k parts read the file once, not k
+    times (a GLB is read whole, its binary chunk included)."""
     path = Path(path)
+    cache = {} if cache is None else cache
     try:
         if path.suffix.lower() == ".obj":
-            found = _obj_texture(path, part, which)
-        else:
-            found = _gltf_texture(path, part, which)
+            return TextureEntry(*_obj_texture(path, part, which, cache))
+        return TextureEntry(*_gltf_texture(path, part, which, cache))
     except _Fail as exc:
         raise UserError(f"{_naming(where, path)}: {exc}; fix or re-export the asset.") from None
-    file, label, blob, suffix = found
-    if blob is None:
-        yield file, label
+
+
+@contextlib.contextmanager
+def opened(entry: TextureEntry) -> Iterator[tuple[Path, str]]:
+    """(image file, its description): the file itself, or a temporary copy of an embedded
+    image (data: URI or GLB bufferView), so that every image goes through
+    `nmcompare.textures`' one reader and its checks."""
+    if entry.blob is None:
+        yield entry.file, entry.label
         return
     with tempfile.TemporaryDirectory(prefix="nmcompare-image-") as folder:
-        temp = Path(folder) / f"embedded{suffix}"
-        temp.write_bytes(blob)
-        yield temp, label
+        temp = Path(folder) / f"embedded{entry.suffix}"
+        temp.write_bytes(entry.blob)
+        yield temp, entry.label
+
+
+def _cached(cache: dict, key: tuple, make):
+    if key not in cache:
+        cache[key] = make()
+    return cache[key]
 
 
 # ---------------------------------------------------------------------------------- glTF
@@ -163,22 +191,24 @@ def _gltf_parts(doc: dict) -> list[PartMaterial]:
     return out
 
 
-def _gltf_texture(path: Path, part: int, which: str):
-    from .mesh_files import _Bad, _buffers, _item
+def _gltf_texture(path: Path, part: int, which: str, cache: dict):
+    from .mesh_files import _Bad, _buffers, _item, _mesh_instances
 
-    doc, glb_bin = _gltf_doc(path)
-    parts = _gltf_parts(doc)
+    doc, glb_bin = _cached(cache, ("gltf", str(path)), lambda: _gltf_doc(path))
+    parts = _cached(cache, ("parts", str(path)), lambda: _gltf_parts(doc))
     if not 0 <= part < len(parts):
         raise _Fail(f"there is no part {part} (the file has {len(parts)})")
     # Walk to the primitive again: the material index is what we need.
-    from .mesh_files import _mesh_instances
-
-    prims = [
-        prim
-        for mi, _ in _mesh_instances(doc)
-        for prim in doc["meshes"][mi]["primitives"]
-        if prim.get("mode", 4) in (4, 5, 6)
-    ]
+    prims = _cached(
+        cache,
+        ("primitives", str(path)),
+        lambda: [
+            prim
+            for mi, _ in _mesh_instances(doc)
+            for prim in doc["meshes"][mi]["primitives"]
+            if prim.get("mode", 4) in (4, 5, 6)
+        ],
+    )
     m = prims[part].get("material")
     material = doc["materials"][m] if m is not None else {}
     ref = (
@@ -217,7 +247,7 @@ def _gltf_texture(path: Path, part: int, which: str):
     if "bufferView" not in image:
         raise _Fail(f"images[{s}] has neither a uri nor a bufferView")
     try:
-        buffers = _buffers(doc, path, glb_bin)
+        buffers = _cached(cache, ("buffers", str(path)), lambda: _buffers(doc, path, glb_bin))
         view = _item(doc.get("bufferViews"), image["bufferView"], f"images[{s}].bufferView")
         blob = _item(buffers, view.get("buffer", 0), "bufferView.buffer")
         start = int(view.get("byteOffset", 0))
@@ -338,12 +368,13 @@ def _obj_parts(path: Path) -> list[PartMaterial]:
     return out
 
 
-def _obj_texture(path: Path, part: int, which: str):
-    order, libs = _obj_usage(path)
+def _obj_texture(path: Path, part: int, which: str, cache: dict):
+    order, libs = _cached(cache, ("obj", str(path)), lambda: _obj_usage(path))
     if not 0 <= part < len(order):
         raise _Fail(f"there is no part {part} (the file has {len(order)})")
     name = order[part]
-    m = _read_mtl(path, libs).get(name, {}) if name is not None else {}
+    mtl = _cached(cache, ("mtl", str(path)), lambda: _read_mtl(path, libs))
+    m = mtl.get(name, {}) if name is not None else {}
     entry = m.get("map_Kd") if which == "albedo" else (m.get("norm") or m.get("map_Bump"))
     if entry is None:
         raise _Fail(f"material {quote(name)} has no {'map_Kd' if which == 'albedo' else 'norm'}")

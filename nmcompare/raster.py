@@ -528,17 +528,23 @@ def rasterize(camera: RasterCamera, objects, lights=()) -> RasterResult:
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
 
+        uploaded = {}  # id(texels) -> texture: parts sharing an image upload it once
         for oid, obj in enumerate(objects):
             data = vertex_data(obj)
             if data.shape[0] == 0:
                 continue
             textures = []
             for img, name in ((obj.albedo, "albedo"), (obj.normal_map, "normal_map")):
+                if img is not None and id(img) in uploaded:
+                    textures.append(uploaded[id(img)])
+                    continue
                 a = _image(img, name)
                 tex = ctx.texture((a.shape[1], a.shape[0]), 3, data=a, dtype="f4")
                 tex.filter = (moderngl.NEAREST, moderngl.NEAREST)  # unused: texelFetch
                 textures.append(tex)
-            owned += textures
+                owned.append(tex)
+                if img is not None:
+                    uploaded[id(img)] = tex
             textures[0].use(location=0)
             textures[1].use(location=1)
             prog["filter_mode"].value = 0 if obj.filter == "nearest" else 1

@@ -44,7 +44,43 @@ class PreparedObject:
         return self.config.filter
 
 
-def load_object_mesh(config: SceneConfig, index: int) -> tuple[Mesh, np.ndarray | None]:
+class SharedInputs:
+    """What the objects of one scene share, read once: a mesh file with its faces grouped
+    by part (a glTF of k primitives is k objects: read k times and filtered k times it
+    cost 432 s for 64 primitives of 400k triangles, against 4.7 s for one), and texel
+    arrays by source (parts sharing a material get the same array object, so the Dr.Jit,
+    Mitsuba and OpenGL textures made of it are made once: `shaders.packed_texels`,
+    `modes.base.texture`, `raster`)."""
+
+    def __init__(self):
+        self.files: dict[tuple, tuple] = {}
+        self.texels: dict[tuple, np.ndarray | None] = {}
+        self.documents: dict = {}  # `materials.texture_entry`'s parsed files
+
+    def mesh_file(self, path, where: str, need_uvs: bool, need_tangents: bool):
+        """(LoadedMesh, faces' order by part, start of each part in that order)."""
+        from .mesh_files import load_mesh_file
+
+        key = (str(path), need_uvs, need_tangents)
+        if key not in self.files:
+            loaded = load_mesh_file(path, where, need_uvs=need_uvs, need_tangents=need_tangents)
+            order = starts = None
+            if loaded.parts is not None:
+                order = np.argsort(loaded.parts, kind="stable")
+                starts = np.searchsorted(loaded.parts[order], np.arange(len(loaded.part_info) + 1))
+            self.files[key] = (loaded, order, starts)
+        return self.files[key]
+
+    def image(self, key: tuple, load):
+        """The texels `load()` gives, once per `key` (the source and how it is read)."""
+        if key not in self.texels:
+            self.texels[key] = load()
+        return self.texels[key]
+
+
+def load_object_mesh(
+    config: SceneConfig, index: int, shared: SharedInputs | None = None
+) -> tuple[Mesh, np.ndarray | None]:
     """The object's mesh in world space and, for `tangents: supplied`, the file's
     per-vertex tangents (V, 4) moved by the same transform."""
     obj = config.scene.objects[index]
@@ -58,18 +94,13 @@ def load_object_mesh(config: SceneConfig, index: int) -> tuple[Mesh, np.ndarray 
             )
         mesh = meshes_mod.cube()
     else:
-        from .mesh_files import load_mesh_file
-
         needs_uvs = obj.normal_map is not None or isinstance(obj.albedo, str)
-        loaded = load_mesh_file(
-            config.resolve(obj.mesh),
-            where,
-            need_uvs=needs_uvs,
-            need_tangents=obj.tangents == "supplied",
+        loaded, order, starts = (shared or SharedInputs()).mesh_file(
+            config.resolve(obj.mesh), where, needs_uvs, obj.tangents == "supplied"
         )
         mesh, supplied = loaded.mesh, loaded.tangents
         if obj.part is not None:
-            mesh, supplied = _select_part(loaded, obj.part, where)
+            mesh, supplied = _select_part(loaded, order, starts, obj.part, where)
         _check_world_mesh(mesh, supplied, where, "re-export the mesh at a smaller scale")
         _check_uvs(mesh, where)
     t = obj.transform
@@ -83,8 +114,10 @@ def load_object_mesh(config: SceneConfig, index: int) -> tuple[Mesh, np.ndarray 
     return world, supplied
 
 
-def _select_part(loaded, part: int, where: str) -> tuple[Mesh, np.ndarray | None]:
-    """The faces of one part of a mesh file (`Object.part`), its vertices compacted."""
+def _select_part(loaded, order, starts, part: int, where: str) -> tuple[Mesh, np.ndarray | None]:
+    """The faces of one part of a mesh file (`Object.part`), in file order, its vertices
+    compacted; `order`/`starts` group the faces by part (`SharedInputs.mesh_file`), so a
+    part costs its own size, not the file's."""
     count = len(loaded.part_info)
     if loaded.parts is None or not part < count:
         has = f"has {count} part(s)" if loaded.parts is not None else "has no parts (PLY)"
@@ -92,7 +125,7 @@ def _select_part(loaded, part: int, where: str) -> tuple[Mesh, np.ndarray | None
             f"{where}: part {part} is not in the mesh file, which {has}; use a part from 0 "
             "to the number of glTF triangle primitives (or OBJ materials) minus 1."
         )
-    faces = loaded.mesh.faces[loaded.parts == part]
+    faces = loaded.mesh.faces[order[starts[part] : starts[part + 1]]]
     if not len(faces):
         label = loaded.part_info[part][0]
         raise UserError(
@@ -158,8 +191,9 @@ def corner_tangents(mesh: Mesh, method: str, supplied: np.ndarray | None) -> np.
 
 def prepare_objects(config: SceneConfig) -> list[PreparedObject]:
     prepared = []
+    shared = SharedInputs()
     for i, obj in enumerate(config.scene.objects):
-        mesh, supplied = load_object_mesh(config, i)
+        mesh, supplied = load_object_mesh(config, i, shared)
         corner = corner_tangents(mesh, obj.tangents, supplied)
         positions, normals, uvs, tangents, faces = split_by_corner_tangents(
             mesh.positions, mesh.normals, mesh.uvs, mesh.faces, corner
@@ -169,7 +203,7 @@ def prepare_objects(config: SceneConfig) -> list[PreparedObject]:
         def resolved(value):
             return config.resolve(value) if isinstance(value, str) else None
 
-        albedo, normal_map = _object_texels(config, i, resolved)
+        albedo, normal_map = _object_texels(config, i, resolved, shared)
         prepared.append(
             PreparedObject(i, obj, mesh, tangents, albedo, normal_map, meshes_mod.is_convex(mesh))
         )
@@ -182,39 +216,69 @@ def prepare_objects(config: SceneConfig) -> list[PreparedObject]:
     return prepared
 
 
-def _object_texels(config: SceneConfig, i: int, resolved) -> tuple[np.ndarray, np.ndarray | None]:
+def _object_texels(
+    config: SceneConfig, i: int, resolved, shared: SharedInputs
+) -> tuple[np.ndarray, np.ndarray | None]:
     """Albedo (times `albedo_factor`) and normal-map texels of object i; `material` takes
-    the texture its mesh file's material names (`nmcompare.materials`)."""
+    the texture its mesh file's material names (`nmcompare.materials`). Objects with the
+    same source read the same way get the same array (`SharedInputs`)."""
     import contextlib
 
     from .config import MATERIAL
 
     obj = config.scene.objects[i]
     where = f"{config.path}: objects[{i}]"
-    with contextlib.ExitStack() as stack:
 
-        def source(key: str, which: str):
-            value = getattr(obj, key)
-            if value != MATERIAL:
-                return value, resolved(value)
-            from .materials import texture_file
+    entries = {}
+
+    def entry(key: str, which: str):
+        """The image a `material` key names (its file or embedded bytes), once."""
+        if key not in entries:
+            from .materials import texture_entry
 
             part = 0 if obj.part is None else obj.part
-            file, label = stack.enter_context(
-                texture_file(config.resolve(obj.mesh), part, which, f"{where}.{key}")
+            entries[key] = texture_entry(
+                config.resolve(obj.mesh), part, which, f"{where}.{key}", shared.documents
             )
-            return label, file
+        return entries[key]
 
-        albedo = load_albedo(*source("albedo", "albedo"), f"{where}.albedo")
-        if obj.albedo_factor != (1.0, 1.0, 1.0):
-            albedo = albedo * np.asarray(obj.albedo_factor, np.float32)
-        normal_map = load_normal_map(
-            *source("normal_map", "normal"),
-            f"{where}.normal_map",
-            obj.normal_convention,
-            obj.normal_scale,
-        )
-    return albedo, normal_map
+    def source(stack, key: str, which: str):
+        value = getattr(obj, key)
+        if value != MATERIAL:
+            return value, resolved(value)
+        from .materials import opened
+
+        file, label = stack.enter_context(opened(entry(key, which)))
+        return label, file
+
+    def identity(key: str, which: str):
+        """What decides the texels: the value, or for `material` the image it names."""
+        value = getattr(obj, key)
+        if value != MATERIAL:
+            return (key, repr(value))
+        return (key, *entry(key, which).identity)
+
+    def albedo():
+        with contextlib.ExitStack() as stack:
+            return load_albedo(*source(stack, "albedo", "albedo"), f"{where}.albedo")
+
+    def normal_map():
+        with contextlib.ExitStack() as stack:
+            return load_normal_map(
+                *source(stack, "normal_map", "normal"),
+                f"{where}.normal_map",
+                obj.normal_convention,
+                obj.normal_scale,
+            )
+
+    base = shared.image(identity("albedo", "albedo"), albedo)
+    factor = tuple(obj.albedo_factor)
+    scaled = base
+    if factor != (1.0, 1.0, 1.0):
+        key = (*identity("albedo", "albedo"), factor)
+        scaled = shared.image(key, lambda: base * np.asarray(factor, np.float32))
+    key = (*identity("normal_map", "normal"), obj.normal_convention, obj.normal_scale)
+    return scaled, shared.image(key, normal_map)
 
 
 def plan_max_depth(config: SceneConfig, objects: list[PreparedObject]) -> int:

@@ -61,27 +61,46 @@ def box(mirrored: tuple[int, ...] = (), cells: int = 2, scale: float = 1.0):
     )
 
 
-def write_box(path: Path, mirrored: tuple[int, ...] = (), cells: int = 2, scale: float = 1.0):
-    """A .gltf (data: URIs, self-contained) or a .glb (one BIN chunk) of `box`."""
+def write_box(
+    path: Path,
+    mirrored: tuple[int, ...] = (),
+    cells: int = 2,
+    scale: float = 1.0,
+    primitives: int = 1,
+    materials: int = 1,
+):
+    """A .gltf (data: URIs, self-contained) or a .glb (one BIN chunk) of `box`. With
+    `primitives` > 1 the box's six faces are split over that many primitives (face k in
+    primitive k % primitives), sharing the vertex accessors; primitive i uses material
+    i % `materials`, material m its own normal-map image (32 >> m texels a side)."""
     path = Path(path)
     arrays = box(mirrored, cells, scale)
+    per_face = 2 * cells * cells
+    groups = [
+        arrays[3].reshape(6, per_face, 3)[k::primitives].reshape(-1, 3) for k in range(primitives)
+    ]
+    arrays = (*arrays[:3], *groups)
     blob, views, accessors = b"", [], []
     for k, a in enumerate(arrays):
         views.append({"buffer": 0, "byteOffset": len(blob), "byteLength": a.nbytes})
-        kind = "SCALAR" if k == 3 else ("VEC2" if a.shape[1] == 2 else "VEC3")
+        kind = "SCALAR" if k >= 3 else ("VEC2" if a.shape[1] == 2 else "VEC3")
         accessor = {
             "bufferView": k,
-            "componentType": 5125 if k == 3 else 5126,
-            "count": a.size if k == 3 else len(a),
+            "componentType": 5125 if k >= 3 else 5126,
+            "count": a.size if k >= 3 else len(a),
             "type": kind,
         }
         if k == 0:
             accessor.update(min=a.min(0).tolist(), max=a.max(0).tolist())
         accessors.append(accessor)
         blob += a.tobytes()
-    png = normal_map_png()
-    views.append({"buffer": 0, "byteOffset": len(blob), "byteLength": len(png)})
-    blob += png + b"\0" * (-len(png) % 4)
+    images = []
+    for m in range(materials):
+        png = normal_map_png(32 >> m)
+        images.append({"bufferView": len(views), "mimeType": "image/png"})
+        views.append({"buffer": 0, "byteOffset": len(blob), "byteLength": len(png)})
+        blob += png + b"\0" * (-len(png) % 4)
+    name = "mirrored" if mirrored else "plain"
     doc = {
         "asset": {"version": "2.0"},
         "scene": 0,
@@ -92,21 +111,23 @@ def write_box(path: Path, mirrored: tuple[int, ...] = (), cells: int = 2, scale:
                 "primitives": [
                     {
                         "attributes": {"POSITION": 0, "NORMAL": 1, "TEXCOORD_0": 2},
-                        "indices": 3,
-                        "material": 0,
+                        "indices": 3 + i,
+                        "material": i % materials,
                     }
+                    for i in range(primitives)
                 ]
             }
         ],
         "materials": [
             {
-                "name": "mirrored" if mirrored else "plain",
+                "name": name if m == 0 else f"{name} {m}",
                 "pbrMetallicRoughness": {"baseColorFactor": [0.8, 0.7, 0.6, 1.0]},
-                "normalTexture": {"index": 0, "scale": 1.0},
+                "normalTexture": {"index": m, "scale": 1.0},
             }
+            for m in range(materials)
         ],
-        "textures": [{"source": 0}],
-        "images": [{"bufferView": 4, "mimeType": "image/png"}],
+        "textures": [{"source": m} for m in range(materials)],
+        "images": images,
         "bufferViews": views,
         "accessors": accessors,
         "buffers": [{"byteLength": len(blob)}],

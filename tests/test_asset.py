@@ -14,6 +14,7 @@ import pytest
 from PIL import Image
 
 from nmcompare.asset import AssetOptions, check_asset, config_for_asset, validate_asset
+from nmcompare.backend import load_mitsuba
 from nmcompare.cli import main
 from nmcompare.errors import UserError
 from nmcompare.framing import MARGIN, half_fov
@@ -524,3 +525,45 @@ def test_a_negative_bump_multiplier_names_the_mtl_line(tmp_path):
     path.write_text("mtllib neg.mtl\nusemtl a\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nf 1/1 2/1 3/1\n")
     with pytest.raises(UserError, match=r"neg.mtl line 2: -bm -2 is not in 0..1e6"):
         check_asset(path, TINY)
+
+
+# ---------------------------------------------------------------- parts read and shared once
+
+
+def test_parts_read_the_file_once_and_share_their_images(tmp_path, monkeypatch):
+    """A glTF of k primitives is k objects: the file is read once for the meshes and once
+    for the materials (not once per part), each part's faces are the file's faces of that
+    primitive in order, parts naming one image share one texel array (and so one texture),
+    and the memory estimate counts that image once."""
+    from asset_files import box, write_box
+
+    from nmcompare import budget, inputs
+    from nmcompare.modes.base import texture
+
+    path = write_box(tmp_path / "parts.glb", primitives=3, materials=2)
+    config = config_for_asset(path, TINY)
+    reads, real = [], inputs.read_regular
+
+    def counted(p, *args, **kwargs):
+        reads.append(p)
+        return real(p, *args, **kwargs)
+
+    monkeypatch.setattr(inputs, "read_regular", counted)
+    objects = prepare_objects(config)
+    assert len(objects) == 3 and len(reads) == 2, reads
+    faces = box()[3].reshape(6, -1, 3)
+    for k, obj in enumerate(objects):  # primitive k holds box faces k and k + 3
+        corners = obj.mesh.positions[obj.mesh.faces]
+        expected = box()[0][faces[k::3].reshape(-1, 3)]
+        np.testing.assert_allclose(corners, expected, atol=1e-6)
+    # Primitives 0 and 2 use material 0 (a 32^2 map), primitive 1 material 1 (16^2).
+    assert objects[0].normal_map is objects[2].normal_map
+    assert objects[1].normal_map is not objects[0].normal_map
+    assert objects[0].normal_map.shape[:2] == (32, 32)
+    assert objects[1].normal_map.shape[:2] == (16, 16)
+    mi = load_mitsuba()
+    assert texture(mi, objects[0].normal_map, "bilinear") is texture(
+        mi, objects[2].normal_map, "bilinear"
+    )
+    estimate = budget.estimate_job(config, ["tbn"], 4, objects)
+    assert estimate.textures == (32 * 32 + 16 * 16) * budget.TEXEL_BYTES

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -55,16 +56,31 @@ class Mode:
     triangles, say) are False: a user asks for them by name."""
 
 
+_TEXTURES = weakref.WeakValueDictionary()
+"""(variant, id(texels), filter) -> bitmap texture, while a scene holds it: the objects of
+a mesh file's parts that share one image (`scene.SharedInputs`) share one texture."""
+
+
 def texture(mi, texels, filter_type):
     """A texture of raw texels; a bitmap looks up under the hit mask
     (`shaders.HitMaskedTexture`: one lookup serves all BSDF calls at a point)."""
     from ..scene import texture_dict
     from ..shaders import shader_classes
 
+    if texels.shape[:2] == (1, 1):  # a constant: nothing worth sharing
+        return mi.load_dict(texture_dict(mi, texels, filter_type))
+    key = (mi.variant(), id(texels), filter_type)
+    made = _TEXTURES.get(key)
+    if made is not None:
+        return made
     loaded = mi.load_dict(texture_dict(mi, texels, filter_type))
-    if texels.shape[:2] == (1, 1):
-        return loaded
-    return shader_classes(mi.variant()).HitMaskedTexture(loaded, texels, filter_type)
+    made = shader_classes(mi.variant()).HitMaskedTexture(loaded, texels, filter_type)
+    try:  # an id is reused once its array is freed: forget it then
+        weakref.finalize(texels, _TEXTURES.pop, key, None)
+    except TypeError:  # not weak-referenceable: not shared
+        return made
+    _TEXTURES[key] = made
+    return made
 
 
 def nested_bsdf(mi, obj):
