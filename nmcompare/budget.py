@@ -256,5 +256,24 @@ def check_fits(job: Estimate, where: str, available: int | None = None) -> None:
     )
 
 
+def check_textures(texels: int, count: int, image: str, where: str) -> None:
+    """Refuse, before `image` is decoded, a scene whose distinct textures so far (`count`
+    of them, `texels` in all, `image` the last) would not fit once rendered
+    (`TEXEL_BYTES` each, plus `BASE_BYTES`): `estimate_job` runs only after every texture
+    is loaded, too late for a scene of many large images on a small machine."""
+    job = Estimate(BASE_BYTES, 0, texels * TEXEL_BYTES, 0, 0)
+    available = available_bytes()
+    if available is None:
+        return
+    room = available + min(_rss_bytes(), job.total)
+    if job.total <= room:
+        return
+    raise UserError(
+        f"{where}: with image '{image}' the scene's {count} distinct texture(s) need about "
+        f"{_gib(job.total)} of memory once rendered, but only {_gib(room)} is available; use "
+        "smaller textures or fewer distinct images (parts that name one image share it)."
+    )
+
+
 def _gib(n: int) -> str:
     return f"{n / 2**30:.1f} GiB"

@@ -56,6 +56,8 @@ class SharedInputs:
         self.files: dict[tuple, tuple] = {}
         self.texels: dict[tuple, np.ndarray | None] = {}
         self.documents: dict = {}  # `materials.texture_entry`'s parsed files
+        self.sized: set[str] = set()  # image files counted by `reserve`
+        self.texel_count = 0
 
     def mesh_file(self, path, where: str, need_uvs: bool, need_tangents: bool):
         """(LoadedMesh, faces' order by part, start of each part in that order)."""
@@ -76,6 +78,19 @@ class SharedInputs:
         if key not in self.texels:
             self.texels[key] = load()
         return self.texels[key]
+
+    def reserve(self, file, where: str) -> None:
+        """Count image `file` (header only) among the scene's textures and refuse, in one
+        sentence, before it is decoded, a set that cannot fit (`budget.check_textures`)."""
+        from .budget import check_textures
+        from .textures import image_size
+
+        if file is None or str(file) in self.sized:
+            return
+        width, height = image_size(file, where)
+        self.sized.add(str(file))
+        self.texel_count += width * height
+        check_textures(self.texel_count, len(self.sized), str(file), where)
 
 
 def load_object_mesh(
@@ -260,15 +275,16 @@ def _object_texels(
 
     def albedo():
         with contextlib.ExitStack() as stack:
-            return load_albedo(*source(stack, "albedo", "albedo"), f"{where}.albedo")
+            label, file = source(stack, "albedo", "albedo")
+            shared.reserve(file, f"{where}.albedo")
+            return load_albedo(label, file, f"{where}.albedo")
 
     def normal_map():
         with contextlib.ExitStack() as stack:
+            label, file = source(stack, "normal_map", "normal")
+            shared.reserve(file, f"{where}.normal_map")
             return load_normal_map(
-                *source(stack, "normal_map", "normal"),
-                f"{where}.normal_map",
-                obj.normal_convention,
-                obj.normal_scale,
+                label, file, f"{where}.normal_map", obj.normal_convention, obj.normal_scale
             )
 
     base = shared.image(identity("albedo", "albedo"), albedo)

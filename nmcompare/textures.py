@@ -69,6 +69,33 @@ def _check_pixels(width: int, height: int, path: Path, where: str) -> None:
         )
 
 
+def image_size(path: Path, where: str) -> tuple[int, int]:
+    """(width, height) from the file's header alone, nothing decoded: what a scene's
+    textures will cost is known before any is read (`scene.SharedInputs.reserve`). A file
+    this cannot size gets (0, 0): reading it gives its own sentence."""
+    path = Path(path)
+    check_image_file(path, where)
+    try:
+        if path.suffix.lower() in EXR_SUFFIXES:
+            import OpenEXR
+
+            from .inputs import quiet
+
+            with quiet(), OpenEXR.File(str(path), header_only=True) as file:
+                low, high = file.header()["dataWindow"]
+            return int(high[0] - low[0] + 1), int(high[1] - low[1] + 1)
+        import warnings
+
+        from PIL import Image
+
+        with _pillow_limit(Image), warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            with Image.open(path) as image:  # lazy: the header only
+                return image.size
+    except Exception:  # any reader's failure: the load that follows names it
+        return 0, 0
+
+
 def _read_raw(path: Path, where: str) -> np.ndarray:
     """The file's texels as stored: uint8 or uint16 codes, or float32 (EXR); (H, W, C)."""
     check_image_file(path, where)

@@ -240,3 +240,39 @@ def test_a_tall_image_gets_a_bounded_heatmap_page(tmp_path):
 
     width, height, _, _ = png.Reader(filename=str(path)).read()
     assert height <= 100 * (report_mod.HEATMAP_MAX_HEIGHT_IN + 0.6) + 1 and width == 1200
+
+
+def test_textures_that_cannot_fit_are_refused_before_they_are_decoded(
+    write_scene, monkeypatch, capsys, tmp_path
+):
+    """The estimate after loading comes too late for many large images: each image's size
+    is read from its header first, and the one that tips the scene's textures over what is
+    free is refused, undecoded, in one sentence naming it (render: exit 2, nothing written)."""
+    from PIL import Image
+
+    from nmcompare import cli, textures
+
+    side = 64
+    for name in ("albedo.png", "normal.png"):
+        Image.new("RGB", (side, side), (128, 128, 255)).save(tmp_path / name)
+    obj = {"mesh": "cube", "albedo": "albedo.png", "normal_map": "normal.png"}
+    path = write_scene(scene_dict(objects=[obj], modes=["tbn"]))
+    one = budget.BASE_BYTES + side * side * budget.TEXEL_BYTES
+    monkeypatch.setattr(budget, "_rss_bytes", lambda: 0)
+    monkeypatch.setattr(budget, "available_bytes", lambda: one + side * side)  # one fits
+    decoded, real = [], textures._read_raw
+    monkeypatch.setattr(textures, "_read_raw", lambda p, w: decoded.append(p) or real(p, w))
+    with pytest.raises(UserError) as err:
+        prepare_objects(load_config(path))
+    message = str(err.value)
+    assert message.startswith(f"{path}: objects[0].normal_map: with image ")
+    assert "normal.png" in message and "2 distinct texture(s)" in message
+    assert message.count(". ") == 0 and message.endswith(".")
+    assert [p.name for p in decoded] == ["albedo.png"]  # the normal map was never decoded
+    out = tmp_path / "out"
+    assert cli.main(["render", str(path), "--out", str(out)]) == 2
+    assert "distinct texture(s)" in capsys.readouterr().err
+    assert not out.exists()
+    # With room for both, both load.
+    monkeypatch.setattr(budget, "available_bytes", lambda: one + side * side * budget.TEXEL_BYTES)
+    assert prepare_objects(load_config(path))[0].normal_map.shape == (side, side, 3)
