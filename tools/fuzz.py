@@ -60,6 +60,7 @@ OLD_SET = {  # an earlier run's outputs, pre-placed in every output folder
 }
 MAX_MESSAGE = 2000
 MESH_SEEDS = ("cube", "obj", "ply_ascii", "ply_binary", "gltf", "gltf_bin", "glb")
+ASSET_SEEDS = ("obj", "gltf", "gltf_bin", "glb")  # also fed as the CLI's argument
 ALBEDO_SEEDS = ("list", "png8", "jpeg", "exr", "png16")
 NORMAL_SEEDS = ("none", "list", "png8", "png16", "exr")
 SEED_FILES = {  # seed key -> file name inside a case folder
@@ -431,7 +432,9 @@ def draw_case(rng: random.Random, index: int) -> dict:
     mesh = rng.choice(MESH_SEEDS)
     albedo = rng.choice(ALBEDO_SEEDS)
     normal = rng.choice(NORMAL_SEEDS)
-    targets = ["yaml"] * 5 + ["argv"]
+    # The mesh file itself as the CLI's argument (`validate model.glb`): no scene file.
+    direct = mesh in ASSET_SEEDS and rng.random() < 0.25
+    targets = ([] if direct else ["yaml"] * 5) + ["argv"]
     if mesh != "cube":
         targets += ["mesh"] * 3
     if mesh == "gltf_bin":
@@ -451,6 +454,7 @@ def draw_case(rng: random.Random, index: int) -> dict:
         "albedo": albedo,
         "normal": normal,
         "mutations": mutations,
+        "direct": direct,
     }
 
 
@@ -508,9 +512,13 @@ def build_case(case: dict, seeds: dict) -> tuple[dict[str, bytes], list[str], li
         text, what = _yaml_text_mutate(text, rng)
         notes.append(f"yaml text: {what}")
     files["scene.yaml"] = text
-    argv = [case["command"], "scene.yaml", "--out", "out", *argv_extra]
+    target, small = "scene.yaml", []
+    if case.get("direct"):  # the mesh file as the argument, at a tiny size and one view
+        target = SEED_FILES[case["mesh"]]
+        small = ["--size", "16"] + (["--views", "1"] if case["command"] == "validate" else [])
+    argv = [case["command"], target, "--out", "out", *small, *argv_extra]
     if "--out" in argv_extra:  # the later --out wins in argparse; keep just that one
-        argv = [case["command"], "scene.yaml", *argv_extra]
+        argv = [case["command"], target, *small, *argv_extra]
     return files, argv, notes
 
 
