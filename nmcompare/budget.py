@@ -237,17 +237,21 @@ def _rss_bytes() -> int:
     return 0
 
 
-def check_fits(job: Estimate, where: str, available: int | None = None) -> None:
-    """Refuse a job whose estimate exceeds what is available, in one sentence.
-
-    What the process already holds (its RSS: interpreter, loaded textures) is part of the
-    estimate but not of what is available, so it is added to the latter."""
+def room_for(job: Estimate, available: int | None = None) -> int | None:
+    """The bytes `job` may use: what is available, plus what the process already holds
+    (its RSS: interpreter, loaded textures), which is part of the estimate but not of what
+    is available; None where no figure can be read (not Linux)."""
     available = available_bytes() if available is None else available
     if available is None:
-        return  # no figure to compare with (not Linux): render and see
-    room = available + min(_rss_bytes(), job.total)
-    if job.total <= room:
-        return
+        return None
+    return available + min(_rss_bytes(), job.total)
+
+
+def check_fits(job: Estimate, where: str, available: int | None = None) -> None:
+    """Refuse a job whose estimate exceeds what is available, in one sentence."""
+    room = room_for(job, available)
+    if room is None or job.total <= room:
+        return  # fits, or no figure to compare with: render and see
     raise UserError(
         f"{where}: this job needs about {_gib(job.total)} of memory at its peak "
         f"(images {_gib(job.images)}, textures {_gib(job.textures)}, mesh {_gib(job.mesh)}) "
@@ -262,11 +266,8 @@ def check_textures(texels: int, count: int, image: str, where: str) -> None:
     (`TEXEL_BYTES` each, plus `BASE_BYTES`): `estimate_job` runs only after every texture
     is loaded, too late for a scene of many large images on a small machine."""
     job = Estimate(BASE_BYTES, 0, texels * TEXEL_BYTES, 0, 0)
-    available = available_bytes()
-    if available is None:
-        return
-    room = available + min(_rss_bytes(), job.total)
-    if job.total <= room:
+    room = room_for(job)
+    if room is None or job.total <= room:
         return
     raise UserError(
         f"{where}: with image '{image}' the scene's {count} distinct texture(s) need about "
