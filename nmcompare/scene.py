@@ -46,11 +46,12 @@ class PreparedObject:
 
 class SharedInputs:
     """What the objects of one scene share, read once: a mesh file with its faces grouped
-    by part (a glTF of k primitives is k objects: read k times and filtered k times it
-    cost 432 s for 64 primitives of 400k triangles, against 4.7 s for one), and texel
-    arrays by source (parts sharing a material get the same array object, so the Dr.Jit,
-    Mitsuba and OpenGL textures made of it are made once: `shaders.packed_texels`,
-    `modes.base.texture`, `raster`)."""
+    by part, and texel arrays by source. A glTF of k primitives is k objects; read, filtered
+    and textured k times, 64 primitives of 400k triangles with 1k maps took 31.0 s and
+    1.98 GiB to prepare (2.9 s and 0.37 GiB shared), and with 4k maps validate was killed
+    at 24 GiB. Parts sharing a material get the same array object, so the Dr.Jit, Mitsuba
+    and OpenGL textures made of it are made once (`shaders.packed_texels`,
+    `modes.base.texture`, `raster`) and `budget` counts it once."""
 
     def __init__(self):
         self.files: dict[tuple, tuple] = {}
