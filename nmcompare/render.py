@@ -101,9 +101,15 @@ def pixel_centre_rays(mi, sensor):
     return rays, (height, width)
 
 
-def _shape_masks(mi, si, shapes):
-    """Per shape, the lanes whose first hit is on that shape."""
-    return [(si.shape == mi.ShapePtr(shape)) & si.is_valid() for shape in shapes]
+def _object_ids(mi, si, shapes):
+    """Per lane the index of the shape its first hit is on, len(shapes) for a miss."""
+    import drjit as dr
+
+    ids = dr.full(mi.UInt32, len(shapes), dr.width(si.t))
+    valid = si.is_valid()
+    for k, shape in enumerate(shapes):
+        ids = dr.select(valid & (si.shape == mi.ShapePtr(shape)), k, ids)
+    return ids
 
 
 def _image(values: np.ndarray, valid: np.ndarray, h: int, w: int) -> np.ndarray:
@@ -114,18 +120,36 @@ def _image(values: np.ndarray, valid: np.ndarray, h: int, w: int) -> np.ndarray:
 def first_hit(mi, scene, parts, sensor=None) -> tuple[FirstHit, Callable]:
     """Trace one ray per pixel centre (of `sensor`, default the scene's); return the
     mode-independent layers and a function giving the world-space shading normals of a
-    mode's `parts` at those same hits."""
+    mode's `parts` at those same hits.
+
+    With several parts each part's shading runs on its own pixels only (their rays
+    compacted and traced again: the same hits), so the work is the pixels', not parts x
+    pixels: a 64-primitive asset evaluated 64 shadings, each over every pixel under a mask,
+    in one kernel per view."""
     import drjit as dr
 
     rays, (h, w) = pixel_centre_rays(mi, sensor or scene.sensors()[0])
     si = scene.ray_intersect(rays)
-    masks = _shape_masks(mi, si, [shape for shape, _ in parts])
-    hit = _first_hit_layers(si, masks, h, w)
+    object_id = _object_ids(mi, si, [shape for shape, _ in parts])
+    dr.eval(object_id, si.p, si.uv, si.n, si.prim_index)  # one trace for the layers
+    hit = _first_hit_layers(si, np.array(object_id, dtype=np.int64), len(parts), h, w)
 
     def normals(mode_parts, which: str = "normal") -> np.ndarray:
-        total = mi.Vector3f(0.0)
-        for mask, (_, shading) in zip(masks, mode_parts, strict=True):
-            total = dr.select(mask, getattr(shading, which)(si, mask), total)
+        if len(mode_parts) == 1:
+            valid = object_id == 0
+            total = getattr(mode_parts[0][1], which)(si, valid)
+        else:
+            columns = [dr.zeros(mi.Float, h * w) for _ in range(3)]
+            for k, (_, shading) in enumerate(mode_parts):
+                lanes = dr.compress(object_id == k)
+                if dr.width(lanes) == 0:
+                    continue
+                part_si = scene.ray_intersect(dr.gather(type(rays), rays, lanes))
+                value = getattr(shading, which)(part_si, part_si.is_valid())
+                for column, v in zip(columns, value, strict=True):
+                    dr.scatter(column, v, lanes)
+                dr.eval(columns)  # one kernel per part, sized by its pixels
+            total = mi.Vector3f(*columns)
         return _image(np.array(total).T, hit.valid.ravel(), h, w)
 
     return hit, normals
@@ -288,10 +312,8 @@ def geometry_cost(objects: list[PreparedObject]) -> str:
     return f"{tris / 1e6:.2f}M tris, built in {seconds:.2f} s, {mib:.0f} MiB"
 
 
-def _first_hit_layers(si, masks, h: int, w: int) -> FirstHit:
-    object_id = np.full(h * w, -1, np.int32)
-    for k, mask in enumerate(masks):
-        object_id[np.array(mask, dtype=bool)] = k
+def _first_hit_layers(si, ids: np.ndarray, count: int, h: int, w: int) -> FirstHit:
+    object_id = np.where(ids < count, ids, -1).astype(np.int32)
     valid = object_id >= 0
     prim = np.where(valid, np.array(si.prim_index, dtype=np.int64), -1).astype(np.int32)
     uv_mi = np.array(si.uv, dtype=np.float64).T

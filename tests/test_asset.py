@@ -567,3 +567,39 @@ def test_parts_read_the_file_once_and_share_their_images(tmp_path, monkeypatch):
     )
     estimate = budget.estimate_job(config, ["tbn"], 4, objects)
     assert estimate.textures == (32 * 32 + 16 * 16) * budget.TEXEL_BYTES
+
+
+def test_first_hit_normals_of_many_parts_equal_the_masked_evaluation(tmp_path):
+    """With several parts each part's shading runs on its own pixels (rays compacted and
+    traced again): the normals equal, bit for bit, evaluating every part's shading at
+    every pixel under its mask (the former way, parts x pixels of work)."""
+    import drjit as dr
+    from asset_files import write_box
+
+    from nmcompare.render import first_hit, pixel_centre_rays
+    from nmcompare.scene import build_scene, shading_for
+
+    mi = load_mitsuba()
+    config = config_for_asset(write_box(tmp_path / "p.glb", primitives=3, materials=2), TINY)
+    config.scene.camera.width = config.scene.camera.height = 40
+    objects = prepare_objects(config)
+    scene, parts = build_scene(mi, config, objects, "flat")
+    hit, normals = first_hit(mi, scene, parts)
+    assert sorted(np.unique(hit.object_id)) == [-1, 0, 1, 2]  # every part in view
+    rays, _ = pixel_centre_rays(mi, scene.sensors()[0])
+    si = scene.ray_intersect(rays)
+    for mode in ("mitsuba", "tbn"):
+        mode_parts = []
+        for (shape, _), obj in zip(parts, objects, strict=True):
+            shading = shading_for(mi, config, obj, mode)
+            shading.bind(shape)
+            mode_parts.append((shape, shading))
+        for which in ("normal", "mapped_normal"):
+            total = mi.Vector3f(0.0)
+            for shape, shading in mode_parts:
+                mask = (si.shape == mi.ShapePtr(shape)) & si.is_valid()
+                total = dr.select(mask, getattr(shading, which)(si, mask), total)
+            masked = np.where(hit.valid.reshape(-1, 1), np.array(total).T, 0.0)
+            ours = normals(mode_parts, which).reshape(-1, 3)
+            assert np.abs(ours).max() > 0.5
+            np.testing.assert_array_equal(ours, masked.astype(np.float32), err_msg=mode)
