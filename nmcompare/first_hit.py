@@ -178,7 +178,7 @@ def preliminary_intersection(mi, shape_ptr, polytope: Polytope, ray, active):
             best = dr.select(take, score, best)
             prim, b1, b2 = dr.select(take, f, prim), dr.select(take, u, b1), dr.select(take, v, b2)
     pi = dr.zeros(mi.PreliminaryIntersection3f, dr.width(valid))
-    pi.valid = valid
+    pi.valid = valid  # Mitsuba 3.9 reads this field, not t: unset, no hit is computed
     pi.t = dr.select(valid, t, dr.inf)
     pi.prim_index = prim
     pi.prim_uv = mi.Point2f(b1, b2)
