@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 render: $(STAMP)
-	$(BIN)/nmcompare render scenes/cube.yaml --out out
+	$(BIN)/nmcompare render cube --out out
 
 test: $(STAMP)
 	$(BIN)/ruff check .

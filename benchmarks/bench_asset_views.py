@@ -103,12 +103,12 @@ def main() -> None:
             f"{2 * args.rings * args.segments} triangles in {args.primitives} primitive(s), "
             f"{args.texture}^2 textures"
         )
-        cli = [sys.executable, "-m", "nmcompare.cli", "validate", str(folder / "model.glb")]
+        cli = [sys.executable, "-m", "nmcompare", "validate", str(folder / "model.glb")]
         flags = ["--views", str(args.views), "--size", str(args.size)]
         code, wall, rss, last = run_measured([*cli, "--out", str(folder / "out"), *flags])
         print(f"validate: exit {code}, {wall:.1f} s wall, peak RSS {rss:.2f} GiB; {last}")
         if args.profile:
-            from nmcompare.asset import AssetOptions, check_asset
+            from nmcompare.assets.asset import AssetOptions, check_asset
 
             profile = cProfile.Profile()
             options = AssetOptions(views=args.views, size=args.size)

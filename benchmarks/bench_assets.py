@@ -136,12 +136,12 @@ def write_scene(folder: Path) -> Path:
 
 def prepare_stages(scene_path: Path) -> dict[str, float]:
     """The stages of `scene.prepare_objects`, timed one by one (same calls, same order)."""
-    from nmcompare import meshes
-    from nmcompare.config import load_config
-    from nmcompare.meshes import Mesh
-    from nmcompare.scene import corner_tangents, load_object_mesh
-    from nmcompare.tangents import split_by_corner_tangents
-    from nmcompare.textures import load_albedo, load_normal_map
+    from nmcompare.core import meshes
+    from nmcompare.core.meshes import Mesh
+    from nmcompare.core.tangents import split_by_corner_tangents
+    from nmcompare.io.textures import load_albedo, load_normal_map
+    from nmcompare.scene.config import load_config
+    from nmcompare.scene.prepare import corner_tangents, load_object_mesh
 
     config = load_config(scene_path)
     obj = config.scene.objects[0]
@@ -227,7 +227,7 @@ def main() -> None:
             + f"; total {prepare:.2f} s (floor 15 s)"
         )
 
-        cli = [sys.executable, "-m", "nmcompare.cli"]
+        cli = [sys.executable, "-m", "nmcompare"]
         worst = 0.0
         for name, extra in (("render", []), ("validate", [])):
             code, wall, rss, last = run_measured(

@@ -28,8 +28,8 @@ sys.path[:0] = [str(REPO), str(REPO / "tests")]
 
 from asset_files import write_box  # noqa: E402
 
-from nmcompare import library  # noqa: E402
-from nmcompare.asset import AssetOptions  # noqa: E402
+from nmcompare.assets import library  # noqa: E402
+from nmcompare.assets.asset import AssetOptions  # noqa: E402
 
 
 def make_assets(folder: Path, count: int) -> None:

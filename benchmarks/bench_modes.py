@@ -22,9 +22,10 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from nmcompare.backend import load_mitsuba  # noqa: E402
-from nmcompare.config import load_config  # noqa: E402
-from nmcompare.scene import build_scene, prepare_objects  # noqa: E402
+from nmcompare.core.backend import load_mitsuba  # noqa: E402
+from nmcompare.scene.build import build_scene  # noqa: E402
+from nmcompare.scene.config import load_config  # noqa: E402
+from nmcompare.scene.prepare import prepare_objects  # noqa: E402
 
 FLOORS = {"tbn/mitsuba": 1.10, "mitsuba/flat": 1.15}
 

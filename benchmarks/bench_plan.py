@@ -37,10 +37,11 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests"))  # tests/polytopes.py: the convex meshes
 
-from nmcompare.backend import load_mitsuba  # noqa: E402
-from nmcompare.config import load_config  # noqa: E402
-from nmcompare.plan import make_plan  # noqa: E402
-from nmcompare.scene import build_scene, prepare_objects  # noqa: E402
+from nmcompare.core.backend import load_mitsuba  # noqa: E402
+from nmcompare.rendering.plan import make_plan  # noqa: E402
+from nmcompare.scene.build import build_scene  # noqa: E402
+from nmcompare.scene.config import load_config  # noqa: E402
+from nmcompare.scene.prepare import prepare_objects  # noqa: E402
 
 FLOORS = {"equal spp": 2.0, "equal RMSE": 3.0}
 CPU_SECONDS: list[float] = []  # process CPU seconds of each `render`, in call order
@@ -125,8 +126,8 @@ def profile_integrators(mi, plan, mode):
     """{stage: integrator} for `STAGES` (see there)."""
     import drjit as dr
 
-    from nmcompare import first_hit
-    from nmcompare.convex_integrator import convex_integrator
+    from nmcompare.rendering import polytope as first_hit
+    from nmcompare.rendering.convex_integrator import convex_integrator
 
     class Stage(mi.SamplingIntegrator):
         def __init__(self, inputs: bool, polytope):
@@ -295,9 +296,9 @@ def first_hit_sizes(mi, config, args):
     import drjit as dr
     from polytopes import icosphere, octahedron, prism, random_hull, scaled, tetrahedron
 
-    from nmcompare import first_hit
-    from nmcompare.meshes import cube
-    from nmcompare.scene import mitsuba_mesh, sensor_dict
+    from nmcompare.core.meshes import cube
+    from nmcompare.rendering import polytope as first_hit
+    from nmcompare.scene.build import mitsuba_mesh, sensor_dict
 
     class Hit(mi.SamplingIntegrator):
         def __init__(self, polytope):

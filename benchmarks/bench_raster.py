@@ -20,12 +20,13 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from nmcompare import raster  # noqa: E402
-from nmcompare.backend import load_mitsuba  # noqa: E402
-from nmcompare.config import load_config  # noqa: E402
-from nmcompare.render import mode_normals  # noqa: E402
-from nmcompare.scene import build_scene, prepare_objects  # noqa: E402
-from nmcompare.validate import raster_inputs  # noqa: E402
+from nmcompare.checks import raster  # noqa: E402
+from nmcompare.checks.validate import raster_inputs  # noqa: E402
+from nmcompare.core.backend import load_mitsuba  # noqa: E402
+from nmcompare.rendering.renderer import mode_normals  # noqa: E402
+from nmcompare.scene.build import build_scene  # noqa: E402
+from nmcompare.scene.config import load_config  # noqa: E402
+from nmcompare.scene.prepare import prepare_objects  # noqa: E402
 
 
 def seconds(fn, repeats=1):

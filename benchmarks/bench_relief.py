@@ -28,8 +28,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from nmcompare import relief  # noqa: E402
-from nmcompare.config import load_config  # noqa: E402
+from nmcompare.core import relief  # noqa: E402
+from nmcompare.scene.config import load_config  # noqa: E402
 
 CUBE = REPO / "scenes" / "cube.yaml"
 FACES = ("+x", "-x", "+y", "-y", "+z", "-z")  # meshes.CUBE_FACES order: prim // 2
@@ -47,17 +47,17 @@ def _config(size: int, spp: int, resolution: int = 1, lights=None):
 
 def build_child(resolution: int, size: int, spp: int) -> None:
     """One resolution in this process: prints a JSON line."""
-    from nmcompare.render import render
-    from nmcompare.scene import prepare_objects
+    from nmcompare.rendering.renderer import render
+    from nmcompare.scene.prepare import prepare_objects
 
     config = _config(size, spp, resolution)
     objects = prepare_objects(config)
     rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     mesh = relief.relief_for(config, objects[0])
     rss_built = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    from nmcompare.backend import load_mitsuba
-    from nmcompare.plan import make_plan
-    from nmcompare.scene import build_scene
+    from nmcompare.core.backend import load_mitsuba
+    from nmcompare.rendering.plan import make_plan
+    from nmcompare.scene.build import build_scene
 
     mi = load_mitsuba(config.scene.render.variant)
     start = time.perf_counter()
@@ -142,8 +142,8 @@ def integrate(args) -> None:
 
 
 def compare(args) -> None:
-    from nmcompare.config import DirectionalLight
-    from nmcompare.render import render
+    from nmcompare.rendering.renderer import render
+    from nmcompare.scene.config import DirectionalLight
 
     try:
         import flip_evaluator
@@ -197,7 +197,7 @@ def _save_sheet(result, modes, path: Path) -> None:
     mean of RGB, white at 0.1)."""
     from PIL import Image
 
-    from nmcompare.conventions import linear_to_srgb
+    from nmcompare.core.conventions import linear_to_srgb
 
     truth = result.modes["displaced"].radiance
     top = [linear_to_srgb(4.0 * result.modes[m].radiance) for m in modes]

@@ -11,30 +11,8 @@ import argparse
 import statistics
 import time
 
-import numpy as np
-
-from nmcompare.tangents import METHODS, compute_tangents
-
-
-def mirrored_uv_sphere(rings: int, segments: int):
-    """Sphere whose u runs 0 -> 1 -> 0 around the equator: the two halves mirror in u.
-
-    The seam column at longitude 0 is duplicated (u = 0 and u = 1 would differ), the
-    mirror line at longitude pi is shared (both halves have u = 1 there), as an artist's
-    mirrored UV layout would be.
-    """
-    theta = np.linspace(0.0, np.pi, rings + 1)  # polar angle, v = 1 - theta / pi
-    phi = np.linspace(0.0, 2.0 * np.pi, segments + 1)  # last column duplicates the first
-    th, ph = np.meshgrid(theta, phi, indexing="ij")
-    pos = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], -1)
-    pos = pos.reshape(-1, 3)
-    u = 1.0 - np.abs(ph / np.pi - 1.0)  # 0 at phi = 0, 1 at phi = pi, 0 at phi = 2 pi
-    uv = np.stack([u, 1.0 - th / np.pi], -1).reshape(-1, 2)
-    idx = np.arange((rings + 1) * (segments + 1)).reshape(rings + 1, segments + 1)
-    a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
-    c, d = idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
-    faces = np.concatenate([np.stack([a, d, c], 1), np.stack([a, c, b], 1)])
-    return pos, pos.copy(), uv, faces
+from nmcompare.core.meshes import mirrored_uv_sphere
+from nmcompare.core.tangents import METHODS, compute_tangents
 
 
 def main() -> None:

@@ -23,14 +23,14 @@ tangent_panel.{obj,ply,gltf,glb}
     One small mirrored panel (8 x 4 quads) in four formats, vertices in the same order in
     each. The glTF (base64 buffer) and GLB carry TANGENT from
     `compute_tangents(method="mikktspace")`, split per corner where the seam needs it, in
-    glTF's convention: v stored as 1 - v, w unchanged (see `nmcompare.mesh_files`).
+    glTF's convention: v stored as 1 - v, w unchanged (see `nmcompare.io.mesh_files`).
 
 Everything is elementwise float64 numpy arithmetic, written with 6 fixed decimals (OBJ,
 PLY) or as float32 (glTF), so rerunning the script recreates every file byte for byte.
 The glTF tangents go through `compute_tangents` (arccos, sums); a different numpy or libm
 could in principle move a float64 last bit across a float32 rounding boundary.
 
-Usage: python res/make_meshes.py [--out DIR]   (default: res/meshes next to this script)
+Usage: python res/make_meshes.py [--out DIR]   (default: nmcompare/data/meshes)
 """
 
 from __future__ import annotations
@@ -43,11 +43,11 @@ from pathlib import Path
 
 import numpy as np
 
-from nmcompare.meshes import CUBE_FACES
-from nmcompare.outputs import atomic_write
-from nmcompare.tangents import compute_tangents, split_by_corner_tangents
+from nmcompare.core.meshes import CUBE_FACES
+from nmcompare.core.tangents import compute_tangents, split_by_corner_tangents
+from nmcompare.io.outputs import atomic_write
 
-DEFAULT_OUT = Path(__file__).resolve().parent / "meshes"
+DEFAULT_OUT = Path(__file__).resolve().parents[1] / "nmcompare" / "data" / "meshes"
 BULGE = 0.15  # height of the panel's centre above its rim
 HEADER = "# written by res/make_meshes.py; UVs: OpenGL convention (origin bottom-left)\n"
 

@@ -11,7 +11,7 @@ upper edges are greenish: there the height drops going up, so n_y > 0. The noise
 a fixed-seed numpy Generator and everything is elementwise float64, so running the script
 again recreates both files bit for bit.
 
-Usage: python res/make_textures.py [--out DIR]   (default: res/texture next to this script)
+Usage: python res/make_textures.py [--out DIR]   (default: nmcompare/data/textures)
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from nmcompare.outputs import atomic_write
+from nmcompare.io.outputs import atomic_write
 
 SIZE = 512  # texels per side; the texture tiles
 ROWS = 8  # brick courses
@@ -34,7 +34,7 @@ BEVEL = 6.0  # width of the bevelled brick rim, texels
 DEPTH = 4.0  # brick height above the mortar, texels (sets the bevel tilt, about 45 deg)
 SEED = 20240531
 
-DEFAULT_OUT = Path(__file__).resolve().parent / "texture"
+DEFAULT_OUT = Path(__file__).resolve().parents[1] / "nmcompare" / "data" / "textures"
 
 
 def _value_noise(rng: np.random.Generator, cells: int) -> np.ndarray:
@@ -118,7 +118,7 @@ def geometry() -> tuple[dict[str, np.ndarray], np.ndarray]:
 
 def height() -> np.ndarray:
     """The height field (SIZE, SIZE) in texels, float64, row 0 at the top, that
-    `cube_normal.png` was made from (`nmcompare.relief` integrates the map back to it)."""
+    `cube_normal.png` was made from (`nmcompare.core.relief` integrates the map back to it)."""
     return geometry()[1]
 
 

@@ -7,8 +7,10 @@ from pathlib import Path
 import pytest
 import yaml
 
+from nmcompare.data import ROOT as DATA
+
 REPO = Path(__file__).resolve().parents[1]
-TEXTURES = REPO / "res" / "texture"
+TEXTURES = DATA / "textures"
 
 
 def scene_dict(**overrides) -> dict:

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import ConvexHull
 
-from nmcompare.meshes import Mesh
+from nmcompare.core.meshes import Mesh
 
 
 def hull_mesh(points: np.ndarray) -> Mesh:

@@ -13,14 +13,15 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from nmcompare.asset import AssetOptions, check_asset, config_for_asset, validate_asset
-from nmcompare.backend import load_mitsuba
+from nmcompare.assets.asset import AssetOptions, check_asset, config_for_asset, validate_asset
 from nmcompare.cli import main
-from nmcompare.errors import UserError
-from nmcompare.framing import MARGIN, half_fov
-from nmcompare.scene import prepare_objects
+from nmcompare.core.backend import load_mitsuba
+from nmcompare.core.errors import UserError
+from nmcompare.data import ROOT as DATA
+from nmcompare.scene.framing import MARGIN, half_fov
+from nmcompare.scene.prepare import prepare_objects
 
-MESHES = Path(__file__).resolve().parents[1] / "res" / "meshes"
+MESHES = DATA / "meshes"
 TINY = AssetOptions(size=24, views=1)
 
 
@@ -333,9 +334,9 @@ def sphere_obj(path: Path, rings=32, segments=64) -> Path:
 def test_auto_camera_frames_the_bounding_sphere_at_any_scale(tmp_path, write_scene, scale):
     """In a YAML scene (`camera: {auto: true, view}`): the sphere's silhouette spans
     tan(half / MARGIN) / tan(half) of the image's smaller side, centred."""
-    from nmcompare.config import load_config
-    from nmcompare.raster import rasterize
-    from nmcompare.validate import raster_inputs
+    from nmcompare.checks.raster import rasterize
+    from nmcompare.checks.validate import raster_inputs
+    from nmcompare.scene.config import load_config
 
     sphere_obj(tmp_path / "sphere.obj")
     offset = [5 * scale, -2 * scale, 1 * scale]
@@ -361,7 +362,7 @@ def test_auto_camera_frames_the_bounding_sphere_at_any_scale(tmp_path, write_sce
 
 
 def test_camera_auto_string_in_yaml(write_scene):
-    from nmcompare.config import load_config
+    from nmcompare.scene.config import load_config
 
     config = load_config(write_scene("camera: auto\nobjects:\n  - mesh: cube\n"))
     prepare_objects(config)
@@ -471,7 +472,7 @@ def test_broken_assets_are_one_sentence(tmp_path, name, content, match):
 
 
 def test_view_without_auto_is_refused(write_scene):
-    from nmcompare.config import load_config
+    from nmcompare.scene.config import load_config
 
     text = "camera: {view: [1.0, 0.0, 0.0]}\nobjects:\n  - mesh: cube\n"
     with pytest.raises(UserError, match=r"scene.yaml:1: camera.view .* add auto: true"):
@@ -481,9 +482,9 @@ def test_view_without_auto_is_refused(write_scene):
 def test_views_sharing_one_cache_match_fresh_validations(tmp_path):
     """The cache (vertex buffers, Mitsuba scene, bound BSDFs) changes no pixel: a second
     camera validated with the first's cache equals a fresh validation."""
-    from nmcompare.config import SceneConfig
-    from nmcompare.framing import framed
-    from nmcompare.validate import validate
+    from nmcompare.checks.validate import validate
+    from nmcompare.scene.config import SceneConfig
+    from nmcompare.scene.framing import framed
 
     path = cube_asset(tmp_path)
     config = config_for_asset(path, AssetOptions(size=24))
@@ -537,7 +538,8 @@ def test_parts_read_the_file_once_and_share_their_images(tmp_path, monkeypatch):
     and the memory estimate counts that image once."""
     from asset_files import box, write_box
 
-    from nmcompare import budget, inputs
+    from nmcompare.core import budget
+    from nmcompare.io import inputs
     from nmcompare.modes.base import texture
 
     path = write_box(tmp_path / "parts.glb", primitives=3, materials=2)
@@ -576,8 +578,8 @@ def test_first_hit_normals_of_many_parts_equal_the_masked_evaluation(tmp_path):
     import drjit as dr
     from asset_files import write_box
 
-    from nmcompare.render import first_hit, pixel_centre_rays
-    from nmcompare.scene import build_scene, shading_for
+    from nmcompare.rendering.renderer import first_hit, pixel_centre_rays
+    from nmcompare.scene.build import build_scene, shading_for
 
     mi = load_mitsuba()
     config = config_for_asset(write_box(tmp_path / "p.glb", primitives=3, materials=2), TINY)

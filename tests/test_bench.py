@@ -13,13 +13,16 @@ import numpy as np
 import pytest
 from conftest import scene_dict
 
-from nmcompare import bench, metrics
 from nmcompare import modes as modes_registry
-from nmcompare.backend import load_mitsuba
+from nmcompare.checks import bench
 from nmcompare.cli import main
-from nmcompare.config import load_config
-from nmcompare.plan import PLANS, make_plan
-from nmcompare.scene import build_scene, prepare_objects
+from nmcompare.core import metrics
+from nmcompare.core.backend import load_mitsuba
+from nmcompare.data import ROOT as DATA
+from nmcompare.rendering.plan import PLANS, make_plan
+from nmcompare.scene.build import build_scene
+from nmcompare.scene.config import load_config
+from nmcompare.scene.prepare import prepare_objects
 
 SMALL = {
     "origin": [2.2, 1.8, 2.9],  # the cube fills most of the frame: most pixels are noisy
@@ -286,7 +289,7 @@ def test_bad_options_are_one_sentence(write_scene, tmp_path, monkeypatch, capsys
 def test_flat_against_the_truth_is_clearly_biased(tmp_path):
     """On the brick cube flat misses the relief: its bias against the geometry truth
     stays well above its noise at the sweep's largest spp."""
-    config = load_config(bench.REPO / "scenes" / "cube.yaml")
+    config = load_config(DATA / "scenes" / "cube.yaml")
     config = bench.bench_config(config, quick=True)
     cache = bench.ReferenceCache(tmp_path / "cache")
     result = bench.run_bench(

@@ -8,12 +8,13 @@ import numpy as np
 import pytest
 from conftest import scene_dict
 
-from nmcompare import budget
-from nmcompare.backend import load_mitsuba
-from nmcompare.config import MAX_SPP, load_config
-from nmcompare.errors import UserError
-from nmcompare.render import render, render_passes
-from nmcompare.scene import build_scene, prepare_objects
+from nmcompare.core import budget
+from nmcompare.core.backend import load_mitsuba
+from nmcompare.core.errors import UserError
+from nmcompare.rendering.renderer import render, render_passes
+from nmcompare.scene.build import build_scene
+from nmcompare.scene.config import MAX_SPP, load_config
+from nmcompare.scene.prepare import prepare_objects
 
 SIZE = 48  # pixels per side: small, but enough pixels for image-level statistics
 
@@ -154,7 +155,7 @@ def test_job_over_available_memory_is_refused_in_one_sentence(write_scene, monke
 
     monkeypatch.setattr(budget, "available_bytes", lambda: 2**20)
     started = []
-    monkeypatch.setattr("nmcompare.render.load_mitsuba", lambda *a: started.append(a))
+    monkeypatch.setattr("nmcompare.rendering.renderer.load_mitsuba", lambda *a: started.append(a))
     with pytest.raises(UserError, match="needs about"):
         render(config, objects=objects)
     assert not started  # refused before any Mitsuba work
@@ -219,8 +220,8 @@ def test_a_tall_image_gets_a_bounded_heatmap_page(tmp_path):
     """16 x 16384 pixels: the page follows the shape but stays at most ~4060 px tall."""
     import types
 
-    from nmcompare import report as report_mod
-    from nmcompare.validate import AngleStats
+    from nmcompare.checks.validate import AngleStats
+    from nmcompare.present import validation as report_mod
 
     h, w = 16384, 16
     normals = np.zeros((h, w, 3), np.float32)
@@ -250,7 +251,8 @@ def test_textures_that_cannot_fit_are_refused_before_they_are_decoded(
     free is refused, undecoded, in one sentence naming it (render: exit 2, nothing written)."""
     from PIL import Image
 
-    from nmcompare import cli, textures
+    from nmcompare import cli
+    from nmcompare.io import textures
 
     side = 64
     for name in ("albedo.png", "normal.png"):

@@ -14,11 +14,12 @@ import numpy as np
 import pytest
 from conftest import REPO, TEXTURES, scene_dict
 
-from nmcompare import exr
-from nmcompare.config import load_config
-from nmcompare.render import render
+from nmcompare.data import ROOT as DATA
+from nmcompare.io import exr
+from nmcompare.rendering.renderer import render
+from nmcompare.scene.config import load_config
 
-CLI = [sys.executable, "-m", "nmcompare.cli"]
+CLI = [sys.executable, "-m", "nmcompare"]
 
 
 def run_cli(*args, cwd=None):
@@ -286,7 +287,7 @@ def test_help_runs_from_the_repository():
 def test_cuda_variant_without_gpu_is_a_clear_error(write_scene, tmp_path):
     import drjit as dr
 
-    from nmcompare.backend import load_mitsuba
+    from nmcompare.core.backend import load_mitsuba
 
     load_mitsuba()
     if dr.has_backend(dr.JitBackend.CUDA):
@@ -304,7 +305,7 @@ def test_cuda_variant_without_gpu_is_a_clear_error(write_scene, tmp_path):
 def test_validate_refuses_a_tolerance_that_decides_nothing(value, tmp_path):
     """Angles lie in [0, 180]: inf, NaN or 180 would make every mode agree."""
     proc = run_cli(
-        "validate", REPO / "scenes" / "cube.yaml", f"--tolerance={value}", "--out", tmp_path
+        "validate", DATA / "scenes" / "cube.yaml", f"--tolerance={value}", "--out", tmp_path
     )
     assert proc.returncode == 2, proc.stderr
     assert f"--tolerance {float(value)} is not valid" in proc.stderr
@@ -314,7 +315,7 @@ def test_validate_refuses_a_tolerance_that_decides_nothing(value, tmp_path):
 
 def synthetic_report():
     """50 islands: 20 mirrored with green flipped, 4 swapped (1 mirrored), 26 agreeing."""
-    from nmcompare.validate import AngleStats, ModeReport, ValidationReport
+    from nmcompare.checks.validate import AngleStats, ModeReport, ValidationReport
 
     islands, causes = {}, {}
     green = "green flipped: a lost handedness sign (mirrored UVs) or a DirectX map read as OpenGL"
@@ -349,7 +350,8 @@ def printed(items) -> str:
 
 
 def test_validate_summary_groups_islands_by_cause():
-    from nmcompare import report as report_mod
+    from nmcompare.cli.validate import terminal_report
+    from nmcompare.present import validation as report_mod
 
     report = synthetic_report()
     r = report.modes["mitsuba"]
@@ -359,14 +361,14 @@ def test_validate_summary_groups_islands_by_cause():
     ]
     worst = [name for name, _ in report_mod.worst_islands(r)]
     assert worst == [f"object 0 / island {i} (mirrored)" for i in (19, 18, 17, 16, 15)]
-    text = printed(report_mod.terminal_report(report))
+    text = printed(terminal_report(report))
     assert "mitsuba: 24 of 50 UV islands disagree, by likely cause:" in text
     assert "  20 mirrored islands: green flipped: a lost handedness sign" in text
     assert "  4 islands (1 mirrored): tangent and bitangent swapped" in text
     assert "worst 5 of 50 UV islands" in text
     assert "island 14 " not in text and "island 30" not in text  # neither worst nor listed
     assert len(text.splitlines()) < 45
-    verbose = printed(report_mod.terminal_report(report, verbose=True))
+    verbose = printed(terminal_report(report, verbose=True))
     assert all(f"island {i}" in verbose for i in range(50))
     assert "mitsuba / object 0 / island 21: tangent and bitangent swapped" in verbose
 
@@ -375,9 +377,9 @@ def test_validate_summary_on_the_mirrored_panel(tmp_path):
     """scenes/mirrored.yaml at a fifth of its size, through the CLI."""
     import yaml
 
-    scene = yaml.safe_load((REPO / "scenes" / "mirrored.yaml").read_text())
+    scene = yaml.safe_load((DATA / "scenes" / "mirrored.yaml").read_text())
     for key in ("mesh", "albedo", "normal_map"):
-        scene["objects"][0][key] = str((REPO / "scenes" / scene["objects"][0][key]).resolve())
+        scene["objects"][0][key] = str((DATA / "scenes" / scene["objects"][0][key]).resolve())
     scene["camera"].update(width=128, height=80)
     config = tmp_path / "mirrored.yaml"
     config.write_text(yaml.safe_dump(scene))

@@ -1,5 +1,5 @@
-"""The analytic first hit (`nmcompare.first_hit`) against Mitsuba's own Embree hit: the same
-triangle, distance, barycentrics and surface interaction for rays from outside and inside,
+"""The analytic first hit (`nmcompare.rendering.polytope`) against Mitsuba's own Embree hit:
+the same triangle, distance, barycentrics and surface interaction for rays from outside and inside,
 on polytopes of 4 to 24 triangles at scales 1e-3 to 1e3; the plan takes it only where it is
 allowed to; and the plan's images with it equal those with Embree sample for sample."""
 
@@ -9,22 +9,23 @@ import types
 
 import numpy as np
 import pytest
-from conftest import REPO, TEXTURES, scene_dict
+from conftest import DATA, TEXTURES, scene_dict
 from polytopes import icosphere, prism, tetrahedron
 
-from nmcompare import first_hit
-from nmcompare.backend import load_mitsuba
-from nmcompare.config import load_config
-from nmcompare.convex_integrator import convex_integrator
-from nmcompare.mesh_files import load_mesh_file
-from nmcompare.meshes import Mesh, cube, transform_matrix, transformed
-from nmcompare.plan import make_plan
-from nmcompare.scene import build_scene, mitsuba_mesh, prepare_objects
+from nmcompare.core.backend import load_mitsuba
+from nmcompare.core.meshes import Mesh, cube, transform_matrix, transformed
+from nmcompare.io.mesh_files import load_mesh_file
+from nmcompare.rendering import polytope as first_hit
+from nmcompare.rendering.convex_integrator import convex_integrator
+from nmcompare.rendering.plan import make_plan
+from nmcompare.scene.build import build_scene, mitsuba_mesh
+from nmcompare.scene.config import load_config
+from nmcompare.scene.prepare import prepare_objects
 
 mi = load_mitsuba()
 import drjit as dr  # noqa: E402  (after load_mitsuba: it picks the LLVM)
 
-T_JUNCTION_CUBE = REPO / "res" / "meshes" / "mirrored_seam_cube.obj"
+T_JUNCTION_CUBE = DATA / "meshes" / "mirrored_seam_cube.obj"
 
 
 def t_junction_cube() -> Mesh:

@@ -1,10 +1,10 @@
-"""White furnace: each mode's energy against its derived expected value (nmcompare.furnace)."""
+"""White furnace: each mode's energy against its derived value (nmcompare.checks.furnace)."""
 
 from __future__ import annotations
 
 import pytest
 
-from nmcompare.furnace import cut_lobe_albedo, run_furnace
+from nmcompare.checks.furnace import cut_lobe_albedo, run_furnace
 
 
 def test_cut_lobe_albedo_is_one_plus_cos_over_two():
@@ -62,7 +62,7 @@ def test_furnace_check_fails_a_row_off_its_derived_value():
     standard errors, so 4 s.e. off passes and 5 s.e. off fails."""
     import numpy as np
 
-    from nmcompare.furnace import FurnaceFigures, FurnaceReport, FurnaceRow
+    from nmcompare.checks.furnace import FurnaceFigures, FurnaceReport, FurnaceRow
 
     settings = {"width": 32, "spp": 4, "seeds": 16}
     row = FurnaceRow("tilt", "tbn")

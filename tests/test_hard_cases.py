@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import REPO
 
-from nmcompare.config import load_config
-from nmcompare.render import render
-from nmcompare.scene import prepare_objects
-from nmcompare.validate import validate
+from nmcompare.checks.validate import validate
+from nmcompare.data import ROOT as DATA
+from nmcompare.rendering.renderer import render
+from nmcompare.scene.config import load_config
+from nmcompare.scene.prepare import prepare_objects
 
-HARD = sorted((REPO / "scenes" / "hard").glob("*.yaml"))
+HARD = sorted((DATA / "scenes" / "hard").glob("*.yaml"))
 
 # What Mitsuba 3.9.1's normalmap does on each case (its frame: s = dp/du, t = n x s).
 EXPECT_MITSUBA = {

@@ -21,13 +21,13 @@ import pytest
 import yaml
 from conftest import scene_dict
 
-from nmcompare import config as config_mod
-from nmcompare.config import load_config, parse_config
-from nmcompare.errors import UserError
-from nmcompare.mesh_files import load_mesh_file
-from nmcompare.scene import prepare_objects
+from nmcompare.core.errors import UserError
+from nmcompare.io.mesh_files import load_mesh_file
+from nmcompare.scene import config as config_mod
+from nmcompare.scene.config import load_config, parse_config
+from nmcompare.scene.prepare import prepare_objects
 
-CLI = [sys.executable, "-m", "nmcompare.cli"]
+CLI = [sys.executable, "-m", "nmcompare"]
 
 
 def refused(text_or_dict, *words, path="scene.yaml") -> str:
@@ -522,7 +522,7 @@ def test_a_constant_albedo_above_one_is_refused():
 def test_an_exr_albedo_outside_zero_one_is_refused(tmp_path):
     import OpenEXR
 
-    from nmcompare.textures import load_albedo
+    from nmcompare.io.textures import load_albedo
 
     pixels = np.full((4, 4), 0.5, np.float32)
     channels = {"R": pixels, "G": pixels * 3.0, "B": pixels}  # G = 1.5

@@ -15,13 +15,14 @@ from pathlib import Path
 import pytest
 from asset_files import write_box
 
-from nmcompare import library
-from nmcompare.errors import UserError
-from nmcompare.mesh_files import load_mesh_file
-from nmcompare.validate import uv_islands
+from nmcompare.assets import library
+from nmcompare.checks.validate import uv_islands
+from nmcompare.core.errors import UserError
+from nmcompare.data import ROOT as DATA
+from nmcompare.io.mesh_files import load_mesh_file
 
 REPO = Path(__file__).resolve().parents[1]
-MESHES = REPO / "res" / "meshes"
+MESHES = DATA / "meshes"
 MESH_WORKER = "test_library:mesh_row"
 
 
@@ -209,7 +210,7 @@ ASSET_FLAGS = ("--views", "2", "--size", "32")  # two opposite diagonals see all
 
 def nmcompare(*args, env=None):
     return subprocess.run(
-        [sys.executable, "-m", "nmcompare.cli", "validate", *map(str, args)],
+        [sys.executable, "-m", "nmcompare", "validate", *map(str, args)],
         capture_output=True, text=True, env={**os.environ, **(env or {})},
     )  # fmt: skip
 
@@ -269,7 +270,7 @@ def test_serial_gives_the_same_json(boxes, two_jobs, tmp_path):
 def test_a_dask_local_cluster_gives_the_same_json(boxes, two_jobs, tmp_path):
     import distributed  # in the dev extra, so CI runs this test
 
-    from nmcompare.asset import AssetOptions
+    from nmcompare.assets.asset import AssetOptions
 
     with (
         distributed.LocalCluster(
@@ -341,7 +342,7 @@ def test_sigterm_stops_every_worker(folder, tmp_path):
     import psutil
 
     proc = subprocess.Popen(
-        [sys.executable, "-m", "nmcompare.cli", "validate", folder / "quad.obj",
+        [sys.executable, "-m", "nmcompare", "validate", folder / "quad.obj",
          folder / "sub", "--out", tmp_path / "out"],
         env={**os.environ, "NMCOMPARE_TEST_HANG_ON": "quad.obj"},
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,

@@ -13,9 +13,10 @@ from pathlib import Path
 import pytest
 from conftest import REPO, scene_dict
 
-from nmcompare import llvm
-from nmcompare.errors import UserError
-from nmcompare.llvm import ENV_VAR, MIN_VERSION, find_libllvm, inspect, version_from_name
+from nmcompare.core import llvm
+from nmcompare.core.errors import UserError
+from nmcompare.core.llvm import ENV_VAR, MIN_VERSION, find_libllvm, inspect, version_from_name
+from nmcompare.data import ROOT as DATA
 
 STOCK_LLVM_15 = "/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1"
 STOCK_LLVM_14 = "/usr/lib/x86_64-linux-gnu/libLLVM-14.so.1"
@@ -140,7 +141,7 @@ def test_cli_with_llvm_15_exits_cleanly_instead_of_aborting(tmp_path, how):
     """The real trap: LLVM 15 would abort the process at the first render."""
     given = STOCK_LLVM_15 if how == "file" else link(tmp_path / "libLLVM.so", STOCK_LLVM_15)
     proc = subprocess.run(
-        [sys.executable, "-m", "nmcompare.cli", "render", REPO / "scenes" / "cube.yaml", "--out",
+        [sys.executable, "-m", "nmcompare", "render", DATA / "scenes" / "cube.yaml", "--out",
          tmp_path / "out"],
         capture_output=True, text=True, env=clean_env(DRJIT_LIBLLVM_PATH=str(given)), cwd=REPO,
     )  # fmt: skip
@@ -156,9 +157,9 @@ for name in sys.argv[2].split(","):
     __import__(name)
 import drjit
 print("drjit-llvm", drjit.detail.llvm_version()[0], flush=True)
-from nmcompare.config import load_config
-from nmcompare.errors import UserError
-from nmcompare.render import render
+from nmcompare.scene.config import load_config
+from nmcompare.core.errors import UserError
+from nmcompare.rendering.renderer import render
 try:
     result = render(load_config(sys.argv[1]))
 except UserError as err:
@@ -236,7 +237,7 @@ def test_cli_without_any_usable_llvm_is_one_sentence(tmp_path):
         "import sys; sys.prefix = sys.argv[1]; import nmcompare.cli as cli;"
         "sys.exit(cli.main(['render', sys.argv[2], '--out', sys.argv[3]]))"
     )
-    args = [tmp_path / "empty", REPO / "scenes" / "cube.yaml", tmp_path / "out"]
+    args = [tmp_path / "empty", DATA / "scenes" / "cube.yaml", tmp_path / "out"]
     proc = subprocess.run(
         [sys.executable, "-c", code, *map(str, args)], capture_output=True, text=True,
         env=clean_env(), cwd=REPO,

@@ -12,12 +12,13 @@ import numpy as np
 import pytest
 import trimesh
 
-from nmcompare.errors import UserError
-from nmcompare.mesh_files import load_mesh_file
-from nmcompare.tangents import compute_tangents, split_by_corner_tangents
+from nmcompare.core.errors import UserError
+from nmcompare.core.tangents import compute_tangents, split_by_corner_tangents
+from nmcompare.data import ROOT as DATA
+from nmcompare.io.mesh_files import load_mesh_file
 
 RES = Path(__file__).resolve().parents[1] / "res"
-MESHES = RES / "meshes"
+MESHES = DATA / "meshes"
 WHERE = "scenes/x.yaml: objects[0].mesh"
 
 
@@ -483,7 +484,7 @@ def test_hard_case_meshes_contain_their_hard_cases():
 
 
 def _panel_gltf(tmp_path, edit):
-    doc = json.loads((RES / "meshes" / "tangent_panel.gltf").read_text())
+    doc = json.loads((DATA / "meshes" / "tangent_panel.gltf").read_text())
     edit(doc)
     path = tmp_path / "edited.gltf"
     path.write_text(json.dumps(doc))

@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 from test_shaders import quad_object, unit, vec
 
-from nmcompare.backend import load_mitsuba
-from nmcompare.conventions import encode_normals
+from nmcompare.core.backend import load_mitsuba
+from nmcompare.core.conventions import encode_normals
+from nmcompare.data import ROOT as DATA
 from nmcompare.modes import microfacet
-from nmcompare.scene import mitsuba_mesh
+from nmcompare.scene.build import mitsuba_mesh
 
 mi = load_mitsuba()
 import drjit as dr  # noqa: E402
@@ -183,13 +184,12 @@ def test_viewer_behind_the_surface_sees_black():
 
 def test_microfacet_mapped_normal_agrees_with_the_raster():
     """Its mapped normal is tbn's: `validate` applies and agrees on the lab's cube."""
-    from conftest import REPO
 
-    from nmcompare.config import load_config
-    from nmcompare.scene import prepare_objects
-    from nmcompare.validate import validate
+    from nmcompare.checks.validate import validate
+    from nmcompare.scene.config import load_config
+    from nmcompare.scene.prepare import prepare_objects
 
-    config = load_config(REPO / "scenes" / "cube.yaml")
+    config = load_config(DATA / "scenes" / "cube.yaml")
     config.scene.camera.width = config.scene.camera.height = 96
     objects = prepare_objects(config)
     report = validate(config, objects, modes=["microfacet"], shading_check=False)

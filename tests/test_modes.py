@@ -8,11 +8,15 @@ import numpy as np
 import pytest
 from conftest import scene_dict
 
-from nmcompare import cli, config, modes, validate
-from nmcompare.backend import load_mitsuba
-from nmcompare.config import load_config
-from nmcompare.errors import UserError
-from nmcompare.scene import prepare_objects, shading_for
+from nmcompare import modes
+from nmcompare.checks import validate
+from nmcompare.cli import common as cli
+from nmcompare.core.backend import load_mitsuba
+from nmcompare.core.errors import UserError
+from nmcompare.scene import config
+from nmcompare.scene.build import shading_for
+from nmcompare.scene.config import load_config
+from nmcompare.scene.prepare import prepare_objects
 
 mi = load_mitsuba()
 
@@ -31,7 +35,8 @@ def test_registry_is_what_every_command_reads():
 
 def test_one_module_per_mode():
     package = Path(modes.__file__).parent
-    modules = {p.stem for p in package.glob("*.py")} - {"__init__", "base"}
+    shared = {"__init__", "base", "texture", "perturbed"}  # what every mode builds on
+    modules = {p.stem for p in package.glob("*.py")} - shared
     assert modules == set(modes.NAMES)
 
 

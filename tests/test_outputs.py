@@ -1,7 +1,7 @@
 """Outputs as a set: a failure or a signal leaves the earlier set or the whole new one.
 
 Signals are sent at fixed points of the write through the `NMCOMPARE_TEST_SIGNAL_AT` hook
-(`nmcompare.outputs.signal_hook`), never by timing.
+(`nmcompare.io.outputs.signal_hook`), never by timing.
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ import yaml
 from conftest import TEXTURES, scene_dict
 
 from nmcompare import cli
-from nmcompare.errors import UserError
-from nmcompare.outputs import LOCK_NAME, TEST_HOOK, OutputSet, atomic_write, output_lock
+from nmcompare.core.errors import UserError
+from nmcompare.io.outputs import LOCK_NAME, TEST_HOOK, OutputSet, atomic_write, output_lock
 
 EARLIER = {"test.exr": b"earlier exr bytes", "test.png": b"earlier png bytes"}
 
@@ -219,7 +219,7 @@ def test_a_folder_in_the_way_is_refused_before_rendering(tiny_scene, tmp_path, c
 
 
 def test_a_full_disk_through_the_cli(tiny_scene, tmp_path, monkeypatch, capsys):
-    from nmcompare import preview
+    from nmcompare.io import preview
 
     class FullDisk:
         def save(self, path, fmt):
@@ -252,7 +252,7 @@ def test_sigterm_in_a_real_process(tiny_scene, tmp_path):
     out = tmp_path / "out"
     before = earlier_set(out)
     proc = subprocess.run(
-        [sys.executable, "-m", "nmcompare.cli", "render", tiny_scene, "--out", out],
+        [sys.executable, "-m", "nmcompare", "render", tiny_scene, "--out", out],
         capture_output=True, text=True, env={**os.environ, TEST_HOOK: "stage:test.exr:SIGTERM"},
     )  # fmt: skip
     assert proc.returncode == 143, proc.stderr

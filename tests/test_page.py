@@ -20,8 +20,10 @@ import numpy as np
 import pytest
 from conftest import REPO, TEXTURES, scene_dict
 
-from nmcompare import bench, exr, page
+from nmcompare.checks import bench
 from nmcompare.cli import main
+from nmcompare.io import exr
+from nmcompare.present import page
 
 CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACTS = REPO / "test-artifacts" / "page"
@@ -420,7 +422,7 @@ def test_a_corrupt_output_is_one_sentence_and_nothing_is_written(
 def test_an_exr_too_large_for_memory_is_refused_from_its_header(
     outputs, tmp_path, capsys, monkeypatch
 ):
-    from nmcompare import budget
+    from nmcompare.core import budget
 
     shutil.copy(outputs / "cube.exr", tmp_path / "cube.exr")
     channels = len(exr.read_layers(outputs / "cube.exr")[0])
@@ -451,15 +453,19 @@ def test_open_hands_the_file_url_to_the_browser(outputs, tmp_path, monkeypatch):
 
 
 def test_the_page_files_are_package_data():
-    """A non-editable install ships what `page_asset` reads (pyproject's package-data)."""
+    """A non-editable install ships every file the package reads (pyproject's package-data):
+    the page's template, script and style, and the packaged scenes, textures and meshes."""
     import tomllib
 
     globs = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"][
         "package-data"
     ]["nmcompare"]
-    folder = REPO / "nmcompare" / "templates"
-    shipped = {p.name for g in globs for p in (REPO / "nmcompare").glob(g)}
-    assert shipped == {p.name for p in folder.iterdir()} >= {"index.html.j2", "page.js", "page.css"}
+    package = REPO / "nmcompare"
+    shipped = {p for g in globs for p in package.glob(g)}
+    files = {p for p in package.rglob("*") if p.is_file() and p.suffix not in (".py", ".pyc")}
+    assert shipped == files
+    names = {p.name for p in shipped}
+    assert names >= {"index.html.j2", "page.js", "page.css", "cube.yaml", "cube_normal.png"}
     assert re.search(r"\bfetch\(|https?://", page.page_asset("page.js")) is None  # no network
 
 

@@ -14,7 +14,7 @@ import itertools
 
 import numpy as np
 import pytest
-from conftest import REPO, TEXTURES, scene_dict
+from conftest import DATA, TEXTURES, scene_dict
 from scipy import stats
 from test_radiance import (
     ALBEDO,
@@ -26,12 +26,13 @@ from test_radiance import (
 )
 
 from nmcompare import modes
-from nmcompare.backend import load_mitsuba
-from nmcompare.config import load_config
-from nmcompare.convex_integrator import convex_integrator
-from nmcompare.plan import FULL_DEPTH, make_plan
-from nmcompare.render import render
-from nmcompare.scene import build_scene, prepare_objects
+from nmcompare.core.backend import load_mitsuba
+from nmcompare.rendering.convex_integrator import convex_integrator
+from nmcompare.rendering.plan import FULL_DEPTH, make_plan
+from nmcompare.rendering.renderer import render
+from nmcompare.scene.build import build_scene
+from nmcompare.scene.config import load_config
+from nmcompare.scene.prepare import prepare_objects
 
 mi = load_mitsuba()
 
@@ -75,7 +76,7 @@ def plan_images(config, objects, mode, name, spp=4, integrator=None):
     ("path", "size"), [("scenes/cube.yaml", (32, 32)), ("scenes/mirrored.yaml", (40, 25))]
 )
 def test_auto_equals_full_within_noise(path, size):
-    config = small(load_config(REPO / path), *size)
+    config = small(load_config(DATA / path), *size)
     objects = prepare_objects(config)
     for mode in modes.NAMES:
         auto = plan_images(config, objects, mode, "auto")
@@ -161,7 +162,7 @@ def test_plan_takes_the_environment_in_closed_form_or_by_mis(write_scene):
 def test_plan_keeps_mis_for_mitsuba_on_smooth_normals(write_scene):
     """A convex mesh with interpolated normals: Mitsuba's normalmap bounds its lobe by the
     interpolated normal, not n_g, so its lune is not the closed form's."""
-    from nmcompare import plan as plan_module
+    from nmcompare.rendering import plan as plan_module
 
     config = load_config(write_scene(scene_dict(lights=[{"type": "constant"}])))
     objects = prepare_objects(config)
@@ -186,7 +187,7 @@ def test_sampler_decision(write_scene):
     assert "32 spp is not a power of 4" in decisions(plan)["sampler"]
     assert make_plan(config, objects, command="bench").sampler == "independent"
     assert make_plan(config, objects, name="full").sampler == "independent"
-    panel = load_config(REPO / "scenes/mirrored.yaml")
+    panel = load_config(DATA / "scenes/mirrored.yaml")
     assert make_plan(panel, prepare_objects(panel)).sampler == "independent"
 
 
@@ -194,7 +195,7 @@ def test_lune_formula():
     """(1 / pi) * integral over H(n_g) of max(0, n_s . w) dw = (1 + n_s . n_g) / 2, n_s
     below the geometric horizon included: the quadrature to 1e-10 and, independently, a
     Monte Carlo estimate over uniform directions within 5 standard errors."""
-    from nmcompare.convex_integrator import lune_factor
+    from nmcompare.rendering.convex_integrator import lune_factor
 
     c = np.linspace(-1.0, 1.0, 201)
     np.testing.assert_allclose(lune_factor(c), (1.0 + c) / 2.0, atol=1e-10)
@@ -214,7 +215,7 @@ def test_shadowed_lune_table_is_mitsubas_normalmap_integrated():
     `bsdf.eval` (albedo 1) integrated over the hemisphere by a midpoint rule, to 2e-4."""
     import drjit as dr
 
-    from nmcompare.convex_integrator import TABLE_SIZE, lune_factor, lune_factor_table
+    from nmcompare.rendering.convex_integrator import TABLE_SIZE, lune_factor, lune_factor_table
 
     n = 1024  # midpoint rule in (cos theta, phi) over the hemisphere of n_g = z
     mu = (np.arange(n) + 0.5) / n
@@ -286,7 +287,7 @@ def test_closed_form_environment_equals_mis_within_noise(write_scene, mode):
 def test_closed_form_z_test_has_teeth(write_scene):
     """A 60-degree tilt under `mitsuba`: its shadowed closed form passes against MIS, the
     Lambert form (the shadowing term ignored) fails."""
-    from nmcompare.furnace import tilt_texel
+    from nmcompare.checks.furnace import tilt_texel
 
     config = env_only_config(write_scene, "mitsuba", tilt_texel(60.0))
     closed, mis = closed_and_mis(config, "mitsuba")
@@ -347,7 +348,7 @@ def test_identical_modes_are_rendered_once(write_scene):
 
 
 def test_plan_visibility_and_depth_decisions(write_scene):
-    panel = load_config(REPO / "scenes/mirrored.yaml")
+    panel = load_config(DATA / "scenes/mirrored.yaml")
     plan = make_plan(panel, prepare_objects(panel))
     assert plan.integrator == "path" and "not convex" in plan.decisions[0].reason
     scene = scene_dict()
@@ -378,7 +379,7 @@ def test_convex_integrator_reproduces_analytic_radiance(write_scene, shadowing):
     """One sample at each pixel centre, both ways to shade: delta lights alone give the
     closed form to 1e-5; with a constant environment the closed forms add L a K(n_s . n_g)
     (K = (1 + c) / 2, or the shadowed lune for mitsuba), to 1e-5 as well."""
-    from nmcompare.convex_integrator import lune_factor
+    from nmcompare.rendering.convex_integrator import lune_factor
 
     config = tilted_scene(write_scene, shadowing)
     result = render(config, spp=1)  # for the face masks and first-hit positions
@@ -470,8 +471,8 @@ def test_cli_plan_prints_each_decision(write_scene, capsys):
 
 @pytest.mark.parametrize("name", ["auto", "full"])
 def test_render_records_the_plan_in_the_exr(write_scene, tmp_path, name):
-    from nmcompare import exr
     from nmcompare.cli import main
+    from nmcompare.io import exr
 
     scene = scene_dict(modes=["flat", "tbn"])
     scene["camera"].update(width=16, height=16)
@@ -510,7 +511,7 @@ def test_tbn_tangent_interpolant_matches_eval_attribute():
     tangents vary over every triangle."""
     import drjit as dr
 
-    from nmcompare.shaders import SIGN_ATTRIBUTE, TANGENT_ATTRIBUTE, shader_classes
+    from nmcompare.modes.tbn import SIGN_ATTRIBUTE, TANGENT_ATTRIBUTE, bsdf_class
 
     rng = np.random.default_rng(7)
     positions = rng.normal(size=(30, 3)) + np.array([0.0, 0.0, 5.0])
@@ -524,8 +525,7 @@ def test_tbn_tangent_interpolant_matches_eval_attribute():
     signs = rng.choice([-1.0, 1.0], size=30).astype(np.float32)
     mesh.add_attribute(TANGENT_ATTRIBUTE, 3, mi.Float(tangents.ravel()))
     mesh.add_attribute(SIGN_ATTRIBUTE, 1, mi.Float(signs))
-    classes = shader_classes(mi.variant())
-    bsdf = classes.TangentSpaceBSDF(
+    bsdf = bsdf_class(mi.variant())(
         mi.load_dict({"type": "diffuse"}), mi.load_dict({"type": "uniform", "value": 0.5})
     )
     bsdf.bind(mesh)

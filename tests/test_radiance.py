@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from conftest import TEXTURES, scene_dict
 
-from nmcompare.config import load_config
-from nmcompare.conventions import encode_normals
-from nmcompare.meshes import CUBE_FACES
-from nmcompare.render import render
+from nmcompare.core.conventions import encode_normals
+from nmcompare.core.meshes import CUBE_FACES
+from nmcompare.rendering.renderer import render
+from nmcompare.scene.config import load_config
 
 ALBEDO = np.array([0.6, 0.5, 0.4])
 IRRADIANCE = np.array([2.0, 1.5, 1.0])

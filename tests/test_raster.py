@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from nmcompare import raster as R
-from nmcompare.conventions import FLAT_TEXEL, encode_normals, uv_to_mitsuba
+from nmcompare.checks import raster as R
+from nmcompare.core.conventions import FLAT_TEXEL, encode_normals, uv_to_mitsuba
 
 W, H = 64, 48  # non-square on purpose: an aspect or fov-axis bug shows up as misalignment
 CAM = R.RasterCamera(
@@ -99,8 +99,8 @@ def angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def mi():
-    from nmcompare.backend import load_mitsuba
-    from nmcompare.errors import UserError
+    from nmcompare.core.backend import load_mitsuba
+    from nmcompare.core.errors import UserError
 
     try:
         return load_mitsuba()

@@ -11,8 +11,9 @@ import pytest
 from conftest import scene_dict
 from PIL import Image
 
-from nmcompare import relief
-from nmcompare.conventions import FLAT_TEXEL, decode_normals
+from nmcompare.core import relief
+from nmcompare.core.conventions import FLAT_TEXEL, decode_normals
+from nmcompare.data import ROOT as DATA
 
 RES = Path(__file__).resolve().parents[1] / "res"
 
@@ -35,7 +36,7 @@ def _centred(h):
 def test_brick_map_integrates_to_the_height_it_was_made_from(mt):
     """The committed 8-bit map against make_textures' float64 height: measured RMS 0.0052
     texels, max 0.023 (8-bit rounding of the slopes), residual 0.13 degrees."""
-    texels = np.asarray(Image.open(RES / "texture" / "cube_normal.png").convert("RGB")) / 255.0
+    texels = np.asarray(Image.open(DATA / "textures" / "cube_normal.png").convert("RGB")) / 255.0
     field = relief.integrate_normal_map(texels)
     assert field.height.dtype == np.float32 and field.height.min() == 0.0
     error = _centred(field.height) - _centred(mt.height())
@@ -102,15 +103,15 @@ def test_decoded_normals_follow_the_conventions_module():
 
 
 def test_cube_texel_size_is_face_width_over_texels():
-    from nmcompare.meshes import cube
+    from nmcompare.core.meshes import cube
 
     assert relief.world_scale(cube(), 512, 512, None, "s.yaml: objects[0]") == 2.0 / 512
     assert relief.world_scale(cube(), 512, 512, 3.0, "s.yaml: objects[0]") == 3 * 2.0 / 512
 
 
 def test_stretched_uvs_are_refused_unless_height_scale_is_set():
-    from nmcompare.errors import UserError
-    from nmcompare.meshes import cube, transform_matrix, transformed
+    from nmcompare.core.errors import UserError
+    from nmcompare.core.meshes import cube, transform_matrix, transformed
 
     stretched = transformed(cube(), transform_matrix(scale=(1.0, 1.0, 3.0)))
     with pytest.raises(UserError) as error:
@@ -138,7 +139,7 @@ def small_map(mt, tmp_path_factory):
 
 
 def _relief_cube(texels, resolution=1, seal=True, gain=1.0):
-    from nmcompare.meshes import cube
+    from nmcompare.core.meshes import cube
 
     field = relief.integrate_normal_map(texels)
     rows, cols = field.height.shape
@@ -159,7 +160,7 @@ def test_cube_relief_sizes():
 
 def _misses(positions, faces, rays=100_000):
     """Rays from a sphere of radius 5 toward the centre that hit nothing."""
-    from nmcompare.backend import load_mitsuba
+    from nmcompare.core.backend import load_mitsuba
 
     mi = load_mitsuba("llvm_ad_rgb")
     import drjit as dr
@@ -195,8 +196,8 @@ def test_face_normals_per_texel_match_the_map(small_map):
     frame (T, B = N x T, N), against the decoded texel: measured median 0.28 degrees,
     p95 1.2 away from the border ring on the +x face (the lattice's corner heights smooth
     the bevels a little); the ring holds the seal's walls down to height 0."""
-    from nmcompare.conventions import uv_to_pixel
-    from nmcompare.meshes import CUBE_FACES
+    from nmcompare.core.conventions import uv_to_pixel
+    from nmcompare.core.meshes import CUBE_FACES
 
     texels, _, _ = small_map
     mesh = _relief_cube(texels)
@@ -249,9 +250,9 @@ def _head_on(path, direction, modes=("tbn", "displaced"), spp=16):
 
 
 def test_plan_traces_displaced_and_keeps_the_convex_integrator_for_the_rest(small_map, write_scene):
-    from nmcompare.config import load_config
-    from nmcompare.plan import make_plan
-    from nmcompare.scene import prepare_objects
+    from nmcompare.rendering.plan import make_plan
+    from nmcompare.scene.config import load_config
+    from nmcompare.scene.prepare import prepare_objects
 
     config = load_config(write_scene(_head_on(small_map[1], (0, 0, -1))))
     plan = make_plan(config, prepare_objects(config))
@@ -265,8 +266,8 @@ def head_on_renders(small_map, tmp_path_factory):
     """tbn and displaced at normal incidence and at 80 degrees from the face's normal."""
     import yaml
 
-    from nmcompare.config import load_config
-    from nmcompare.render import render
+    from nmcompare.rendering.renderer import render
+    from nmcompare.scene.config import load_config
 
     folder = tmp_path_factory.mktemp("relief_renders")
     grazing = np.radians(80.0)
@@ -293,7 +294,7 @@ def test_normal_incidence_displaced_matches_tbn(head_on_renders):
 
 def _vertical_joints(result, layout):
     """Pixels whose first hit is in a mortar joint between two bricks of one course."""
-    from nmcompare.conventions import uv_to_pixel
+    from nmcompare.core.conventions import uv_to_pixel
 
     side = layout["mortar"].shape[0]
     xy = np.floor(uv_to_pixel(result.first_hit.uv, side, side)).astype(int) % side

@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from nmcompare.conventions import decode_normals
+from nmcompare.core.conventions import decode_normals
+from nmcompare.data import ROOT as DATA
 
 RES = Path(__file__).resolve().parents[1] / "res"
-TEXTURES = RES / "texture"
+TEXTURES = DATA / "textures"
 NAMES = ("cube_diffuse.png", "cube_normal.png")
 
 

@@ -14,12 +14,17 @@ import pytest
 import trimesh
 from PIL import Image
 
-from nmcompare import meshes
-from nmcompare.config import MAX_IMAGE_SIZE
-from nmcompare.conventions import srgb_to_linear, texel_table
-from nmcompare.errors import UserError
-from nmcompare.meshes import Mesh, is_convex
-from nmcompare.textures import MAX_TEXTURE_PIXELS, PNG_SIGNATURE, load_albedo, load_normal_map
+from nmcompare.core import meshes
+from nmcompare.core.conventions import srgb_to_linear, texel_table
+from nmcompare.core.errors import UserError
+from nmcompare.core.meshes import Mesh, is_convex
+from nmcompare.io.textures import (
+    MAX_IMAGE_SIZE,
+    MAX_TEXTURE_PIXELS,
+    PNG_SIGNATURE,
+    load_albedo,
+    load_normal_map,
+)
 
 # ---------------------------------------------------------------------------------------
 # Convexity
@@ -294,7 +299,7 @@ def test_one_pixel_limit_for_every_png_depth_from_the_header(tmp_path, depth, co
 
 
 def test_pixel_limit_for_jpeg_and_exr(tmp_path, monkeypatch):
-    import nmcompare.textures as textures
+    import nmcompare.io.textures as textures
 
     monkeypatch.setattr(textures, "MAX_TEXTURE_PIXELS", 8 * 8 - 1)  # the same check, small
     jpeg = tmp_path / "a.jpg"

@@ -7,12 +7,15 @@ import pytest
 import yaml
 from conftest import TEXTURES, scene_dict
 
-from nmcompare.backend import load_mitsuba
-from nmcompare.config import parse_config
-from nmcompare.conventions import encode_normals
-from nmcompare.meshes import Mesh
-from nmcompare.scene import PreparedObject, build_scene, mitsuba_mesh, prepare_objects
-from nmcompare.shaders import BEND_EPSILON, shader_classes
+from nmcompare.core.backend import load_mitsuba
+from nmcompare.core.conventions import encode_normals
+from nmcompare.core.meshes import Mesh
+from nmcompare.modes import tbn
+from nmcompare.modes import texture as mode_texture
+from nmcompare.modes.perturbed import BEND_EPSILON
+from nmcompare.scene.build import build_scene, mitsuba_mesh
+from nmcompare.scene.config import parse_config
+from nmcompare.scene.prepare import PreparedObject, prepare_objects
 
 mi = load_mitsuba()
 import drjit as dr  # noqa: E402  (after load_mitsuba, which finds libLLVM)
@@ -45,10 +48,9 @@ def quad_object(texel, sign: float = 1.0) -> PreparedObject:
 
 def tbn_interaction(texel, wi_local, n: int, sign: float = 1.0):
     """A TangentSpaceBSDF and `n` copies of the interaction at the quad's centre."""
-    classes = shader_classes(mi.variant())
     obj = quad_object(texel, sign)
     texture = mi.load_dict({"type": "rgb", "value": [float(c) for c in texel]})
-    bsdf = classes.TangentSpaceBSDF(mi.load_dict({"type": "diffuse"}), texture)
+    bsdf = tbn.bsdf_class(mi.variant())(mi.load_dict({"type": "diffuse"}), texture)
     shape = mitsuba_mesh(mi, obj, bsdf)
     bsdf.bind(shape)
     scene = mi.load_dict({"type": "scene", "quad": shape})
@@ -159,7 +161,7 @@ def test_light_below_geometric_surface_is_blocked():
 
 def test_mitsuba_normal_matches_aov_sh_normal():
     """Our copy of Mitsuba's normalmap frame equals what its C++ sh_frame reports."""
-    from nmcompare.render import render
+    from nmcompare.rendering.renderer import render
 
     scene = scene_dict(
         objects=[
@@ -221,7 +223,7 @@ def test_textures_of_one_texel_array_share_one_packed_copy():
     np.testing.assert_array_equal(padded[..., :3], texels)
     assert np.all(padded[..., 3] == 0)
 
-    packed_texels = shader_classes(mi.variant()).packed_texels
+    packed_texels = mode_texture.classes(mi.variant()).packed_texels
     held = weakref.ref(a.held)
     del a, b
     gc.collect()
@@ -239,7 +241,7 @@ def test_textures_of_one_texel_array_share_one_packed_copy():
 def test_affine_interpolants_by_chunks_equal_all_at_once():
     """Chunking the float64 work over faces (to bound its temporaries) changes no bit,
     degenerate triangles included."""
-    from nmcompare.shaders import affine_interpolants
+    from nmcompare.modes.tbn import affine_interpolants
 
     rng = np.random.default_rng(6)
     positions, values = rng.normal(size=(50, 3)), rng.normal(size=(50, 4))

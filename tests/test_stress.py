@@ -9,14 +9,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import REPO
 from PIL import Image
 
-from nmcompare import cli, stress
-from nmcompare.errors import UserError
-from nmcompare.scene import prepare_objects
+from nmcompare import cli
+from nmcompare.checks import stress
+from nmcompare.core.errors import UserError
+from nmcompare.data import ROOT as DATA
+from nmcompare.scene.prepare import prepare_objects
 
-HARD = sorted(p.stem for p in (REPO / "scenes" / "hard").glob("*.yaml"))
+HARD = sorted(p.stem for p in (DATA / "scenes" / "hard").glob("*.yaml"))
 
 
 @pytest.fixture(scope="module")
@@ -132,7 +133,7 @@ def test_a_nan_makes_stress_exit_1(tmp_path, monkeypatch):
 def test_bound_on_the_cube():
     """A point light 2 above the top face's centre, a directional light straight down,
     environment 0.1: E_geo = I h / r^3 = I / 4 (and 1), E_perp the same here."""
-    from nmcompare.config import parse_config
+    from nmcompare.scene.config import parse_config
 
     scene = stress._scene("b", 8, 1, lights=[
         {"type": "point", "position": [0.0, 3.0, 0.0], "intensity": [8.0, 8.0, 8.0]},
@@ -163,7 +164,7 @@ def test_compare_means_has_teeth():
 
 def test_long_accumulation_check_on_a_small_image():
     """The long case's path (render, two short runs with other seeds, z-test), small."""
-    from nmcompare.render import render
+    from nmcompare.rendering.renderer import render
 
     with_long = [c for c in stress.build_cases(False, Path("/tmp")) if c.long]
     assert len(with_long) == 1 and with_long[0].config.scene.camera.width == 1024
@@ -179,8 +180,8 @@ def test_long_accumulation_check_on_a_small_image():
 
 
 def test_nan_texels_and_zero_vectors_keep_their_errors(tmp_path):
-    from nmcompare import exr
-    from nmcompare.config import parse_config
+    from nmcompare.io import exr
+    from nmcompare.scene.config import parse_config
 
     texels = np.full((4, 4, 3), 0.5, np.float32)
     texels[..., 2] = 1.0

@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from nmcompare.conventions import bitangent, uv_area_sign
-from nmcompare.tangents import METHODS, compute_tangents, split_by_corner_tangents
+from nmcompare.core.conventions import bitangent, uv_area_sign
+from nmcompare.core.tangents import METHODS, compute_tangents, split_by_corner_tangents
 
 Z = (0.0, 0.0, 1.0)
 

@@ -9,12 +9,12 @@ import yaml
 from conftest import TEXTURES, scene_dict
 from PIL import Image
 
-from nmcompare.config import load_config
-from nmcompare.conventions import decode_normals, srgb_to_linear
-from nmcompare.errors import UserError
-from nmcompare.render import mode_normals
-from nmcompare.scene import prepare_objects
-from nmcompare.textures import load_albedo, load_normal_map
+from nmcompare.core.conventions import decode_normals, srgb_to_linear
+from nmcompare.core.errors import UserError
+from nmcompare.io.textures import load_albedo, load_normal_map
+from nmcompare.rendering.renderer import mode_normals
+from nmcompare.scene.config import load_config
+from nmcompare.scene.prepare import prepare_objects
 
 PNG = TEXTURES / "cube_normal.png"
 
@@ -86,7 +86,7 @@ def test_directx_scene_renders_the_same_normals(tmp_path):
 def test_16_bit_png_keeps_16_bits(tmp_path):
     import png
 
-    from nmcompare.textures import read_image
+    from nmcompare.io.textures import read_image
 
     rng = np.random.default_rng(0)
     values = rng.integers(0, 65536, size=(6, 5, 3), dtype=np.uint16)

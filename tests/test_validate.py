@@ -10,15 +10,15 @@ import sys
 import numpy as np
 import pytest
 import yaml
-from conftest import REPO
 
-from nmcompare import exr
-from nmcompare.config import load_config, parse_config
-from nmcompare.meshes import Mesh
-from nmcompare.scene import prepare_objects
-from nmcompare.validate import angles_deg, uv_islands, validate
+from nmcompare.checks.validate import angles_deg, uv_islands, validate
+from nmcompare.core.meshes import Mesh
+from nmcompare.data import ROOT as DATA
+from nmcompare.io import exr
+from nmcompare.scene.config import load_config, parse_config
+from nmcompare.scene.prepare import prepare_objects
 
-CUBE = REPO / "scenes" / "cube.yaml"
+CUBE = DATA / "scenes" / "cube.yaml"
 
 
 @pytest.fixture(scope="module")
@@ -95,8 +95,8 @@ def mirrored_cube_config(tmp_path):
     scene = yaml.safe_load(CUBE.read_text())
     scene["name"] = "mirrored_cube"
     obj = scene["objects"][0]
-    obj["albedo"] = str(REPO / "res" / "texture" / "cube_diffuse.png")
-    obj["normal_map"] = str(REPO / "res" / "texture" / "cube_normal.png")
+    obj["albedo"] = str(DATA / "textures" / "cube_diffuse.png")
+    obj["normal_map"] = str(DATA / "textures" / "cube_normal.png")
     obj["transform"] = {"scale": [-1.0, 1.0, 1.0]}  # mirrors geometry, so UVs: w = -1
     scene["camera"].update(width=160, height=160)
     path = tmp_path / "mirrored.yaml"
@@ -108,7 +108,7 @@ def test_cli_reports_mitsuba_on_a_mirrored_cube(tmp_path):
     """A mirror transform flips UV handedness: Mitsuba's frame reads green upside down."""
     path = mirrored_cube_config(tmp_path)
     proc = subprocess.run(
-        [sys.executable, "-m", "nmcompare.cli", "validate", path, "--out", tmp_path / "v",
+        [sys.executable, "-m", "nmcompare", "validate", path, "--out", tmp_path / "v",
          "--json"],
         capture_output=True, text=True,
     )  # fmt: skip
@@ -128,7 +128,7 @@ def test_cli_reports_mitsuba_on_a_mirrored_cube(tmp_path):
 
 def test_cli_validate_passes_on_the_lab_cube(tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "nmcompare.cli", "validate", CUBE, "--out", tmp_path],
+        [sys.executable, "-m", "nmcompare", "validate", CUBE, "--out", tmp_path],
         capture_output=True, text=True,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -137,7 +137,7 @@ def test_cli_validate_passes_on_the_lab_cube(tmp_path):
 
 def test_bad_tolerance_is_a_clear_error(tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "nmcompare.cli", "validate", CUBE, "--tolerance", "0",
+        [sys.executable, "-m", "nmcompare", "validate", CUBE, "--tolerance", "0",
          "--out", tmp_path],
         capture_output=True, text=True,
     )  # fmt: skip
@@ -165,7 +165,7 @@ def test_uv_islands_of_the_cube_are_its_faces():
 def test_mirrored_scene_shows_the_finding():
     """scenes/mirrored.yaml: Mitsuba 3.9.1 inverts green on the mirrored half only; tbn
     with MikkTSpace tangents agrees with the raster everywhere."""
-    config = load_config(REPO / "scenes" / "mirrored.yaml")
+    config = load_config(DATA / "scenes" / "mirrored.yaml")
     report = validate(config, prepare_objects(config), shading_check=False)
     assert report.disagreeing == ["mitsuba"] and report.exit_code == 1
     islands = report.modes["mitsuba"].per_island

@@ -834,7 +834,7 @@ def save_reproducer(out: Path, key: str, case: dict, verdict: dict, seeds: dict)
     (folder / "repro.sh").write_text(
         "#!/bin/sh\n# rerun this case in a fresh process (from this folder)\n"
         f'cd "$(dirname "$0")" && mkdir -p out && PYTHONPATH="${{NMCOMPARE_REPO:-{REPO}}}" '
-        f"{sys.executable} -m nmcompare.cli "
+        f"{sys.executable} -m nmcompare "
         + " ".join("'" + a.replace("'", "'\\''") + "'" for a in argv)
         + "\n"
     )

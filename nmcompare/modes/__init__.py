@@ -11,7 +11,8 @@ from __future__ import annotations
 
 from importlib import import_module
 
-from .base import Mode, Shading
+from nmcompare.core.errors import UserError
+from nmcompare.modes.base import Mode, Shading
 
 _MODULES = ("flat", "no_tangent", "mitsuba", "tbn", "microfacet", "displaced")  # display order
 
@@ -36,7 +37,6 @@ __all__ = ["DEFAULT_MODES", "NAMES", "REGISTRY", "TANGENT_MODES", "Mode", "Shadi
 def parse_list(text: str, allowed=NAMES, where: str = "") -> list[str]:
     """`--modes a,b` as a list: each one of `allowed`, each once, at least one. `where`
     names what the flag is for (" (for scene.yaml)"), so the sentence points at it."""
-    from ..errors import UserError
 
     choices = ", ".join(allowed)
     modes = [m.strip() for m in text.split(",") if m.strip()]

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
+
+from nmcompare.modes.texture import texture
 
 
 @dataclass
@@ -56,33 +57,6 @@ class Mode:
     triangles, say) are False: a user asks for them by name."""
 
 
-_TEXTURES = weakref.WeakValueDictionary()
-"""(variant, id(texels), filter) -> bitmap texture, while a scene holds it: the objects of
-a mesh file's parts that share one image (`scene.SharedInputs`) share one texture."""
-
-
-def texture(mi, texels, filter_type):
-    """A texture of raw texels; a bitmap looks up under the hit mask
-    (`shaders.HitMaskedTexture`: one lookup serves all BSDF calls at a point)."""
-    from ..scene import texture_dict
-    from ..shaders import shader_classes
-
-    if texels.shape[:2] == (1, 1):  # a constant: nothing worth sharing
-        return mi.load_dict(texture_dict(mi, texels, filter_type))
-    key = (mi.variant(), id(texels), filter_type)
-    made = _TEXTURES.get(key)
-    if made is not None:
-        return made
-    loaded = mi.load_dict(texture_dict(mi, texels, filter_type))
-    made = shader_classes(mi.variant()).HitMaskedTexture(loaded, texels, filter_type)
-    try:  # an id is reused once its array is freed: forget it then
-        weakref.finalize(texels, _TEXTURES.pop, key, None)
-    except TypeError:  # not weak-referenceable: not shared
-        return made
-    _TEXTURES[key] = made
-    return made
-
-
 def nested_bsdf(mi, obj):
     """The material under every mode: Mitsuba's `diffuse` with the object's albedo."""
     return mi.load_dict({"type": "diffuse", "reflectance": texture(mi, obj.albedo, obj.filter)})
@@ -92,14 +66,10 @@ def normal_texture(mi, obj):
     return texture(mi, obj.normal_map, obj.filter)
 
 
-def perturbed_shading(mi, obj, class_name: str) -> Shading:
-    """The Shading of one of nmcompare's perturbed-normal BSDFs (`shaders.shader_classes`):
-    it shades with its bent frame's normal and validates with the normal before the bend."""
-    from ..shaders import shader_classes
-
-    bsdf = getattr(shader_classes(mi.variant()), class_name)(
-        nested_bsdf(mi, obj), normal_texture(mi, obj)
-    )
+def perturbed_shading(mi, obj, bsdf_class) -> Shading:
+    """The Shading of one of nmcompare's perturbed-normal BSDFs (`modes.perturbed`): it
+    shades with its bent frame's normal and validates with the normal before the bend."""
+    bsdf = bsdf_class(nested_bsdf(mi, obj), normal_texture(mi, obj))
     return Shading(
         bsdf,
         lambda si, active=True: bsdf.shading_frame(si, active).n,

@@ -10,7 +10,8 @@ shared first-hit layers (position, uv, ids) stay those of the object's mesh.
 
 from __future__ import annotations
 
-from .base import Mode, Shading, nested_bsdf
+from nmcompare.core.relief import relief_for
+from nmcompare.modes.base import Mode, Shading, nested_bsdf
 
 
 def shading(mi, config, obj) -> Shading:
@@ -18,8 +19,6 @@ def shading(mi, config, obj) -> Shading:
 
 
 def geometry(config, obj):
-    from ..relief import relief_for
-
     return relief_for(config, obj)
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .base import Mode, Shading, nested_bsdf
+from nmcompare.modes.base import Mode, Shading, nested_bsdf
 
 
 def shading(mi, config, obj) -> Shading:

@@ -34,7 +34,7 @@ in direction w escapes with probability G1(w) = min(1, <w, w_g> / (a_p(w) + a_t(
 Guards: where w_p is within `FLAT_SIN` of w_g the nested BSDF is used as is; where w_p
 grazes or faces below the surface (<w_p, w_g> < `MIN_COS`) it is lowered onto the cone
 <w_p, w_g> = `MIN_COS` (a_t stays finite). A viewer behind the geometric surface sees
-the nested BSDF unperturbed (policy 0 of `nmcompare.shaders`), and light below the
+the nested BSDF unperturbed (policy 0 of `nmcompare.modes.perturbed`), and light below the
 geometric surface is not reflected (policy 2); a walk never leaves below w_g anyway.
 """
 
@@ -42,7 +42,9 @@ from __future__ import annotations
 
 import functools
 
-from .base import Mode, Shading, nested_bsdf, normal_texture
+from nmcompare.core.backend import load_mitsuba
+from nmcompare.modes.base import Mode, Shading, nested_bsdf, normal_texture
+from nmcompare.modes.tbn import bsdf_class as tbn_class
 
 MAX_EVENTS = 4096
 FLAT_SIN = 1e-4
@@ -58,13 +60,10 @@ can leave (MIS needs pdf > 0 wherever `sample` goes)."""
 @functools.cache
 def microfacet_class(variant: str):
     """The Python BSDF class for a Mitsuba variant, on `tbn`'s base class."""
-    from ..backend import load_mitsuba
-    from ..shaders import shader_classes
-
     mi = load_mitsuba(variant)
-    import drjit as dr
+    import drjit as dr  # deferred: Dr.Jit loads with Mitsuba's variant
 
-    base = shader_classes(variant).TangentSpaceBSDF
+    base = tbn_class(variant)
 
     def reflect(v, n):
         return v - 2.0 * dr.dot(v, n) * n
