@@ -8,7 +8,7 @@ Writes (in a temporary folder) a displaced UV sphere with a mirrored half as bin
 editors write them) and a 256x256, 4 spp scene using them. Then it times the prepare
 stages in-process (load, tangents, convexity, textures) and runs `nmcompare render` and
 `nmcompare validate` (all four modes) as subprocesses, printing wall seconds and peak RSS
-of each (os.wait4, from a small launcher: see LAUNCHER). Floors from issue 7: everything
+of each (os.wait4, from a small launcher: see LAUNCHER). Limits: everything
 completes, peak RSS under 4 GiB, prepare under 15 s. Figures on a shared machine are noisy.
 """
 
@@ -224,7 +224,7 @@ def main() -> None:
         print(
             "prepare (in-process): "
             + ", ".join(f"{k} {v:.2f} s" for k, v in times.items())
-            + f"; total {prepare:.2f} s (floor 15 s)"
+            + f"; total {prepare:.2f} s (limit 15 s)"
         )
 
         cli = [sys.executable, "-m", "nmcompare"]
@@ -240,8 +240,8 @@ def main() -> None:
             )
         verdict = "meets" if worst < 4 and prepare < 15 else "MISSES"
         print(
-            f"peak RSS {worst:.2f} GiB (floor 4 GiB), prepare {prepare:.2f} s: {verdict} "
-            "the floors (shared machine: figures are noisy)"
+            f"peak RSS {worst:.2f} GiB (limit 4 GiB), prepare {prepare:.2f} s: {verdict} "
+            "the limits (shared machine: figures are noisy)"
         )
 
 

@@ -27,7 +27,7 @@ from nmcompare.scene.build import build_scene  # noqa: E402
 from nmcompare.scene.config import load_config  # noqa: E402
 from nmcompare.scene.prepare import prepare_objects  # noqa: E402
 
-FLOORS = {"tbn/mitsuba": 1.10, "mitsuba/flat": 1.15}
+LIMITS = {"tbn/mitsuba": 1.10, "mitsuba/flat": 1.15}
 
 
 def make_timer(mi, config, objects, mode, spp):
@@ -82,13 +82,13 @@ def main(argv=None):
             f"{max(times):8.3f}"
         )
     failed = False
-    for ratio, floor in FLOORS.items():
+    for ratio, limit in LIMITS.items():
         a, b = ratio.split("/")
         if a in medians and b in medians:
             value = medians[a] / medians[b]
-            ok = value <= floor
+            ok = value <= limit
             failed |= not ok
-            print(f"{ratio:<13} {value:6.3f}  (floor {floor:.2f}: {'ok' if ok else 'OVER'})")
+            print(f"{ratio:<13} {value:6.3f}  (limit {limit:.2f}: {'ok' if ok else 'OVER'})")
     return 1 if failed else 0
 
 

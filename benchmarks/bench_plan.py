@@ -43,7 +43,7 @@ from nmcompare.scene.build import build_scene  # noqa: E402
 from nmcompare.scene.config import load_config  # noqa: E402
 from nmcompare.scene.prepare import prepare_objects  # noqa: E402
 
-FLOORS = {"equal spp": 2.0, "equal RMSE": 3.0}
+TARGETS = {"equal spp": 2.0, "equal RMSE": 3.0}
 CPU_SECONDS: list[float] = []  # process CPU seconds of each `render`, in call order
 
 
@@ -459,12 +459,12 @@ def main(argv=None):
         )
     print(f"camera rays only (aov integrator): {aov_median:.3f} s")
     failed = False
-    for name, floor in FLOORS.items():
-        ok = worst[name] >= floor
+    for name, target in TARGETS.items():
+        ok = worst[name] >= target
         failed |= not ok
         print(
             f"worst speed-up {name}: {worst[name]:.2f} "
-            f"(floor {floor:.1f}: {'ok' if ok else 'UNDER'})"
+            f"(target {target:.1f}: {'ok' if ok else 'UNDER'})"
         )
     if args.profile:
         profile(mi, config, objects, modes, args)

@@ -1,7 +1,7 @@
 """Time each tangent method on a ~100k-triangle UV sphere with a mirrored half.
 
 Run: `.venv/bin/python benchmarks/bench_tangents.py [--rings 200] [--segments 250] [--repeat 5]`.
-Prints the median wall time of each method in seconds. The floor to meet is mikktspace
+Prints the median wall time of each method in seconds. The limit to meet is mikktspace
 <= 1.0 s for 100k triangles on a 2-core machine.
 """
 

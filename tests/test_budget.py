@@ -43,20 +43,20 @@ def flat_scene(write_scene):
 
 
 def test_pass_plan_covers_spp_with_equal_passes_and_distinct_seeds():
-    sizes = list(budget.pass_spp(1024 * 1024, 4096))
-    assert list(budget.pass_spp(1000, 10_000, max_samples=1000 * 3000)) == [2500] * 4
-    odd = list(budget.pass_spp(1000, 10_001, max_samples=1000 * 3000))
+    sizes = list(budget.plan_passes(1024 * 1024, 4096))
+    assert list(budget.plan_passes(1000, 10_000, max_samples=1000 * 3000)) == [2500] * 4
+    odd = list(budget.plan_passes(1000, 10_001, max_samples=1000 * 3000))
     assert sum(odd) == 10_001 and max(odd) - min(odd) == 1
     assert sum(sizes) == 4096 and max(sizes) * 1024 * 1024 <= budget.MAX_PASS_SAMPLES
     assert sizes == [1024] * 4  # 2^30 samples each
-    assert list(budget.pass_spp(512 * 512, 64)) == [64]  # fits: one pass
-    many = list(budget.pass_spp(100, 1000, max_samples=100 * 7))
+    assert list(budget.plan_passes(512 * 512, 64)) == [64]  # fits: one pass
+    many = list(budget.plan_passes(100, 1000, max_samples=100 * 7))
     assert sum(many) == 1000 and max(many) <= 7
     assert len({n & (n - 1) == 0 for n in many}) == 1  # one Mitsuba kernel for all passes
     seeds = [budget.pass_seed(5, k) for k in range(100_000)]
     assert seeds[0] == 5 and len(set(seeds)) == len(seeds)
     assert all(0 <= budget.pass_seed(2**32 - 1, k) < 2**32 for k in range(10))
-    huge = budget.pass_spp(16384 * 16384, MAX_SPP)  # 5e8 passes, held as three numbers
+    huge = budget.plan_passes(16384 * 16384, MAX_SPP)  # 5e8 passes, held as three numbers
     assert len(huge) == 2**29 and huge.largest == 4 and huge.base == 3  # {3, 4}: two kernels
 
 

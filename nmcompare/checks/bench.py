@@ -55,7 +55,7 @@ SWEEP_MAX_SPP = 1024
 QUICK_MAX_SPP = 64
 QUICK_SIZE = 128  # --quick renders at most this many pixels on the longer side
 MIN_SEEDS = 4
-TRUTH_MODE = "displaced"  # issue 9's geometry truth; (b) is measured when it is registered
+TRUTH_MODE = "displaced"  # the relief as geometry: error (b) is against it
 TRUTH_PLAN = "full"
 REF_RATIO = 0.2  # a reference's RMSE must be under this share of the smallest error
 REF_MARGIN = 1.25  # aim this much lower, since the 1-spp variance is itself an estimate
@@ -96,7 +96,7 @@ class Timing:
         return max(0.0, self.wall - self.compile - self.execution)
 
 
-def pass_spp(spp: int, pixels: int) -> int:
+def timed_pass_spp(spp: int, pixels: int) -> int:
     """The spp of each pass of a render of `spp` (a power of 2 dividing it)."""
     cap = max(1, MAX_LANES // max(1, pixels))
     cap = 1 << (cap.bit_length() - 1)
@@ -252,7 +252,7 @@ def reference_spp(variance_1spp: float, smallest_error: float, pixels: int) -> t
     REF_MIN_PASSES independent passes."""
     target = smallest_error * REF_RATIO / REF_MARGIN
     need = variance_1spp / max(target**2, 1e-30)
-    per = pass_spp(1 << 30, pixels)  # the largest pass that fits
+    per = timed_pass_spp(1 << 30, pixels)  # the largest pass that fits
     if need < REF_MIN_PASSES * per:
         per = 1 << max(0, math.ceil(math.log2(max(1.0, need / REF_MIN_PASSES))))
     return per, max(REF_MIN_PASSES, math.ceil(need / per))
@@ -352,7 +352,7 @@ def run_bench(
         return build_scene(mi, config, objects, mode, plan=plan)[0]
 
     def point_images(scene, spp, stream, label):
-        per = pass_spp(spp, pixels)
+        per = timed_pass_spp(spp, pixels)
         out = []
         for k in range(seeds):
             parts = [_seed(stream, k, j) for j in range(spp // per)]
@@ -413,7 +413,7 @@ def run_bench(
     truth: Reference | None = None
     truth_var1 = None
     if TRUTH_MODE not in modes_registry.REGISTRY:
-        skipped["truth"] = f"no mode named {TRUTH_MODE} in the registry (issue 9 adds it)"
+        skipped["truth"] = f"no mode named {TRUTH_MODE} in the registry"
     elif not any(obj.normal_map is not None for obj in objects):
         skipped["truth"] = "the scene has no normal map: there is no relief to be true to"
     else:

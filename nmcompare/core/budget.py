@@ -103,7 +103,7 @@ class PassPlan:
         return self.base + 1 if self.extra else self.base
 
 
-def pass_spp(
+def plan_passes(
     pixels: int,
     spp: int,
     max_samples: int = MAX_PASS_SAMPLES,
@@ -163,7 +163,7 @@ def estimate(
 ) -> Estimate:
     """Peak bytes of rendering `modes` modes at width x height (and validating, if asked)."""
     pixels = width * height
-    passes = pass_spp(pixels, spp)
+    passes = plan_passes(pixels, spp)
     render = pixels * (RENDER_WORKING + FIRST_HIT_KEPT + KEPT_PER_MODE * modes)
     if len(passes) > 1:
         render += pixels * PASS_ACCUMULATOR

@@ -274,9 +274,9 @@ def read_gltf(data: bytes, path: Path, binary: bool) -> RawMesh:
         instances = _mesh_instances(doc)
         meshes = doc.get("meshes", [])
         parts = []
-        for mi, world in instances:
-            for pi, prim in enumerate(_item(meshes, mi, "a node's mesh")["primitives"]):
-                parts.append((mi, pi, prim, world))
+        for mesh_index, world in instances:
+            for pi, prim in enumerate(_item(meshes, mesh_index, "a node's mesh")["primitives"]):
+                parts.append((mesh_index, pi, prim, world))
     except (KeyError, IndexError, TypeError, ValueError) as exc:
         raise BadFile(f"bad scene, node or mesh ({exc.__class__.__name__}: {exc})") from None
 
@@ -284,8 +284,8 @@ def read_gltf(data: bytes, path: Path, binary: bool) -> RawMesh:
     part, part_info, seen_labels = [], [], set()
     gap = None
     offset = 0
-    for mi, pi, prim, world in parts:
-        label = f"meshes[{mi}].primitives[{pi}]"
+    for mesh_index, pi, prim, world in parts:
+        label = f"meshes[{mesh_index}].primitives[{pi}]"
         attrs = prim.get("attributes", {})
         if "POSITION" not in attrs:
             raise BadFile(f"{label} has no POSITION")
@@ -412,11 +412,11 @@ def gltf_parts(doc: dict) -> list[PartMaterial]:
     except BadFile as exc:
         raise BadMaterial(f"bad scene or node ({exc})") from None
     out, seen = [], set()
-    for mi, _ in instances:
-        for pi, prim in enumerate(doc["meshes"][mi]["primitives"]):
+    for mesh_index, _ in instances:
+        for pi, prim in enumerate(doc["meshes"][mesh_index]["primitives"]):
             if prim.get("mode", 4) not in (4, 5, 6):
                 continue  # points and lines: skipped by the mesh reader too
-            label = f"meshes[{mi}].primitives[{pi}]"
+            label = f"meshes[{mesh_index}].primitives[{pi}]"
             shown = label if label not in seen else f"{label} (instance {len(out)})"
             seen.add(label)
             has_tangents = "TANGENT" in prim.get("attributes", {})
@@ -458,8 +458,8 @@ def gltf_texture(path: Path, part: int, which: str, cache: dict):
         ("primitives", str(path)),
         lambda: [
             prim
-            for mi, _ in _mesh_instances(doc)
-            for prim in doc["meshes"][mi]["primitives"]
+            for mesh_index, _ in _mesh_instances(doc)
+            for prim in doc["meshes"][mesh_index]["primitives"]
             if prim.get("mode", 4) in (4, 5, 6)
         ],
     )

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nmcompare import modes as modes_registry
-from nmcompare.core.budget import pass_spp
+from nmcompare.core.budget import plan_passes
 from nmcompare.rendering import polytope as first_hit
 from nmcompare.rendering.convex_integrator import convex_integrator
 from nmcompare.scene.config import SceneConfig
@@ -63,7 +63,7 @@ def sampler_decision(analytic: bool, spp: int, pixels: int, command: str) -> tup
     left is the pixel footprint (texture and edges), where a scrambled low-discrepancy
     sampler lowers the error at equal spp (a different seed is a different scramble, so
     seeds stay independent). Mitsuba 3.9's `ldsampler` rounds a sample count up to a
-    power of 4, so it is taken only where every render pass (`budget.pass_spp`) has
+    power of 4, so it is taken only where every render pass (`budget.plan_passes`) has
     one; `nmcompare bench` keeps `independent`, whose error its model (RMSE ~ 1 /
     sqrt(spp), the reference sized from the 1-spp variance) describes."""
 
@@ -71,7 +71,7 @@ def sampler_decision(analytic: bool, spp: int, pixels: int, command: str) -> tup
         return "independent", "Mitsuba's path: bounces of many dimensions"
     if command == "bench":
         return "independent", "bench's error model assumes independent samples"
-    passes = pass_spp(pixels, spp)
+    passes = plan_passes(pixels, spp)
     if passes.extra or not _power_of_4(passes.base):
         return "independent", f"{spp} spp is not a power of 4 per pass (ldsampler rounds up)"
     return LOW_DISCREPANCY, f"the pixel footprint is all that is left; {MEASURED}"

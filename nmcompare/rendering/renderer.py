@@ -181,7 +181,7 @@ def mode_normals(
 
 
 def render_passes(mi, scene, spp: int, seed: int, max_pass_samples: int | None = None):
-    """Radiance of `scene` at `spp`, rendered in the passes `budget.pass_spp` plans, as
+    """Radiance of `scene` at `spp`, rendered in the passes `budget.plan_passes` plans, as
     float32 (H, W, C). One pass is exactly `mi.render(scene, spp=spp, seed=seed)`; several
     are averaged in float64, weighted by their spp, each with its `budget.pass_seed`.
     """
@@ -190,7 +190,7 @@ def render_passes(mi, scene, spp: int, seed: int, max_pass_samples: int | None =
     size = scene.sensors()[0].film().crop_size()
     pixels = int(size[0]) * int(size[1])
     limit = budget.MAX_PASS_SAMPLES if max_pass_samples is None else max_pass_samples
-    plan = budget.pass_spp(pixels, spp, limit)
+    plan = budget.plan_passes(pixels, spp, limit)
     total = None
     for k, n in enumerate(plan):
         image = mi.render(scene, spp=n, seed=budget.pass_seed(seed, k))
