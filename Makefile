@@ -5,7 +5,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: render test lint bench textures clean
+.PHONY: render test docs lint bench textures clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,6 +21,9 @@ test: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/pytest -q
 
+docs: $(STAMP)
+	$(BIN)/mkdocs build --strict
+
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_modes.py
 
@@ -28,4 +31,4 @@ textures: $(STAMP)
 	$(BIN)/python res/make_textures.py
 
 clean:
-	rm -rf out .pytest_cache
+	rm -rf out site .pytest_cache

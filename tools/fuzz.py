@@ -1,7 +1,7 @@
 """A seeded mutation fuzzer for the nmcompare CLI: every input it reads, every way it may end.
 
 Why: bad input must give one sentence and exit 2, never a traceback, a crash, a hang, a NaN
-image or a half-updated output folder (README, "What `render` writes"). Hand-written tests
+image or a half-updated output folder (docs/robustness.md). Hand-written tests
 cover the cases someone thought of; this finds the next class.
 
 How:

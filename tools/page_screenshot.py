@@ -1,8 +1,8 @@
-"""Screenshot of a report page for the README: `python tools/page_screenshot.py OUT IMAGE`.
+"""Screenshot of a report page for docs/report.md: `python tools/page_screenshot.py OUT IMAGE`.
 
-OUT is a folder that `nmcompare report OUT` has written index.html into (the README's
-image comes from `render`, `validate`, `bench --quick` and `stress --quick` of
-scenes/cube.yaml). Drives Debian's Chromium through Playwright, as tests/test_page.py does:
+OUT is a folder that `nmcompare report OUT` has written index.html into (the docs'
+image comes from `render`, `validate`, `bench --quick` and `stress --quick` of the
+packaged cube scene). Drives Debian's Chromium through Playwright, as tests/test_page.py does:
 the first render section with A = no_tangent, B = tbn, the pointer on the cube so the
 readout shows both modes' linear values.
 """

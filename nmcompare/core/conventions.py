@@ -1,30 +1,35 @@
 """Every convention nmcompare relies on, written down once and used everywhere.
 
 UV origin
-    nmcompare stores UVs in the OpenGL convention: origin at the bottom-left of the
-    image, v growing upward (what MikkTSpace, OBJ and PLY assume). Images are stored as
-    numpy arrays (H, W, C) with row 0 at the *top* of the picture, as image files and
-    Mitsuba's `bitmap` store them. Mitsuba's `bitmap` looks up uv (0, 0) at row 0 (top-left
-    origin), so UVs handed to Mitsuba are `(u, 1 - v)`: see `uv_to_mitsuba`. glTF stores
-    top-left UVs; trimesh flips them to bottom-left on load.
+---------
+nmcompare stores UVs in the OpenGL convention: origin at the bottom-left of the
+image, v growing upward (what MikkTSpace, OBJ and PLY assume). Images are stored as
+numpy arrays (H, W, C) with row 0 at the *top* of the picture, as image files and
+Mitsuba's `bitmap` store them. Mitsuba's `bitmap` looks up uv (0, 0) at row 0 (top-left
+origin), so UVs handed to Mitsuba are `(u, 1 - v)`: see `uv_to_mitsuba`. glTF stores
+top-left UVs; trimesh flips them to bottom-left on load.
 
 Green channel
-    Tangent-space normal maps are decoded as `n = 2 * rgb - 1`. In an `opengl` map green
-    (+y) points toward +v (image up); a `directx` map stores -y, so its green is flipped
-    (`g -> 1 - g`) before decoding. `normal_scale` multiplies x and y (glTF
-    `normalTexture.scale`). Both are affine in the stored value, so they commute with
-    bilinear filtering: `adjust_encoded_normals` applies them to texels before any lookup.
+-------------
+Tangent-space normal maps are decoded as `n = 2 * rgb - 1`. In an `opengl` map green
+(+y) points toward +v (image up); a `directx` map stores -y, so its green is flipped
+(`g -> 1 - g`) before decoding. `normal_scale` multiplies x and y (glTF
+`normalTexture.scale`). Both are affine in the stored value, so they commute with
+bilinear filtering: `adjust_encoded_normals` applies them to texels before any lookup.
 
 Handedness
-    Per-corner tangents are (T.xyz, w) with w exactly +1 or -1 and the bitangent is
-    `B = w * cross(N, T)` (MikkTSpace and glTF). w is the sign of the UV area
-    `du1 * dv2 - du2 * dv1` in the OpenGL convention: -1 on a mirrored UV island.
-    The lab's shader writes `B = cross(T, N)`, which is -cross(N, T) and drops w.
+----------
+Per-corner tangents are (T.xyz, w) with w exactly +1 or -1 and the bitangent is
+`B = w * cross(N, T)` (MikkTSpace and glTF). w is the sign of the UV area
+`du1 * dv2 - du2 * dv1` in the OpenGL convention: -1 on a mirrored UV island.
+The lab's shader writes `B = cross(T, N)`, which is -cross(N, T) and drops w.
 
 Colour
-    Albedo images in 8- and 16-bit formats are sRGB-encoded and linearised once
-    (`srgb_to_linear`, applied through the per-code table `texel_table`); EXR images are
-    linear. Normal maps are never linearised.
+------
+Albedo images in 8- and 16-bit formats are sRGB-encoded and linearised once
+(`srgb_to_linear`, applied through the per-code table `texel_table`); EXR images are
+linear. Normal maps are never linearised. The path tracer and the raster reference receive
+the same float32 texels.
 """
 
 from __future__ import annotations

@@ -555,7 +555,7 @@ def _describe(err: ValidationError, path: Path, root) -> str:
         line = _line_of(root, loc)
         return f"{path}{line}: {_dotted(loc)} must be a list of 3 numbers, like [1.0, 2.0, 3.0]."
     if kind == "missing":
-        return f"{path}{line}: '{where}' is required; add it (see the README's scene keys)."
+        return f"{path}{line}: '{where}' is required; add it (see docs/scene-files.md)."
     value = first.get("input")
     if kind == "union_tag_not_found":
         tags = "|".join(_LIGHT_TYPES)
