@@ -1,0 +1,7 @@
+"""`python -m nmcompare`: the command line."""
+
+import sys
+
+from nmcompare.cli import main
+
+sys.exit(main())
