@@ -21,7 +21,7 @@ from nmcompare.core.conventions import uv_to_mitsuba
 from nmcompare.core.errors import UserError
 from nmcompare.core.provenance import package_versions
 from nmcompare.rendering.plan import Plan, make_plan
-from nmcompare.scene.build import build_scene, sensor_dict, shading_for
+from nmcompare.scene.build import JobScene, build_scene, sensor_dict
 from nmcompare.scene.config import MAX_SPP, SceneConfig
 from nmcompare.scene.prepare import PreparedObject, prepare_objects
 
@@ -160,30 +160,25 @@ def mode_normals(
     mi = load_mitsuba(config.scene.render.variant)
     shared = cache is not None
     cache = cache if shared else {}
-    if "scene" not in cache:
-        cache["scene"] = build_scene(mi, config, objects, "flat")
-    scene, parts = cache["scene"]
+    if "job" not in cache:
+        cache["job"] = JobScene(mi, config, objects)
+    job = cache["job"]
     sensor = mi.load_dict(sensor_dict(mi, config)) if shared else None  # this call's camera
-    hit, normals = first_hit(mi, scene, parts, sensor)
+    hit, normals = first_hit(mi, job.scene, job.use("flat"), sensor)
     out = {}
     for mode in modes:
-        if ("mode", mode) not in cache:
-            mode_parts = []
-            for (shape, _), obj in zip(parts, objects, strict=True):
-                shading = shading_for(mi, config, obj, mode)
-                shading.bind(shape)
-                mode_parts.append((shape, shading))
-            cache[("mode", mode)] = mode_parts
-        out[mode] = {
-            key: normals(cache[("mode", mode)], key) for key in ("normal", "mapped_normal")
-        }
+        parts = job.use(mode)
+        out[mode] = {key: normals(parts, key) for key in ("normal", "mapped_normal")}
     return hit, out
 
 
-def render_passes(mi, scene, spp: int, seed: int, max_pass_samples: int | None = None):
+def render_passes(
+    mi, scene, spp: int, seed: int, max_pass_samples: int | None = None, integrator=None
+):
     """Radiance of `scene` at `spp`, rendered in the passes `budget.plan_passes` plans, as
     float32 (H, W, C). One pass is exactly `mi.render(scene, spp=spp, seed=seed)`; several
     are averaged in float64, weighted by their spp, each with its `budget.pass_seed`.
+    `integrator`: instead of the scene's own (a `JobScene` renders every mode in one scene).
     """
     import drjit as dr
 
@@ -193,7 +188,7 @@ def render_passes(mi, scene, spp: int, seed: int, max_pass_samples: int | None =
     plan = budget.plan_passes(pixels, spp, limit)
     total = None
     for k, n in enumerate(plan):
-        image = mi.render(scene, spp=n, seed=budget.pass_seed(seed, k))
+        image = mi.render(scene, spp=n, seed=budget.pass_seed(seed, k), integrator=integrator)
         dr.eval(image)
         dr.sync_thread()
         if len(plan) == 1:
@@ -266,7 +261,7 @@ def render(
         plan = make_plan(config, objects, modes, plan, spp=spp)
     mi = load_mitsuba(settings.variant)
     images: dict[str, ModeImage] = {}
-    hit = None
+    hit = job = None
     for mode in modes:
         if on_mode_start:
             on_mode_start(mode)
@@ -279,14 +274,24 @@ def render(
             if on_mode_done:
                 on_mode_done(image)
             continue
-        scene, parts = build_scene(mi, config, objects, mode, plan=plan)
         own_geometry = modes_registry.get(mode).changes_geometry
+        integrator = None
+        if own_geometry:  # its own meshes: a scene of its own
+            scene, parts = build_scene(mi, config, objects, mode, plan=plan)
+        else:  # every other mode shares the job's one scene: only the BSDFs differ
+            if job is None:
+                job = JobScene(mi, config, objects, plan)
+            scene, parts = job.scene, job.use(mode)
+            integrator = job.integrator(mode)
         start = time.perf_counter()
-        radiance = render_passes(mi, scene, spp, settings.seed, max_pass_samples)
+        radiance = render_passes(mi, scene, spp, settings.seed, max_pass_samples, integrator)
         seconds = time.perf_counter() - start
-        mode_hit, normals = first_hit(mi, scene, parts)
-        if not own_geometry:  # the shared layers (position, uv, ids) are the meshes' own
-            hit = mode_hit
+        if own_geometry:
+            _, normals = first_hit(mi, scene, parts)
+        else:  # the shared layers (position, uv, ids): the meshes' own, traced once per job
+            if hit is None:
+                hit, shared_normals = first_hit(mi, scene, parts)
+            normals = shared_normals
         normal, bad = finite_normals(normals(parts))
         image = ModeImage(mode, np.ascontiguousarray(radiance[..., :3]), normal, seconds, bad)
         del radiance
@@ -296,7 +301,8 @@ def render(
         if on_mode_done:
             on_mode_done(image)
     if hit is None:  # only modes with their own geometry: the meshes' layers, traced here
-        hit, _ = first_hit(mi, *build_scene(mi, config, objects, "flat"))
+        job = JobScene(mi, config, objects, plan)
+        hit, _ = first_hit(mi, job.scene, job.use("flat"))
     return RenderResult(
         config=config,
         objects=objects,

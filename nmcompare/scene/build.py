@@ -7,9 +7,12 @@ objects without it, and its output feeds both the path tracer and the OpenGL ref
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from nmcompare import modes as modes_registry
+from nmcompare.core.backend import load_mitsuba
 from nmcompare.core.conventions import uv_to_mitsuba
 from nmcompare.modes import Shading
 from nmcompare.modes.tbn import SIGN_ATTRIBUTE, TANGENT_ATTRIBUTE
@@ -147,3 +150,105 @@ def build_scene(
     if hasattr(scene["integrator"], "bind"):  # the convex integrator's closed forms
         scene["integrator"].bind(parts)
     return mi.load_dict(scene, optimize=False), parts
+
+
+@functools.cache
+def switch_class(variant: str):
+    """`ModeSwitch` for a Mitsuba variant."""
+    mi = load_mitsuba(variant)
+
+    class ModeSwitch(mi.BSDF):
+        """A shape's BSDF in a job's one scene: it forwards every call to the BSDF of the
+        mode being rendered (`JobScene.use`). A Python BSDF is traced into the kernel at
+        each render, so switching costs nothing at run time, and the mesh, its BVH and the
+        textures are built once per job instead of once per mode."""
+
+        def __init__(self, bsdf):
+            super().__init__(mi.Properties())
+            self.select(bsdf)
+
+        def select(self, bsdf) -> None:
+            self.current = bsdf
+            self.m_flags = bsdf.m_flags
+            self.m_components = [bsdf.flags(i) for i in range(bsdf.component_count())]
+
+        def sample(self, ctx, si, sample1, sample2, active=True):
+            return self.current.sample(ctx, si, sample1, sample2, active)
+
+        def eval(self, ctx, si, wo, active=True):
+            return self.current.eval(ctx, si, wo, active)
+
+        def pdf(self, ctx, si, wo, active=True):
+            return self.current.pdf(ctx, si, wo, active)
+
+        def eval_pdf(self, ctx, si, wo, active=True):
+            return self.current.eval_pdf(ctx, si, wo, active)
+
+        def eval_diffuse_reflectance(self, si, active=True):
+            return self.current.eval_diffuse_reflectance(si, active)
+
+        def traverse(self, callback):
+            pass  # nothing differentiable is exposed
+
+        def to_string(self):
+            return f"ModeSwitch[{self.current}]"
+
+    return ModeSwitch
+
+
+class JobScene:
+    """One Mitsuba scene for every mode of a job that renders the objects' own meshes: the
+    meshes (with their tangent attributes), their BVH, the sensor and the emitters are
+    built once; `use(mode)` gives each shape that mode's BSDF, bound once per mode.
+
+    Measured on a 1M-triangle asset: building the mesh and its BVH took 1.8 s, which the
+    per-mode scenes (`build_scene`) paid once per mode.
+    """
+
+    def __init__(self, mi, config: SceneConfig, objects: list[PreparedObject], plan=None):
+        self.mi, self.config, self.objects, self.plan = mi, config, objects, plan
+        self.shadings: dict[str, list[Shading]] = {}
+        first = [shading_for(mi, config, obj, "flat") for obj in objects]
+        switch = switch_class(mi.variant())
+        self.switches = [switch(shading.bsdf) for shading in first]
+        sampler = plan.sampler_dict(config.scene.render.spp) if plan is not None else None
+        scene = {
+            "type": "scene",
+            "integrator": {"type": "path", "max_depth": plan_max_depth(config, objects)},
+            "sensor": sensor_dict(mi, config, sampler),
+            **emitter_dicts(config, plan.lights if plan is not None else None),
+        }
+        self.shapes = []
+        for obj, bsdf in zip(objects, self.switches, strict=True):
+            shape = mitsuba_mesh(mi, obj, bsdf)
+            scene[f"object_{obj.index}"] = shape
+            self.shapes.append(shape)
+        self.scene = mi.load_dict(scene, optimize=False)
+        self.shadings["flat"] = first
+
+    def use(self, mode: str) -> list[tuple[object, Shading]]:
+        """Switch every shape to `mode`'s BSDF; its (shape, Shading) pairs, in object order.
+        Not for modes with their own geometry (`Mode.changes_geometry`): `build_scene`."""
+        if modes_registry.get(mode).changes_geometry:
+            raise ValueError(f"mode {mode} renders its own geometry: use build_scene")
+        if mode not in self.shadings:
+            made = [shading_for(self.mi, self.config, obj, mode) for obj in self.objects]
+            for shape, shading in zip(self.shapes, made, strict=True):
+                shading.bind(shape)
+            self.shadings[mode] = made
+        parts = list(zip(self.shapes, self.shadings[mode], strict=True))
+        for switch, (_, shading) in zip(self.switches, parts, strict=True):
+            switch.select(shading.bsdf)
+        return parts
+
+    def integrator(self, mode: str):
+        """The plan's integrator for `mode`, loaded and bound to its parts (`use` first)."""
+        if self.plan is None:
+            made = {"type": "path", "max_depth": plan_max_depth(self.config, self.objects)}
+        else:
+            made = self.plan.integrator_dict(self.mi, mode)
+        if isinstance(made, dict):
+            return self.mi.load_dict(made)
+        if hasattr(made, "bind"):  # the convex integrator's closed forms
+            made.bind(list(zip(self.shapes, self.shadings[mode], strict=True)))
+        return made
