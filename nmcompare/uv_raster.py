@@ -54,9 +54,9 @@ MAX_SAMPLES = 4_000_000
 """Texel centres read back per part, over all islands' boxes (a 2048 x 2048 grid): a 4k map
 is sampled every second texel in each direction, or sparser if its islands' boxes cover
 more than the map."""
-MAX_ISLAND_SAMPLES = 1_000_000
-"""Texel centres one island's box may cost: an island unwrapped over many repeats is
-sampled more sparsely rather than costing as much as all the others together."""
+MAX_ISLAND_SAMPLES = MAX_SAMPLES // 2
+"""Texel centres one island's box may cost: an island unwrapped over many repeats (or one
+large island) is sampled more sparsely rather than thinning every other island's grid."""
 TILE = 1024
 """Side of the render target: an island box larger than this is drawn in tiles."""
 _MAX_EXACT_ID = 2**24 - 2
@@ -97,7 +97,8 @@ _GEOMETRY_SHADER = """
 #version 330 core
 layout(triangles) in;
 layout(triangle_strip, max_vertices = 3) out;
-uniform float face_base;  // sorted index of the draw's first triangle
+uniform int draw_base;    // position of the draw's first triangle in the draw list
+uniform sampler2D face_ids;  // draw list position -> sorted face index (float, exact < 2^24)
 
 in vec3 g_N[];
 in vec3 g_T[];
@@ -119,12 +120,14 @@ void main() {
         v_sign = g_sign[i];
         v_st = g_st[i];
         v_bary = vec2(i == 1 ? 1.0 : 0.0, i == 2 ? 1.0 : 0.0);
-        v_face = face_base + float(gl_PrimitiveIDIn);
+        int at = draw_base + gl_PrimitiveIDIn;
+        v_face = texelFetch(face_ids, ivec2(at % @ID_WIDTH@, at / @ID_WIDTH@), 0).r;
         EmitVertex();
     }
     EndPrimitive();
 }
-"""
+""".replace("@ID_WIDTH@", "4096")
+_ID_WIDTH = 4096
 
 _POINT_SHADER = """
 #version 330 core
@@ -265,6 +268,23 @@ class UVSamples:
         return out
 
 
+def part_object(obj) -> RasterObject:
+    """The `RasterObject` of a prepared part (`scene.PreparedObject`: mesh in world space,
+    reference tangents, OpenGL-green normal map), as `validate.raster_inputs` builds it."""
+    if obj.normal_map is None:
+        raise ValueError(f"object {obj.index} has no normal map: nothing to sample")
+    m = obj.mesh
+    return RasterObject(
+        positions=m.positions,
+        normals=m.normals,
+        uvs=m.uvs,
+        tangents=obj.tangents,
+        faces=m.faces,
+        normal_map=obj.normal_map,
+        filter=obj.filter,
+    )
+
+
 def corner_points(obj: RasterObject, samples: UVSamples, values: np.ndarray) -> np.ndarray:
     """Per-vertex `values` (V, k) interpolated at each sample, float64 (N, k)."""
     f = np.asarray(obj.faces)[samples.face]
@@ -291,11 +311,11 @@ def _strides(lo, hi, max_samples: int, max_island: int) -> np.ndarray:
         return nx * ny
 
     own = np.ones(len(lo), np.int64)
-    while True:  # islands too large alone: their own stride (a few rounds: s doubles)
+    while True:  # islands too large alone get a stride of their own (a few rounds)
         big = cost(own) > max_island
         if not big.any():
             break
-        own[big] *= 2
+        own[big] = np.maximum(own[big] + 1, np.sqrt(cost(own)[big] / max_island) * own[big])
     stride = 1
     while cost(np.maximum(own, stride)).sum() > max_samples:
         stride += 1
@@ -388,8 +408,17 @@ def rasterize_uv(
             [np.asarray(obj.normals, np.float32), np.asarray(obj.tangents, np.float32), st32],
             axis=1,
         )
+        draws, draw_faces = _tile_draws(
+            corner, origin, res, first_x, first_y, stride, rows, cols, starts
+        )
+        ids = np.zeros(-(-max(len(draw_faces), 1) // _ID_WIDTH) * _ID_WIDTH, np.float32)
+        ids[: len(draw_faces)] = draw_faces
+        id_tex = ctx.texture((_ID_WIDTH, len(ids) // _ID_WIDTH), 1, data=ids, dtype="f4")
+        owned.append(id_tex)
+        id_tex.use(location=1)
+        tri_prog["face_ids"].value = 1
         vbo = ctx.buffer(np.ascontiguousarray(vertex, np.float32))
-        ibo = ctx.buffer(np.ascontiguousarray(sorted_faces, np.uint32))
+        ibo = ctx.buffer(np.ascontiguousarray(sorted_faces[draw_faces], np.uint32))
         owned += [vbo, ibo]
         vao = ctx.vertex_array(
             tri_prog, [(vbo, "3f 4f 2f", "in_normal", "in_tangent", "in_st")], index_buffer=ibo,
@@ -399,33 +428,28 @@ def rasterize_uv(
         tri_prog["resolution"].value = (float(width), float(height))
         base_row = (origin[:, 1] * height).astype(np.int64) + first_y  # absolute texel rows
         base_col = (origin[:, 0] * width).astype(np.int64) + first_x
-        for k in range(n_islands):
-            count = int(starts[k + 1] - starts[k])
-            if count == 0 or rows[k] == 0 or cols[k] == 0:
-                continue
+        for k, ty, tx, at, count in draws:
             tri_prog["st_origin"].value = tuple(float(x) for x in origin[k])
             tri_prog["grid_origin"].value = (float(first_x[k]), float(first_y[k]))
             tri_prog["stride"].value = float(stride[k])
-            tri_prog["face_base"].value = float(starts[k])
-            for ty in range(0, int(rows[k]), TILE):
-                for tx in range(0, int(cols[k]), TILE):
-                    w, h = min(TILE, int(cols[k]) - tx), min(TILE, int(rows[k]) - ty)
-                    ctx.viewport = (0, 0, w, h)
-                    fbo.clear(0.0, 0.0, 0.0, 0.0, viewport=(0, 0, w, h))
-                    tri_prog["tile"].value = (float(tx), float(ty))
-                    tri_prog["tile_size"].value = (float(w), float(h))
-                    vao.render(moderngl.TRIANGLES, vertices=3 * count, first=3 * int(starts[k]))
-                    normal, texel_n, bary = read(w, h)
-                    hit = normal[..., 3] > 0.5
-                    if not hit.any():
-                        continue
-                    yy, xx = np.nonzero(hit)  # readback row yy = grid row ty + yy (top down)
-                    grid["face"].append(np.rint(normal[hit, 3]).astype(np.int64) - 1)
-                    grid["bary"].append(bary[hit])
-                    grid["row"].append(base_row[k] + stride[k] * (ty + yy))
-                    grid["col"].append(base_col[k] + stride[k] * (tx + xx))
-                    grid["normal"].append(normal[hit, :3])
-                    grid["texel_normal"].append(texel_n[hit, :3])
+            tri_prog["draw_base"].value = int(at)
+            w, h = min(TILE, int(cols[k]) - tx), min(TILE, int(rows[k]) - ty)
+            ctx.viewport = (0, 0, w, h)
+            fbo.clear(0.0, 0.0, 0.0, 0.0, viewport=(0, 0, w, h))
+            tri_prog["tile"].value = (float(tx), float(ty))
+            tri_prog["tile_size"].value = (float(w), float(h))
+            vao.render(moderngl.TRIANGLES, vertices=3 * count, first=3 * at)
+            normal, texel_n, bary = read(w, h)
+            hit = normal[..., 3] > 0.5
+            if not hit.any():
+                continue
+            yy, xx = np.nonzero(hit)  # readback row yy = grid row ty + yy (top down)
+            grid["face"].append(np.rint(normal[hit, 3]).astype(np.int64) - 1)
+            grid["bary"].append(bary[hit])
+            grid["row"].append(base_row[k] + stride[k] * (ty + yy))
+            grid["col"].append(base_col[k] + stride[k] * (tx + xx))
+            grid["normal"].append(normal[hit, :3])
+            grid["texel_normal"].append(texel_n[hit, :3])
         # Triangles no grid sample fell on: one sample at the centroid each.
         covered = np.zeros(len(faces), bool)
         for block in grid["face"]:
@@ -473,6 +497,47 @@ def rasterize_uv(
         islands=records,
         island_of_face=island_of_face,
     )
+
+
+def _tile_draws(corner, origin, res, first_x, first_y, stride, rows, cols, starts):
+    """The draw list: per island and tile, (island, tile row, tile col, first, count) into
+    `draw_faces` (sorted face indices), which holds each island's faces whose grid bounding
+    box meets the tile. An island of one tile draws its faces as they are; a larger one
+    draws each face only in the tiles it touches (a face on a tile border in each), so the
+    vertex work is the faces', not faces x tiles."""
+    n = len(starts) - 1
+    tiles_x = -(-cols // TILE)
+    tiles_y = -(-rows // TILE)
+    island = np.repeat(np.arange(n), np.diff(starts))
+    lo = np.zeros((len(island), 2), np.int64)
+    hi = np.zeros((len(island), 2), np.int64)
+    multi = (tiles_x * tiles_y)[island] > 1
+    if multi.any():
+        k = island[multi]
+        px = (corner[multi] - origin[k][:, None]) * res - 0.5  # texel coordinates
+        px = (px - np.stack([first_x[k], first_y[k]], 1)[:, None]) / stride[k][:, None, None]
+        tiles = np.stack([tiles_x[k], tiles_y[k]], 1)
+        lo[multi] = np.clip(np.floor((px.min(axis=1) - 1) / TILE), 0, tiles - 1)
+        hi[multi] = np.clip(np.floor((px.max(axis=1) + 1) / TILE), 0, tiles - 1)
+    span = (hi[:, 0] - lo[:, 0] + 1) * (hi[:, 1] - lo[:, 1] + 1)
+    face = np.repeat(np.arange(len(island)), span)
+    j = np.arange(len(face)) - np.repeat(np.cumsum(span) - span, span)  # index within span
+    width = (hi[:, 0] - lo[:, 0] + 1)[face]
+    tx = lo[face, 0] + j % width
+    ty = lo[face, 1] + j // width
+    k = island[face]
+    key = (k * (tiles_y.max(initial=1) + 1) + ty) * (tiles_x.max(initial=1) + 1) + tx
+    order = np.argsort(key, kind="stable")
+    key, face = key[order], face[order]
+    cut = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    counts = np.diff(np.r_[cut, len(key)])
+    k, ty, tx = k[order][cut], ty[order][cut], tx[order][cut]
+    draws = [
+        (int(a), int(b) * TILE, int(c) * TILE, int(at), int(m))
+        for a, b, c, at, m in zip(k, ty, tx, cut, counts, strict=True)
+        if rows[a] > 0 and cols[a] > 0
+    ]
+    return draws, face
 
 
 _FIELDS = ("face", "bary", "row", "col", "normal", "texel_normal")
