@@ -174,15 +174,31 @@ def sample_viewer_derivative_frame(g: SampleGeometry) -> np.ndarray:
     return _mix(g.texel, t, _cross(n, t), n)
 
 
-def cycles_frame(g: SampleGeometry) -> np.ndarray:
-    """Blender (Cycles `svm_node_normal_map`): MikkTSpace tangents of Blender's own mesh,
-    the *unnormalised* interpolated tangent and normal, B = sign cross(N, T) with the
-    interpolated sign, normalize(x T + y B + z N) (MikkTSpace's reference pixel shader)."""
-    t, s = g.mikk_tangent, g.mikk_sign
-    return _unit(
-        g.texel[:, :1] * t + g.texel[:, 1:2] * (s[:, None] * _cross(g.normal, t))
-        + g.texel[:, 2:] * g.normal
-    )  # fmt: skip
+def _pixel_bitangent(g: SampleGeometry, t: np.ndarray, sign: np.ndarray) -> np.ndarray:
+    """MikkTSpace's own pixel shader (mikktspace.h): the *unnormalised* interpolated tangent
+    and normal, B = sign cross(N, T) per pixel with the interpolated sign, only the sum
+    normalised: normalize(x T + y B + z N)."""
+    b = sign[:, None] * _cross(g.normal, t)
+    return _unit(g.texel[:, :1] * t + g.texel[:, 1:2] * b + g.texel[:, 2:] * g.normal)
+
+
+def pixel_bitangent_frame(g: SampleGeometry) -> np.ndarray:
+    """The file's tangents, unnormalised interpolated T and N, B = w cross(N, T) per pixel
+    (MikkTSpace's pixel shader; Unity URP)."""
+    return _pixel_bitangent(g, g.tangent, g.sign)
+
+
+def recomputed_pixel_bitangent_frame(g: SampleGeometry) -> np.ndarray:
+    """MikkTSpace recomputed from the mesh, unnormalised interpolated T and N, B = sign
+    cross(N, T) per pixel (Blender/Cycles, Unreal with its default recompute)."""
+    return _pixel_bitangent(g, g.mikk_tangent, g.mikk_sign)
+
+
+def unnormalised_vertex_bitangent_frame(g: SampleGeometry) -> np.ndarray:
+    """The bitangent w cross(N, T) made per vertex; T, B and N interpolated and used as
+    they are, only the sum normalised (Unity's built-in Standard shader)."""
+    return _unit(g.texel[:, :1] * g.tangent + g.texel[:, 1:2] * g.bitangent
+                 + g.texel[:, 2:] * g.normal)  # fmt: skip
 
 
 def mikktspace_frame(g: SampleGeometry) -> np.ndarray:
@@ -261,10 +277,41 @@ RENDERERS: dict[str, Renderer] = {
             "interpolated T and N, B = sign cross(N, T) per pixel",
             "KhronosGroup/glTF-Blender-IO addons/io_scene_gltf2/blender/imp/mesh.py (reads "
             "POSITION, NORMAL, TEXCOORD_n, COLOR_n, JOINTS/WEIGHTS, not TANGENT); "
-            "blender/blender intern/cycles/kernel/svm/tex_coord.h svm_node_normal_map",
-            with_tangent=cycles_frame,
-            without_tangent=cycles_frame,
+            "blender/blender intern/cycles/blender/mesh.cpp mikk_compute_tangents and "
+            "intern/cycles/kernel/svm/tex_coord.h svm_node_normal_map",
+            with_tangent=recomputed_pixel_bitangent_frame,
+            without_tangent=recomputed_pixel_bitangent_frame,
             recomputes_mikktspace=True,
+        ),
+        Renderer(
+            "unreal",
+            "Unreal Engine with its default mesh build settings: TANGENT ignored and "
+            "recomputed with MikkTSpace, B = w cross(N, T) per pixel, unnormalised",
+            "dev.epicgames.com MeshBuildSettings (recompute_tangents, use_mikk_t_space, "
+            "default True); AssembleTangentToWorld read in a third-party copy of Epic's "
+            "shaders (secondary source)",
+            with_tangent=recomputed_pixel_bitangent_frame,
+            without_tangent=recomputed_pixel_bitangent_frame,
+            recomputes_mikktspace=True,
+        ),
+        Renderer(
+            "unity-urp",
+            "Unity URP Lit: the file's TANGENT, B = w cross(N, T) per pixel from the "
+            "interpolated N and T; without TANGENT MikkTSpace is assumed",
+            "Unity-Technologies/Graphics Packages/com.unity.render-pipelines.universal/"
+            "Shaders/LitForwardPass.hlsl; without TANGENT: the ModelImporter default "
+            "CalculateMikk (what a glTF importer such as glTFast does is not verified)",
+            with_tangent=pixel_bitangent_frame,
+            without_tangent=pixel_bitangent_frame,  # the reference's tangents: MikkTSpace
+        ),
+        Renderer(
+            "unity-builtin",
+            "Unity built-in Standard shader: the file's TANGENT, the bitangent made per "
+            "vertex, T, B, N interpolated unnormalised; without TANGENT MikkTSpace assumed",
+            "Unity built-in shaders CGIncludes/UnityStandardUtils.cginc "
+            "CreateTangentToWorldPerVertex (read in a mirror of Unity's built-in shaders)",
+            with_tangent=unnormalised_vertex_bitangent_frame,
+            without_tangent=unnormalised_vertex_bitangent_frame,
         ),
         Renderer(
             "mikktspace",

@@ -150,27 +150,33 @@ def test_threejs_derivative_frame_against_its_closed_form(tmp_path, layout, jaco
 def test_numpy_engine_frames_match_mitsuba_on_a_curved_mirrored_mesh(tmp_path):
     """glTF-Sample-Viewer's frame without TANGENT is Mitsuba's (dP/du projected on the
     interpolated normal, B = N x T): the numpy model and Mitsuba's C++ give the same
-    per-island figures on a bumpy sphere whose halves are mirrored."""
+    per-island figures on a bumpy sphere whose halves are mirrored (its pole triangles, of
+    no world area, are skipped)."""
     pos, nrm, uv, faces = displaced_sphere(12, 24)
     path = write_gltf(tmp_path / "sphere.glb", [(pos, nrm, uv, faces, 0)],
                       [material("m", normal=0)], [png(tilted_codes(32))])  # fmt: skip
-    report, _, _ = report_for(path, renderers=("mitsuba", "gltf-sample-viewer", "tbn"))
+    report, _, _ = report_for(
+        path, renderers=("mitsuba", "gltf-sample-viewer", "tbn", "mikktspace")
+    )
     mitsuba = islands_of(report, "mitsuba")
     viewer = islands_of(report, "gltf-sample-viewer")
     assert len(mitsuba) == 2 and {r.mirrored for r in mitsuba.values()} == {True, False}
     for key, r in mitsuba.items():
         assert r.samples > 100
         assert abs(viewer[key].p99 - r.p99) < 0.01 and abs(viewer[key].mean - r.mean) < 0.01
-    assert max(r.p99 for r in islands_of(report, "tbn").values()) < 0.01
+    # Without TANGENT the reference is MikkTSpace: the numpy lab frame on recomputed
+    # MikkTSpace (`mikktspace`) and Mitsuba's tbn both reproduce it on the curved mesh.
+    for name in ("tbn", "mikktspace"):
+        assert max(r.max for r in islands_of(report, name).values()) < 0.01, name
     mirrored = next(r for r in mitsuba.values() if r.mirrored)
     assert mirrored.visibly_off and mirrored.p99 > 20
 
 
 def test_with_tangent_the_engines_read_it_and_recomputing_engines_do_not(tmp_path):
     """A plain and a mirrored quad whose TANGENT is MikkTSpace turned 30 degrees about N
-    (w kept): three.js and the Sample Viewer read it, handedness included (agree with the
-    reference); Blender and `mikktspace` recompute MikkTSpace and are off by up to the turn;
-    tbn reads it."""
+    (w kept): three.js, the Sample Viewer and Unity read it, handedness included (agree with
+    the reference); Blender, Unreal and `mikktspace` recompute MikkTSpace and are off by up
+    to the turn; tbn reads it."""
     quads = [face((-1, 0, 0), (1, 0, 0), (0, 1, 0)), face((1, 0, 0), (1, 0, 0), (0, 1, 0), True)]
     p, n, uv, f = merge(quads)
     corner = compute_tangents(p, n, uv, f, "mikktspace")  # per corner; a quad's corners agree
@@ -184,9 +190,9 @@ def test_with_tangent_the_engines_read_it_and_recomputing_engines_do_not(tmp_pat
                       [png(tilted_codes())])  # fmt: skip
     report, config, _ = report_for(path)
     assert config.scene.objects[0].tangents == "supplied" and report.parts[0].has_tangent
-    for name in ("tbn", "threejs", "gltf-sample-viewer"):
+    for name in ("tbn", "threejs", "gltf-sample-viewer", "unity-urp", "unity-builtin"):
         assert report.renderers[name].worst.max < 0.01, name
-    for name in ("blender", "mikktspace"):
+    for name in ("blender", "unreal", "mikktspace"):
         for island in report.renderers[name].islands:
             assert island.visibly_off and 5 < island.p99 < 30, (name, island)
     assert report.renderers["threejs"].frame["0"].startswith("with TANGENT")
