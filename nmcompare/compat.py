@@ -26,13 +26,14 @@ texel (what the map stores), not per world area.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .uv_raster import MAX_SAMPLES, UVSamples, part_object, rasterize_uv
+from .uv_raster import UVSamples, part_object, rasterize_uv
 
 VISIBLE_DEG = 2.0
 """Default "visibly off" threshold on an island's p99 angle, in degrees. A normal tilted by
@@ -44,6 +45,11 @@ per-vertex versus per-pixel bitangents leave on sane meshes (hundredths to tenth
 degree, measured on the Khronos samples) and far below a lost handedness (tens of
 degrees). The lab's 0.5 degree tolerance is for validating an implementation, not for
 what a viewer sees."""
+MAX_SAMPLES = 1_000_000
+"""Texel centres sampled per part (`uv_raster`'s cap over the islands' boxes): about a
+1024 x 1024 grid, so a 2k map is sampled every second texel and a 4k map every fourth, in
+each direction; every triangle still gets a sample. Hundreds of samples per island are
+plenty for a p99, and the cost is linear in them."""
 CHUNK = 1 << 20
 """Samples per Mitsuba kernel launch and numpy block (bounded temporaries)."""
 DEGENERATE_UV = 1e-12
@@ -435,8 +441,10 @@ class _MitsubaPart:
     def __init__(self, mi, config, obj):
         from .scene import mitsuba_mesh
 
-        self.mi, self.config, self.obj = mi, config, obj
-        self.shape = mitsuba_mesh(mi, obj, mi.load_dict({"type": "diffuse"}))
+        # The albedo plays no part in a mapped normal: a constant one spares packing a map.
+        self.obj = dataclasses.replace(obj, albedo=np.full((1, 1, 3), 0.5, np.float32))
+        self.mi, self.config = mi, config
+        self.shape = mitsuba_mesh(mi, self.obj, mi.load_dict({"type": "diffuse"}))
         self.shadings = {}
 
     def shading(self, mode: str):
