@@ -213,6 +213,20 @@ def mikktspace_frame(g: SampleGeometry) -> np.ndarray:
     return lab_frame(g, g.mikk_tangent, g.mikk_sign)
 
 
+FRAME_LABELS = {
+    lab_frame: "the reference's frame: Gram-Schmidt, B = w cross(N, T) per pixel",
+    vertex_bitangent_frame: "B = w cross(N, T) per vertex, interpolated; T, B, N renormalised",
+    threejs_derivative_frame: "screen-derivative frame, T ~ grad u, B ~ grad v per triangle",
+    sample_viewer_derivative_frame: "T = dP/du per triangle, B = N x T, no handedness",
+    pixel_bitangent_frame: "the file's T, B = w cross(N, T) per pixel, unnormalised",
+    recomputed_pixel_bitangent_frame: "recomputed MikkTSpace, B = w cross(N, T) per pixel, "
+    "unnormalised",
+    unnormalised_vertex_bitangent_frame: "B = w cross(N, T) per vertex; T, B, N unnormalised",
+    mikktspace_frame: "recomputed MikkTSpace, the reference's shading",
+}
+"""One line per frame, for reports."""
+
+
 @dataclass(frozen=True)
 class Renderer:
     """A renderer's tangent frame: `name` is what `--renderer` takes."""
@@ -393,6 +407,7 @@ class CompatReport:
     parts: list[PartSampling]
     not_checked: list[int] = field(default_factory=list)  # parts without a normal map
     seconds: float = 0.0
+    timings: dict[str, float] = field(default_factory=dict)  # seconds per stage, all parts
 
     def visibly_off(self, names=None) -> list[str]:
         """The renderers (of `names`, default all) that would render some island visibly off."""
@@ -409,6 +424,7 @@ class CompatReport:
             "parts": [asdict(p) for p in self.parts],
             "not_checked": self.not_checked,
             "seconds": self.seconds,
+            "timings": self.timings,
             "renderers": {},
         }
         for name, r in self.renderers.items():
@@ -554,6 +570,15 @@ def check_compat(
     mi = load_mitsuba(config.scene.render.variant) if any(r.mode for r in chosen) else None
     results = {r.name: RendererResult(r.name, r.description, r.source, {}, []) for r in chosen}
     report = CompatReport(threshold, results, [])
+    clock = time.perf_counter()
+
+    def lap(stage: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        report.timings[stage] = report.timings.get(stage, 0.0) + now - clock
+        clock = now
+
+    lap("setup")
     for k, obj in enumerate(objects):
         if obj.normal_map is None:
             report.not_checked.append(obj.index)
@@ -561,6 +586,7 @@ def check_compat(
         has_tangent = config.scene.objects[obj.index].tangents == "supplied"
         samples = rasterize_uv(part_object(obj), None if islands is None else islands[k],
                                max_samples=max_samples)  # fmt: skip
+        lap("uv raster")
         m = obj.mesh
         report.parts.append(
             PartSampling(
@@ -579,7 +605,9 @@ def check_compat(
         mikk = None
         if any(r.recomputes_mikktspace for r in chosen):
             mikk = obj.tangents[m.faces] if not has_tangent else _mikktspace(m)
+        lap("geometry")
         part = _MitsubaPart(mi, config, obj) if mi is not None else None
+        lap("mitsuba setup")
         angles = {r.name: np.empty(len(samples), np.float32) for r in chosen}
         usable = np.empty(len(samples), bool)
         for begin in range(0, len(samples), CHUNK):
@@ -587,6 +615,7 @@ def check_compat(
             reference = samples.normal[sl].astype(np.float64)
             usable[sl] = (face_terms[2][samples.face[sl]] != 0) & np.isfinite(reference).all(1)
             geometry = where = None
+            lap("geometry")
             for r in chosen:
                 if r.mode is not None:
                     if where is None:
@@ -598,18 +627,20 @@ def check_compat(
                 else:
                     if geometry is None:
                         geometry = _geometry(obj, samples, sl, face_terms, mikk)
+                        lap("geometry")
                     normal = r.frame_for(has_tangent)(geometry)
                 a = _angles(normal, reference)
                 bad = ~np.isfinite(normal).all(axis=1)
                 a[bad] = 180.0
                 results[r.name].undefined += int((bad & usable[sl]).sum())
                 angles[r.name][sl] = a
+                lap(f"mitsuba {r.mode}" if r.mode else "numpy frames")
         for r in chosen:
             results[r.name].frame[str(obj.index)] = (
                 f"Mitsuba mode {r.mode}"
                 if r.mode
                 else ("with TANGENT: " if has_tangent else "without TANGENT: ")
-                + (r.frame_for(has_tangent).__doc__ or "").split("\n")[0].strip()
+                + FRAME_LABELS[r.frame_for(has_tangent)]
             )
             for isl in samples.islands:
                 sl = slice(isl.start, isl.stop)
@@ -618,6 +649,7 @@ def check_compat(
                     _stats(obj.index, isl.island, isl.mirrored, angles[r.name][sl][ok],
                            int((~ok).sum()), threshold)
                 )  # fmt: skip
+        lap("statistics")
     report.seconds = time.perf_counter() - start
     return report
 
