@@ -53,6 +53,7 @@ def main() -> None:
             f"asset: {len(objects[0].mesh.faces)} triangles, {args.texture}^2 maps; "
             f"prepared in {prepare:.1f} s (load average {os.getloadavg()[0]:.2f})"
         )
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
         report = check_compat(config, objects, max_samples=args.max_samples)
     for part in report.parts:
         print(
@@ -71,7 +72,10 @@ def main() -> None:
             f"({'mirrored' if worst.mirrored else 'plain'}), visibly off: {r.visibly_off}"
         )
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
-    print(f"peak RSS of this process {peak:.2f} GiB (load average {os.getloadavg()[0]:.2f})")
+    print(
+        f"peak RSS of this process {peak:.2f} GiB, {before:.2f} GiB before check_compat "
+        f"(writing and preparing the asset) (load average {os.getloadavg()[0]:.2f})"
+    )
 
 
 if __name__ == "__main__":
