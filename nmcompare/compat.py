@@ -40,11 +40,16 @@ VISIBLE_DEG = 2.0
 d changes a Lambertian n.l by up to sin(d) of the incident light (2 degrees: 3.5%), about
 twice the 1-2% luminance contrast an eye detects in a smooth region, and moves a mirror
 highlight by 2d; below it a difference needs a side-by-side flip to be seen, above it a
-whole island shades differently in ordinary light. It sits above what float32 frames and
-per-vertex versus per-pixel bitangents leave on sane meshes (hundredths to tenths of a
-degree, measured on the Khronos samples) and far below a lost handedness (tens of
-degrees). The lab's 0.5 degree tolerance is for validating an implementation, not for
-what a viewer sees."""
+patch shades differently in ordinary light. Measured on the Khronos samples (see the
+project notes): frames that all follow glTF (per-pixel or per-vertex bitangent, normalised
+or not) stay within p99 0.5 degree on NormalTangentTest, NormalTangentMirrorTest, BoomBox and
+WaterBottle; a lost handedness costs tens of degrees (118 on NormalTangentMirrorTest's
+mirrored islands). Between the two, islands whose vertex normals or tangents turn by 90
+degrees or more within one triangle (Avocado, Lantern, StainedGlassLamp) differ by 3-8
+degrees between any two such frames, so they are reported as visibly off for every
+renderer that does not build the reference's exact frame: `over` (the share of samples past
+the threshold) tells a patch of a few triangles from a whole island. The lab's 0.5 degree
+tolerance is for validating an implementation, not for what a viewer sees."""
 MAX_SAMPLES = 1_000_000
 """Texel centres sampled per part (`uv_raster`'s cap over the islands' boxes): about a
 1024 x 1024 grid, so a 2k map is sampled every second texel and a 4k map every fourth, in
@@ -348,6 +353,25 @@ RENDERERS: dict[str, Renderer] = {
 DEFAULT_RENDERERS = tuple(RENDERERS)
 
 
+def parse_renderers(text: str) -> tuple[str, ...]:
+    """`--renderer a,b` as names of `RENDERERS`, each once, at least one; a clear sentence
+    (`UserError`) otherwise."""
+    from .errors import UserError
+
+    choices = ", ".join(RENDERERS)
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    for name in names:
+        if name not in RENDERERS:
+            raise UserError(
+                f"--renderer: unknown renderer '{name}'; use a comma-separated list of {choices}."
+            )
+        if names.count(name) > 1:
+            raise UserError(f"--renderer lists '{name}' twice; each renderer may be listed once.")
+    if not names:
+        raise UserError(f"--renderer is empty; use a comma-separated list of {choices}.")
+    return tuple(names)
+
+
 # ------------------------------------------------------------------ results
 
 
@@ -363,6 +387,7 @@ class IslandResult:
     p99: float
     max: float
     visibly_off: bool
+    over: float = 0.0  # share of the compared samples over the threshold
 
 
 @dataclass
@@ -544,7 +569,7 @@ def _stats(part, island, mirrored, angles, skipped, threshold) -> IslandResult:
     p95, p99 = np.percentile(angles, [95, 99])
     return IslandResult(
         part, island, mirrored, int(angles.size), skipped, float(angles.mean()), float(p95),
-        float(p99), float(angles.max()), bool(p99 > threshold),
+        float(p99), float(angles.max()), bool(p99 > threshold), float((angles > threshold).mean()),
     )  # fmt: skip
 
 

@@ -13,7 +13,8 @@ from test_asset import cube_asset, face, material, merge, png, write_gltf
 
 import nmcompare  # noqa: F401  (sets up the LLVM path before drjit)
 from nmcompare.asset import AssetOptions, check_asset, config_for_asset
-from nmcompare.compat import RENDERERS, VISIBLE_DEG, _MitsubaPart, check_compat
+from nmcompare.compat import RENDERERS, VISIBLE_DEG, _MitsubaPart, check_compat, parse_renderers
+from nmcompare.errors import UserError
 from nmcompare.scene import prepare_objects
 from nmcompare.tangents import compute_tangents
 from nmcompare.uv_raster import part_object, rasterize_uv
@@ -258,3 +259,8 @@ def test_report_is_json_with_a_name_description_and_source_per_renderer(two_quad
     assert data["parts"][0]["triangles_sampled"] == data["parts"][0]["triangles"] == 4
     with pytest.raises(ValueError, match="unknown renderer"):
         check_compat(*report_for(path)[1:], renderers=("unity",))
+    assert data["renderers"]["mitsuba"]["worst"]["over"] > 0.5  # most of the mirrored quad
+    assert parse_renderers(" threejs, unity-urp ") == ("threejs", "unity-urp")
+    for bad, match in (("unity", "unknown renderer 'unity'"), ("tbn,tbn", "twice"), (",", "empty")):
+        with pytest.raises(UserError, match=match):
+            parse_renderers(bad)
