@@ -29,9 +29,9 @@ import nmcompare  # noqa: F401  (sets up LLVM before drjit)
 
 
 def main() -> None:
-    from nmcompare.compat import MAX_SAMPLES, check_compat
-    from nmcompare.config import load_config
-    from nmcompare.scene import prepare_objects
+    from nmcompare.checks.compat import MAX_SAMPLES, check_compat
+    from nmcompare.scene.config import load_config
+    from nmcompare.scene.prepare import prepare_objects
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rings", type=int, default=500)

@@ -12,12 +12,18 @@ from conftest import REPO
 from test_asset import cube_asset, face, material, merge, png, write_gltf
 
 import nmcompare  # noqa: F401  (sets up the LLVM path before drjit)
-from nmcompare.asset import AssetOptions, check_asset, config_for_asset
-from nmcompare.compat import RENDERERS, VISIBLE_DEG, _MitsubaPart, check_compat, parse_renderers
-from nmcompare.errors import UserError
-from nmcompare.scene import prepare_objects
-from nmcompare.tangents import compute_tangents
-from nmcompare.uv_raster import part_object, rasterize_uv
+from nmcompare.assets.asset import AssetOptions, check_asset, config_for_asset
+from nmcompare.checks.compat import (
+    RENDERERS,
+    VISIBLE_DEG,
+    _MitsubaPart,
+    check_compat,
+    parse_renderers,
+)
+from nmcompare.checks.uv_raster import part_object, rasterize_uv
+from nmcompare.core.errors import UserError
+from nmcompare.core.tangents import compute_tangents
+from nmcompare.scene.prepare import prepare_objects
 
 sys.path.insert(0, str(REPO / "benchmarks"))
 from bench_assets import displaced_sphere
@@ -219,8 +225,8 @@ def test_a_sample_maps_back_to_its_world_point_through_mitsuba(two_quads):
     interaction, land on the numpy-interpolated world point, at the texel centre's UV."""
     import drjit as dr
 
-    from nmcompare.backend import load_mitsuba
-    from nmcompare.compat import surface_points
+    from nmcompare.checks.compat import surface_points
+    from nmcompare.core.backend import load_mitsuba
 
     path, _ = two_quads
     config = config_for_asset(path)

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 import nmcompare  # noqa: F401  (sets up the LLVM path before anything imports drjit)
-from nmcompare import uv_raster
-from nmcompare.raster import RasterObject
-from nmcompare.uv_raster import corner_points, rasterize_uv
+from nmcompare.checks import uv_raster
+from nmcompare.checks.raster import RasterObject
+from nmcompare.checks.uv_raster import corner_points, rasterize_uv
 
 
 def jittered_panel(seed: int, n: int = 6, lo: float = 0.1, hi: float = 0.9, mirror=False):

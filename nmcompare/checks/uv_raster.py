@@ -5,9 +5,9 @@ triangles are rasterized in UV space onto the normal map's own texel grid, one U
 at a time, and each covered texel centre becomes a surface sample (face, barycentrics)
 with the reference's mapped normal there (the lab's TBN shader of `raster`, the same
 texelFetch lookup). Renderer-compatibility checks evaluate other tangent frames at the
-same samples (`nmcompare.compat`).
+same samples (`checks.compat`).
 
-Grid and orientation (`conventions`)
+Grid and orientation (`core.conventions`)
     UVs are OpenGL-convention (origin bottom-left). Texel (row r, col c), row 0 at the TOP
     of the image as stored, has its centre at uv ((c + 0.5) / W, 1 - (r + 0.5) / H), i.e.
     at continuous pixel coordinates (x, y) = (u W, (1 - v) H) = (c + 0.5, r + 0.5). In an
@@ -35,7 +35,7 @@ Triangles no sample fell on
     same fragment shader from its vertex attributes interpolated there (a point drawn at a
     pixel of its own). So every triangle has at least one sample, by construction.
 
-Barycentrics follow Mitsuba's convention (`first_hit`): (b1, b2) with
+Barycentrics follow Mitsuba's convention (`rendering.polytope`): (b1, b2) with
 p = (1 - b1 - b2) p0 + b1 p1 + b2 p2, so a sample goes to Mitsuba's
 `compute_surface_interaction` as it is. They are OpenGL's own float32 interpolation at the
 texel centre (a geometry shader gives each corner its unit barycentric), which is where
@@ -48,7 +48,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .raster import LOOKUP_GLSL, RasterObject, gl_context
+from nmcompare.checks.raster import LOOKUP_GLSL, RasterObject, gl_context
+from nmcompare.checks.validate import uv_islands
+from nmcompare.core.conventions import uv_to_mitsuba
 
 MAX_SAMPLES = 4_000_000
 """Texel centres read back per part, over all islands' boxes (a 2048 x 2048 grid): a 4k map
@@ -269,8 +271,8 @@ class UVSamples:
 
 
 def part_object(obj) -> RasterObject:
-    """The `RasterObject` of a prepared part (`scene.PreparedObject`: mesh in world space,
-    reference tangents, OpenGL-green normal map), as `validate.raster_inputs` builds it."""
+    """The `RasterObject` of a prepared part (`scene.prepare.PreparedObject`: mesh in world space,
+    reference tangents, OpenGL-green normal map), as `checks.validate.raster_inputs` builds it."""
     if obj.normal_map is None:
         raise ValueError(f"object {obj.index} has no normal map: nothing to sample")
     m = obj.mesh
@@ -332,11 +334,9 @@ def rasterize_uv(
 
     `obj`: the part as the raster reference sees it (positions, normals, OpenGL UVs,
     reference tangents (V, 4) with w, faces, normal map (H, W, 3) OpenGL-green texels,
-    filter). `islands`: `validate.uv_islands` of the part, when the caller has them.
+    filter). `islands`: `checks.validate.uv_islands` of the part, when the caller has them.
     """
     import moderngl
-
-    from .conventions import uv_to_mitsuba
 
     faces = np.asarray(obj.faces, np.int64)
     if faces.ndim != 2 or faces.shape[1] != 3:
@@ -348,8 +348,6 @@ def rasterize_uv(
         raise ValueError(f"normal_map must be (H, W, 3), got {texels.shape}")
     height, width = texels.shape[:2]
     if islands is None:
-        from .validate import uv_islands
-
         islands = uv_islands(
             np.asarray(obj.positions), np.asarray(obj.normals), np.asarray(obj.uvs), faces
         )

@@ -33,7 +33,11 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .uv_raster import UVSamples, part_object, rasterize_uv
+from nmcompare.checks.uv_raster import UVSamples, part_object, rasterize_uv
+from nmcompare.core.backend import load_mitsuba
+from nmcompare.core.errors import UserError
+from nmcompare.core.tangents import compute_tangents
+from nmcompare.scene.build import mitsuba_mesh, shading_for
 
 VISIBLE_DEG = 2.0
 """Default "visibly off" threshold on an island's p99 angle, in degrees. A normal tilted by
@@ -277,7 +281,7 @@ RENDERERS: dict[str, Renderer] = {
             "tbn",
             "nmcompare's TBN shader in Mitsuba: the reference's tangents, Gram-Schmidt, "
             "B = w cross(N, T) per pixel",
-            "nmcompare.shaders.TangentSpaceBSDF (evaluated by Mitsuba)",
+            "nmcompare.modes.tbn TangentSpaceBSDF (evaluated by Mitsuba)",
             mode="tbn",
         ),
         Renderer(
@@ -343,7 +347,7 @@ RENDERERS: dict[str, Renderer] = {
             "any engine that ignores TANGENT and recomputes MikkTSpace, shaded as glTF "
             "intends (B = w cross(N, T) per pixel)",
             "glTF 2.0 specification, meshes (TANGENT; MikkTSpace when absent); "
-            "mmikk/MikkTSpace (nmcompare.tangents)",
+            "mmikk/MikkTSpace (nmcompare.core.tangents)",
             with_tangent=mikktspace_frame,
             without_tangent=mikktspace_frame,
             recomputes_mikktspace=True,
@@ -356,8 +360,6 @@ DEFAULT_RENDERERS = tuple(RENDERERS)
 def parse_renderers(text: str) -> tuple[str, ...]:
     """`--renderer a,b` as names of `RENDERERS`, each once, at least one; a clear sentence
     (`UserError`) otherwise."""
-    from .errors import UserError
-
     choices = ", ".join(RENDERERS)
     names = [n.strip() for n in text.split(",") if n.strip()]
     for name in names:
@@ -480,8 +482,6 @@ class _MitsubaPart:
     renders use them) and each mode's Shading bound to it, built once."""
 
     def __init__(self, mi, config, obj):
-        from .scene import mitsuba_mesh
-
         # The albedo plays no part in a mapped normal: a constant one spares packing a map.
         self.obj = dataclasses.replace(obj, albedo=np.full((1, 1, 3), 0.5, np.float32))
         self.mi, self.config = mi, config
@@ -489,8 +489,6 @@ class _MitsubaPart:
         self.shadings = {}
 
     def shading(self, mode: str):
-        from .scene import shading_for
-
         if mode not in self.shadings:
             s = shading_for(self.mi, self.config, self.obj, mode)
             s.bind(self.shape)
@@ -581,12 +579,10 @@ def check_compat(
     islands: list | None = None,
     max_samples: int = MAX_SAMPLES,
 ) -> CompatReport:
-    """Renderer compatibility of prepared `objects` (`scene.prepare_objects(config)`), one
+    """Renderer compatibility of prepared `objects` (`scene.prepare.prepare_objects(config)`), one
     row per (renderer, part, island); see the module docstring. A part has TANGENT when its
-    config object says `tangents: supplied`. `islands`: `validate.uv_islands` per object when
+    config object says `tangents: supplied`. `islands`: `checks.validate.uv_islands` per object when
     the caller has them."""
-    from .backend import load_mitsuba
-
     start = time.perf_counter()
     unknown = [r for r in renderers if r not in RENDERERS]
     if unknown:
@@ -681,6 +677,4 @@ def check_compat(
 
 def _mikktspace(mesh) -> np.ndarray:
     """MikkTSpace per corner (F, 3, 4) from the mesh's own positions, normals and UVs."""
-    from .tangents import compute_tangents
-
     return compute_tangents(mesh.positions, mesh.normals, mesh.uvs, mesh.faces, "mikktspace")
