@@ -6,15 +6,23 @@ mean weight of the BSDF's sampled paths: exactly 1 for a BSDF that conserves ene
 
 Full depth on a lone convex object is one bounce: a direction with dot(n_g, w) > 0 leaves
 the cube and never returns (`nmcompare.plan`), one with dot(n_g, w) <= 0 enters the cube,
-whose one-sided diffuse inside is black. So the estimator here (`FurnaceIntegrator`) is
-BSDF sampling alone, no MIS: it is unbiased for every mode, `microfacet` included, whose
-`eval` (what MIS and light sampling use) misses its longer walks. Mitsuba's `path` with
-MIS shows that gap (`path_mean`).
+whose one-sided diffuse inside is black. Each row names its estimator (`FurnaceRow`):
+
+- `furnace` (`FurnaceIntegrator`): BSDF sampling alone, the sample weights;
+- `light` (`LightSamplingIntegrator`): light sampling alone, an environment sample
+  weighted by `bsdf.eval` over the environment's pdf;
+- `auto` / `full`: the scene as `--plan auto` / `--plan full` renders it (the convex
+  integrator, or Mitsuba's `path`), MIS of both strategies where the BSDF has no closed
+  form.
+
+A BSDF whose `sample`, `eval` and `pdf` describe one BSDF gives the same value under all
+four; one whose `eval` misses part of what `sample` returns does not.
 
 Expected values (`expected_pixel`), per pixel, from the mode's shading normal n (after
 its below-surface policy) at the pixel centre, with cos(theta) = n . n_g:
 
-- `flat`, `microfacet`: 1.
+- `flat`, `microfacet`: 1 (microfacet: a Lambertian of albedo rho c / (1 - rho (1 - c)),
+  1 for rho = 1, whatever the map; `nmcompare.modes.microfacet`).
 - `tbn`, `no_tangent`, `mitsuba` (no shadowing): a cosine lobe around n cut at the
   geometric surface: (1 + cos theta) / 2. The view enters only through the policy:
   `tbn` bends n toward a grazing viewer, Mitsuba flips the tilt of a normal facing away.
@@ -96,6 +104,37 @@ def furnace_integrator_class(variant: str):
     return FurnaceIntegrator
 
 
+@functools.cache
+def light_sampling_integrator_class(variant: str):
+    mi = load_mitsuba(variant)
+    import drjit as dr
+
+    class LightSamplingIntegrator(mi.SamplingIntegrator):
+        """Camera ray, one environment sample, `bsdf.eval` there over the environment's pdf;
+        radiance only where the direction leaves (dot(n_g, w) > 0). No BSDF sampling."""
+
+        def __init__(self, props=None):
+            super().__init__(props if props is not None else mi.Properties())
+
+        def sample(self, scene, sampler, ray, medium=None, active=True):
+            si = scene.ray_intersect(ray, active)
+            hit = active & si.is_valid()
+            env = scene.environment()
+            ds, weight = env.sample_direction(si, sampler.next_2d(hit), hit)
+            leaves = hit & (dr.dot(si.n, ds.d) > 0) & (ds.pdf > 0)
+            value = si.bsdf(ray).eval(mi.BSDFContext(), si, si.to_local(ds.d), leaves)
+            value = dr.select(leaves, value * weight, 0.0)
+            return dr.select(hit, value, env.eval(si, ~hit)), active, []
+
+        def aov_names(self):
+            return []
+
+        def to_string(self):
+            return "LightSamplingIntegrator[]"
+
+    return LightSamplingIntegrator
+
+
 def cut_lobe_albedo(cos_theta: float, shadowing: bool = False, n: int = 600) -> float:
     """Albedo of a cosine lobe around n (angle theta to n_g) cut at the geometric surface,
     optionally times Mitsuba's shadowing term, by midpoint quadrature around n."""
@@ -174,7 +213,8 @@ def run_furnace(
     shadowing: bool = False,
     integrator: str = "furnace",
 ) -> tuple[FurnaceFigures, np.ndarray]:
-    """Render the furnace `seeds` times; figures with standard errors over the seeds."""
+    """Render the furnace `seeds` times; figures with standard errors over the seeds.
+    `integrator`: one of `INTEGRATORS` (module docstring)."""
     from .render import mode_normals
     from .scene import build_scene, prepare_objects
 
@@ -182,11 +222,18 @@ def run_furnace(
     config = furnace_config(normal_map, width, spp, shadowing)
     mi = load_mitsuba(config.scene.render.variant)
     objects = prepare_objects(config)
-    if integrator == "furnace":
-        integ = furnace_integrator_class(mi.variant())()
+    if integrator in ("auto", "full"):
+        from .plan import make_plan
+
+        plan = make_plan(config, objects, [mode], integrator, command="furnace")
+        scene, _ = build_scene(mi, config, objects, mode, plan=plan)
     else:
-        integ = {"type": "path", "max_depth": 64}
-    scene, _ = build_scene(mi, config, objects, mode, integrator=integ)
+        integ = {"furnace": furnace_integrator_class, "light": light_sampling_integrator_class}
+        if integrator not in integ:
+            raise ValueError(f"unknown furnace integrator {integrator!r}")
+        scene, _ = build_scene(
+            mi, config, objects, mode, integrator=integ[integrator](mi.variant())()
+        )
     images = np.stack(
         [np.array(mi.render(scene, spp=spp, seed=s))[..., 0] for s in range(seeds)]
     ).astype(np.float64)
@@ -217,6 +264,17 @@ def run_furnace(
 
 
 # ---------------------------------------------------------------- `nmcompare furnace`
+INTEGRATORS = {
+    "furnace": "",
+    "light": " via light sampling",
+    "auto": " via plan auto (MIS)",
+    "full": " via plan full (path, MIS)",
+}
+"""How a row is estimated (module docstring) -> what its label adds."""
+EXACT_EVERYWHERE = ("flat", "microfacet")
+"""Modes whose expected value is exactly 1 on any map (albedo 1)."""
+
+
 @dataclass(frozen=True)
 class FurnaceRow:
     """One line of the furnace table: a normal map, a mode and how it is estimated."""
@@ -224,30 +282,38 @@ class FurnaceRow:
     case: str  # "tilt" (a constant 60-degree tilt) or "brick" (the lab's map)
     mode: str
     shadowing: bool = False  # Mitsuba's use_shadowing_function
-    integrator: str = "furnace"  # BSDF sampling alone, or Mitsuba's "path" (MIS, eval)
+    integrator: str = "furnace"  # a key of INTEGRATORS: BSDF sampling alone by default
+    spp_factor: int = 1  # light sampling alone is noisier: more samples per pixel
 
     @property
     def label(self) -> str:
         extra = " + shadowing" if self.shadowing else ""
-        via = " via path (MIS, eval)" if self.integrator == "path" else ""
-        return f"{self.mode}{extra}{via}"
+        return f"{self.mode}{extra}{INTEGRATORS[self.integrator]}"
 
     @property
     def checked(self) -> bool:
         """Rows whose derived value is exact: the constant tilt (the brick map varies within
-        a pixel, where the expected value takes its centre) estimated by BSDF sampling
-        (`path` misses the walks `microfacet`'s eval leaves out, by design)."""
-        return self.case == "tilt" and self.integrator == "furnace"
+        a pixel, where the expected value takes its centre), and on any map the modes whose
+        value is 1 whatever the map."""
+        return self.case == "tilt" or self.mode in EXACT_EVERYWHERE
 
+
+LIGHT_SPP_FACTOR = 16
+"""Light sampling alone: a white Lambertian's sample is 4 cos(theta) (variance 5/3, where
+MIS's is under 0.1): 16x the samples bring its standard error near BSDF sampling's MIS rows."""
 
 FURNACE_ROWS = [
     *(FurnaceRow("tilt", m) for m in ("flat", "no_tangent", "tbn", "mitsuba")),
     FurnaceRow("tilt", "mitsuba", shadowing=True),
-    FurnaceRow("tilt", "microfacet"),
-    FurnaceRow("tilt", "microfacet", integrator="path"),
+    *(
+        FurnaceRow(
+            case, "microfacet", integrator=how, spp_factor=LIGHT_SPP_FACTOR if how == "light" else 1
+        )
+        for case in ("tilt", "brick")
+        for how in INTEGRATORS
+    ),
     *(FurnaceRow("brick", m) for m in ("no_tangent", "tbn", "mitsuba")),
     FurnaceRow("brick", "mitsuba", shadowing=True),
-    FurnaceRow("brick", "microfacet"),
 ]
 FURNACE_ALPHA = 1e-3
 """Chance per run that some checked row fails although its mode is right. A row fails when
@@ -302,6 +368,7 @@ class FurnaceReport:
                     "shadowing": row.shadowing,
                     "integrator": row.integrator,
                     "checked": row.checked,
+                    "spp": self.settings["spp"] * row.spp_factor,
                     "mean": fig.mean,
                     "se": fig.se,
                     "expected": fig.expected,
@@ -333,9 +400,11 @@ def run_suite(quick: bool, modes: list[str] | None = None, on_row=None) -> Furna
     start = time.perf_counter()
     rows = []
     for row in select_rows(modes):
+        spp = settings["spp"] * row.spp_factor
         fig, image = run_furnace(
-            row.mode, row.case, shadowing=row.shadowing, integrator=row.integrator, **settings
-        )
+            row.mode, row.case, settings["seeds"], settings["width"], spp, row.shadowing,
+            row.integrator,
+        )  # fmt: skip
         rows.append((row, fig, image.astype(np.float32)))
         if on_row is not None:
             on_row(row)
@@ -359,7 +428,7 @@ def furnace_sheet(report: FurnaceReport, path) -> None:
         ax.axis("off")
     for ax, (row, figs, image) in zip(axes.ravel(), report.rows, strict=False):
         shown = ax.imshow(image, cmap="magma", vmin=0.0, vmax=1.0, interpolation="nearest")
-        expected = f"{figs.expected:.3f}" if row.integrator == "furnace" else "(1)"
+        expected = f"{figs.expected:.3f}"
         ax.set_title(
             f"{row.case}: {row.label}\n{figs.mean:.3f} ± {figs.se:.3f}, exp. {expected}",
             fontsize=7,
@@ -401,7 +470,7 @@ def table(report: FurnaceReport):
             row.label,
             f"{fig.mean:.4f}",
             f"{fig.se:.4f}",
-            f"{fig.expected:.4f}" if row.integrator == "furnace" else "(1)",
+            f"{fig.expected:.4f}",
             f"{fig.minimum:.3f}",
             f"{fig.maximum:.3f}",
             ("ok" if ok else "FAILS") if row.checked else "-",

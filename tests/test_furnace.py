@@ -32,6 +32,36 @@ def test_furnace_matches_the_derived_value(mode, shadowing):
         assert figures.mean < 0.8  # the energy the cut lobe loses
 
 
+MICROFACET_STRATEGIES = [
+    ("brick", "furnace", 8),
+    *(
+        (case, how, spp)
+        for case in ("tilt", "brick")
+        for how, spp in (("light", 128), ("auto", 8), ("full", 8))
+    ),
+]
+
+
+@pytest.mark.parametrize(("case", "integrator", "spp"), MICROFACET_STRATEGIES)
+def test_microfacet_furnace_is_one_under_every_strategy(case, integrator, spp):
+    """microfacet with albedo 1 keeps all energy whether light arrives by BSDF sampling,
+    by light sampling alone (`bsdf.eval` over the environment's pdf) or by MIS under
+    --plan auto (convex integrator) and --plan full (Mitsuba's path): 1 within 3 standard
+    errors of at most 1e-3 (16 seeds, 64 px); each face within the Student-t bound,
+    Sidak-corrected over the three faces at 1e-3."""
+    from scipy import stats
+
+    figures, _ = run_furnace("microfacet", case, seeds=16, width=64, spp=spp, integrator=integrator)
+    assert abs(figures.mean - 1.0) <= max(3 * figures.se, 1e-6), (figures.mean, figures.se)
+    assert figures.se <= 1e-3
+    if integrator != "furnace":
+        assert figures.se > 0  # a stochastic estimate, not the BSDF weight alone
+    t = stats.t.ppf(1 - (1 - (1 - 1e-3) ** (1 / 3)) / 2, 15)
+    assert len(figures.faces) == 3
+    for mean, se, expected in figures.faces.values():
+        assert abs(mean - expected) <= max(t * se, 1e-6), figures.faces
+
+
 def test_furnace_command_writes_its_table_and_images(tmp_path):
     """`nmcompare furnace`: flat keeps every bit of energy, tbn's tilt holds its derived
     value within the stated Student-t bound, the brick row is shown but not checked."""
@@ -55,6 +85,25 @@ def test_furnace_command_writes_its_table_and_images(tmp_path):
     assert data["ok"] and data["problems"] == []
     width, height = Image.open(out / "furnace.png").size
     assert width > 300 and height > 200
+
+
+def test_furnace_command_has_microfacet_rows_for_every_strategy(tmp_path):
+    """`nmcompare furnace --modes microfacet`: BSDF sampling, light sampling and MIS under
+    both plans, on both maps, every row checked against 1 and passing."""
+    import json
+
+    from nmcompare.cli import main
+
+    out = tmp_path / "out"
+    assert main(["furnace", "--quick", "--modes", "microfacet", "--out", str(out)]) == 0
+    data = json.loads((out / "furnace.json").read_text())
+    labels = [(r["case"], r["label"]) for r in data["rows"]]
+    strategies = ("", " via light sampling", " via plan auto (MIS)", " via plan full (path, MIS)")
+    assert labels == [(c, f"microfacet{s}") for c in ("tilt", "brick") for s in strategies]
+    assert all(r["checked"] and r["expected"] == 1.0 for r in data["rows"])
+    assert data["ok"], data["problems"]
+    light = [r for r in data["rows"] if r["integrator"] == "light"]
+    assert all(r["spp"] == 16 * data["settings"]["spp"] and r["se"] > 0 for r in light)
 
 
 def test_furnace_check_fails_a_row_off_its_derived_value():

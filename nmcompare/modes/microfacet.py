@@ -9,33 +9,73 @@ of two facets over the smooth surface (normal w_g, the shading frame's z):
 - the tangent facet, w_t = normalize(w_g <w_g, w_p> - w_p), a perfect mirror, which
   lies perpendicular to the surface and closes the groove.
 
-Projected areas per unit surface area: a_p(w) = <w, w_p>+ / <w_p, w_g>,
-a_t(w) = <w, w_t>+ sqrt(1 - <w_p, w_g>^2) / <w_p, w_g>; a ray from w first meets the
+With c = <w_p, w_g> and s = sqrt(1 - c^2), the projected areas per unit surface area are
+a_p(w) = <w, w_p>+ / c and a_t(w) = <w, w_t>+ s / c; a ray from w first meets the
 perturbed facet with probability lambda_p(w) = a_p / (a_p + a_t); a ray leaving a facet
 in direction w escapes with probability G1(w) = min(1, <w, w_g> / (a_p(w) + a_t(w)))
-(0 for <w, w_g> <= 0), else it meets the other facet.
+(0 for <w, w_g> <= 0), else it meets the other facet. The model is the random walk on
+the two facets that these rules define (`reference_walk`), with no limit on its length.
 
-- `sample` is the paper's random walk on the two facets, untruncated: every event
-  multiplies the weight by the nested BSDF's sample weight (or by 1 on the mirror) and
-  the walk ends only when the ray escapes, so a white nested BSDF returns weight 1 on
-  every path (energy is conserved exactly). `MAX_EVENTS` is only a safety net against a
-  numerical loop; `walk_statistics` counts how often it is reached (never, in the tests).
-- `eval` is exact for the paths of at most two facet events, as the paper writes them in
-  closed form: p; p then t; t then p. It leaves out the longer walks, so it is an
-  approximation that never exceeds the true value (the share it misses is a figure in
-  the README).
-- `pdf` is an approximation: 0.9 x the density of those same paths (nested pdfs in place
-  of nested values) + 0.1 x a cosine density (`DEFENSIVE`), so that it is positive
-  wherever a longer walk can leave; it integrates to at most 1. `sample`
-  reports `pdf(wi, wo)` for its direction, so MIS weights of both strategies agree; the
-  exact density of `sample` has no closed form, so `mitsuba.chi2` applies only where the
-  model falls back to the nested BSDF.
+**The walk in closed form, for a Lambertian nested BSDF** (Mitsuba's `diffuse`, albedo rho).
 
-Guards: where w_p is within `FLAT_SIN` of w_g the nested BSDF is used as is; where w_p
-grazes or faces below the surface (<w_p, w_g> < `MIN_COS`) it is lowered onto the cone
-<w_p, w_g> = `MIN_COS` (a_t stays finite). A viewer behind the geometric surface sees
-the nested BSDF unperturbed (policy 0 of `nmcompare.shaders`), and light below the
-geometric surface is not reflected (policy 2); a walk never leaves below w_g anyway.
+1. A ray from above always reaches w_p: it meets w_p first, or it meets w_t, whose
+   mirror keeps the ray's z component (w_t is horizontal), so it still travels down,
+   cannot escape (G1 = 0) and meets w_p next.
+2. Every event on w_p multiplies the weight by rho and leaves in a cosine-distributed
+   direction about w_p, q(w) = <w, w_p>+ / pi, whatever the direction it arrived from.
+   From there the ray escapes as w (probability G1(w)), or meets w_t, leaves it as the
+   mirror image r(w) and escapes (G1(r(w))), or comes back to w_p, where the walk starts
+   afresh. So per event on w_p the walk leaves with the density
+   h(w) = q(w) G1(w) + q(r(w)) (1 - G1(r(w))) G1(w), and returns with R = 1 - integral h.
+3. h(w) = c <w, w_g> / pi for every w above the surface. Proof, in the frame where
+   w_p = (s, 0, c), w_t = (-1, 0, 0): the signed projected areas sum to the surface's,
+   <w, w_p> / c + <w, w_t> s / c = w_z, so G1(w) = 1 wherever w faces both facets, and
+   pi h(w) / c = G1(w) [a_p(w) + a_p(r(w)) (1 - G1(r(w)))], with r(w) = (-w_x, w_y, w_z):
+   - w_x >= 0 (w faces away from w_t): r(w) faces w_t, so G1(r(w)) = 1 or a_p(r(w)) = 0,
+     and G1(w) a_p(w) = w_z / a_p(w) * a_p(w) = w_z;
+   - w_x < 0 and <w, w_p> > 0: G1(w) = 1, a_p(w) = w_z + s w_x / c, and r(w) faces
+     away from w_t: a_p(r(w)) (1 - G1(r(w))) = a_p(r(w)) - w_z = -s w_x / c; sum w_z;
+   - w_x < 0 and <w, w_p> <= 0: a_p(w) = 0, G1(w) = w_z / a_t(w) = c w_z / (-s w_x),
+     and a_p(r(w)) - w_z = -s w_x / c, so the product is w_z.
+   (Seen from outside, a Lambertian emitter on w_p looks like one on w_g: the facet
+   weighting of the microsurface cancels exactly.) Hence integral h = c and R = 1 - c.
+4. The walk meets w_p k >= 1 times with probability c (1 - c)^(k - 1) and leaves with
+   density h / c each time, so, with rho_eff = rho c / (1 - rho (1 - c)):
+
+       f(wi, wo) <wo, w_g> = rho h(wo) / (1 - rho R) = rho_eff <wo, w_g> / pi,
+
+   a Lambertian BSDF about w_g: wi drops out (step 2), and so does every angle but the
+   tilt. The normal map shows only as darkening where the map tilts, none at all for
+   rho = 1. (`tests/test_microfacet.py` checks this against `reference_walk`: its mean
+   weight is rho_eff and its directions pass `mitsuba.chi2` against cos / pi.)
+
+So `sample` draws cos / pi about w_g and returns the weight rho_eff, `eval` is
+rho_eff cos / pi and `pdf` is cos / pi: one BSDF, eval / pdf is the sample weight exactly,
+and light sampling, BSDF sampling and MIS agree. `sample` keeps the 2D sample `EDGE`
+from the square's border: a coordinate of exactly 0 (PCG32 returns one with probability
+2^-23) puts Mitsuba's concentric map on the disk's rim, a direction in the surface plane
+of pdf 0 that Mitsuba's `diffuse` returns with weight 0. That was the walk that ended
+with weight 0 (about 1 in 20,000 walks at 87-degree normals, where walks are longest):
+every event on w_p drew such a sample; `reference_walk` keeps the same margin.
+
+**Other nested BSDFs are refused** (`NotLambertian`, a `UserError` naming the object from
+`shading`). Steps 2 and 4 need an outgoing distribution on w_p that forgets the incoming
+direction; a glossy material (Mitsuba's `principled`, a glTF metallic-roughness
+material) does not, and its walk has no closed form. The two ways to keep one BSDF there
+both fall short of what this mode promises: an unbiased stochastic `eval` by random walks
+(as Heitz, Hanika, d'Eon and Dachsbacher 2016 evaluate multiple scattering, "Multiple-
+Scattering Microfacet BSDFs with the Smith Model") needs random numbers that Mitsuba's
+`BSDF.eval` is not given and leaves `pdf` an approximation, so `sample` could not be
+checked against it; the paper's own evaluation of the paths p, p-t and t-p (appleseed's
+`microfacetbrdfwrapper.h` does the same) is a truncation that loses energy (for a
+Lambertian it integrates to c: 0.5 at a 60-degree tilt) unless `sample` draws only those
+paths. Refusing keeps every image of this mode exact; `tbn` renders any material.
+
+Guards: where w_p grazes or faces below the surface (<w_p, w_g> < `MIN_COS`) it is
+lowered onto the cone <w_p, w_g> = `MIN_COS` (the walk stays finite: 1 / c events on w_p
+on average). A viewer behind the geometric or the shading surface sees black (policy 0
+of `nmcompare.shaders`: Mitsuba's one-sided `diffuse`), and light below the geometric
+surface is not reflected (policy 2).
 """
 
 from __future__ import annotations
@@ -44,15 +84,23 @@ import functools
 
 from .base import Mode, Shading, nested_bsdf, normal_texture
 
-MAX_EVENTS = 4096
-FLAT_SIN = 1e-4
 MIN_COS = 0.05
-"""Walks get longer as w_p grazes (median about 1.5 / <w_p, w_g> events, the longest of
-20k walks about 20 / <w_p, w_g>): at 0.05 (87 degrees) the longest seen was 423 events,
-a tenth of `MAX_EVENTS`."""
-DEFENSIVE = 0.1
-"""Share of a cosine density mixed into `pdf`, so it is positive wherever a longer walk
-can leave (MIS needs pdf > 0 wherever `sample` goes)."""
+FLAT_SIN = 1e-4
+"""w_p within this sine of w_g: the walk's tangent facet is undefined; it uses w_p = w_g
+(c = 1 to float precision, where the closed form is the nested BSDF itself)."""
+EDGE = 1e-6
+"""`sample` and `reference_walk` clip their 2D samples to [EDGE, 1 - EDGE]: the direction
+of a border sample has pdf 0 (module docstring). Moves at most 4 EDGE of the probability
+onto the border's neighbours, against a test resolution of 1e-3."""
+MAX_EVENTS = 4096
+"""`reference_walk`'s safety cap. The walk meets w_p k times with probability
+c (1 - c)^(k - 1) and makes at most 2 k + 1 events, so at c >= `MIN_COS` a walk longer than
+`MAX_EVENTS` has probability (1 - c)^2047 < 1e-45: never, in float32."""
+LAMBERTIAN = "SmoothDiffuse"  # Mitsuba's class name of the `diffuse` plugin
+
+
+class NotLambertian(ValueError):
+    """The nested BSDF is not Mitsuba's `diffuse` (see the module docstring)."""
 
 
 @functools.cache
@@ -69,10 +117,21 @@ def microfacet_class(variant: str):
     def reflect(v, n):
         return v - 2.0 * dr.dot(v, n) * n
 
-    class MicrofacetNormalBSDF(base):
-        """Microfacet-based normal mapping around `TangentSpaceBSDF`'s mapped normal."""
+    def inside(u):
+        return dr.clip(u, EDGE, 1.0 - EDGE)
 
-        walk_statistics = None  # set to a dict to count capped walks (tests)
+    class MicrofacetNormalBSDF(base):
+        """Microfacet-based normal mapping around `TangentSpaceBSDF`'s mapped normal, for a
+        Lambertian nested BSDF: Lambertian about w_g with albedo rho_eff (module docstring)."""
+
+        def __init__(self, nested, normalmap):
+            name = nested.class_name()
+            if name != LAMBERTIAN:
+                raise NotLambertian(
+                    f"microfacet-based normal mapping is exact only on a Lambertian material "
+                    f"(Mitsuba's diffuse), not {name}"
+                )
+            super().__init__(nested, normalmap)
 
         # --- the microsurface, in the local shading frame (w_g = +z) -------------------
         def microsurface(self, si, active):
@@ -80,11 +139,15 @@ def microfacet_class(variant: str):
             n_world, s_hint = self.world_normal(si, active)
             wp = si.sh_frame.to_local(n_world)
             sin_xy = dr.sqrt(dr.square(wp.x) + dr.square(wp.y))
-            flat = sin_xy < FLAT_SIN
-            # Lower a grazing / below-surface normal onto the cone cos = MIN_COS.
+            flat = (sin_xy < FLAT_SIN) & (wp.z > 0)
+            # Lower a grazing / below-surface normal onto the cone cos = MIN_COS (one
+            # pointing straight down, toward +x: only its cosine matters to the BSDF).
             low = wp.z < MIN_COS
-            scale = dr.sqrt(1.0 - MIN_COS * MIN_COS) * dr.rcp(dr.maximum(sin_xy, 1e-30))
-            wp = dr.select(low & ~flat, mi.Vector3f(wp.x * scale, wp.y * scale, MIN_COS), wp)
+            some = sin_xy > 0
+            hx = dr.select(some, wp.x * dr.rcp(dr.maximum(sin_xy, 1e-30)), 1.0)
+            hy = dr.select(some, wp.y * dr.rcp(dr.maximum(sin_xy, 1e-30)), 0.0)
+            side = dr.sqrt(1.0 - MIN_COS * MIN_COS)
+            wp = dr.select(low, mi.Vector3f(hx * side, hy * side, MIN_COS), wp)
             wp = dr.select(flat, mi.Vector3f(0.0, 0.0, 1.0), dr.normalize(wp))
             inv = dr.rcp(dr.maximum(dr.sqrt(dr.square(wp.x) + dr.square(wp.y)), 1e-30))
             wt = dr.select(
@@ -92,6 +155,20 @@ def microfacet_class(variant: str):
             )
             frame = _frame_from(si.sh_frame.to_world(wp), s_hint)
             return wp, wt, flat, frame
+
+        def tilt_cosine(self, si, active):
+            """c = <w_p, w_g> after the guards (`microsurface`'s w_p.z, without its frame)."""
+            n_world, _ = self.world_normal(si, active)
+            c = dr.dot(n_world, si.sh_frame.n)
+            return dr.clip(c, MIN_COS, 1.0)
+
+        def effective_albedo(self, si, active=True):
+            """rho_eff = rho c / (1 - rho (1 - c)), written (1 - rho) + rho c below so that
+            rho = 1 gives 1 exactly. rho is clipped to [0, 1]: above 1 the walk's series
+            diverges where rho (1 - c) >= 1."""
+            rho = dr.clip(self.nested.eval_diffuse_reflectance(si, active), 0.0, 1.0)
+            c = self.tilt_cosine(si, active)
+            return rho * c / ((1.0 - rho) + rho * c)
 
         @staticmethod
         def projected(w, wp, wt):
@@ -110,29 +187,54 @@ def microfacet_class(variant: str):
             g = dr.minimum(1.0, w.z / dr.maximum(ap + at, 1e-30))
             return dr.select(w.z > 0, g, 0.0)
 
-        def _on_facet(self, si, frame, wi_local):
-            """The interaction the nested BSDF sees on the perturbed facet."""
-            psi = mi.SurfaceInteraction3f(si)
-            psi.sh_frame = frame
-            psi.wi = frame.to_local(si.sh_frame.to_world(wi_local))
-            return psi
-
-        def _to_facet(self, si, frame, v):
-            return frame.to_local(si.sh_frame.to_world(v))
-
-        def _from_facet(self, si, frame, v):
-            return si.sh_frame.to_local(frame.to_world(v))
-
         def _front(self, si, active):
             """Policy 0: the viewer is in front of both the geometric and shading surface."""
             return active & (dr.dot(si.n, si.to_world(si.wi)) > 0) & (si.wi.z > 0)
 
-        # --- sample: the random walk -----------------------------------------------------
-        def walk(self, ctx, si, sample1, sample2, active=True, max_events=MAX_EVENTS):
-            """(direction out, weight, events, escaped) of the walk from si.wi (local).
+        def _valid(self, si, wo, active):
+            front = self._front(si, active)
+            return front & (wo.z > 0) & (dr.dot(si.n, si.to_world(wo)) > 0)  # policy 2
 
-            `max_events` < MAX_EVENTS truncates the walk (tests compare that with `eval`);
-            a walk still inside at the cap returns weight 0.
+        # --- the BSDF: Lambertian about w_g, albedo rho_eff --------------------------------
+        def sample(self, ctx, si, sample1, sample2, active=True):
+            front = self._front(si, active)
+            wo = mi.warp.square_to_cosine_hemisphere(inside(sample2))
+            pdf = mi.warp.square_to_cosine_hemisphere_pdf(wo)
+            valid = front & (pdf > 0) & (dr.dot(si.n, si.to_world(wo)) > 0)  # policy 2
+            bs = mi.BSDFSample3f()
+            bs.wo = wo
+            bs.pdf = dr.select(valid, pdf, 0.0)
+            bs.eta = 1.0
+            bs.sampled_type = mi.UInt32(+mi.BSDFFlags.DiffuseReflection)
+            bs.sampled_component = mi.UInt32(0)
+            weight = self.effective_albedo(si, valid)
+            return bs, dr.select(valid, weight, 0.0)
+
+        def eval(self, ctx, si, wo, active=True):
+            valid = self._valid(si, wo, active)
+            value = self.effective_albedo(si, valid) * (dr.inv_pi * wo.z)
+            return dr.select(valid, value, 0.0)
+
+        def pdf(self, ctx, si, wo, active=True):
+            valid = self._valid(si, wo, active)
+            return dr.select(valid, dr.inv_pi * wo.z, 0.0)
+
+        def eval_pdf(self, ctx, si, wo, active=True):
+            valid = self._valid(si, wo, active)
+            value = self.effective_albedo(si, valid) * (dr.inv_pi * wo.z)
+            return dr.select(valid, value, 0.0), dr.select(valid, dr.inv_pi * wo.z, 0.0)
+
+        def eval_diffuse_reflectance(self, si, active=True):
+            return self.effective_albedo(si, active)
+
+        # --- the model's definition, for the tests ----------------------------------------
+        def reference_walk(self, ctx, si, sample1, sample2, active=True, max_events=MAX_EVENTS):
+            """(direction out, weight, events, escaped) of the model's random walk from si.wi
+            (local), untruncated: what the closed form above sums. Not used to render.
+
+            Every event on w_p multiplies the weight by the nested BSDF's sample weight (1
+            on the mirror); the walk ends when the ray escapes. `max_events` < MAX_EVENTS
+            truncates it; a walk still inside at the cap returns weight 0.
             """
             wp, wt, flat, frame = self.microsurface(si, active)
             wi = si.wi
@@ -156,12 +258,14 @@ def microfacet_class(variant: str):
 
             def body(d, weight, events, alive, escaped, on_p, first, rng):
                 u = dr.select(first, sample2, mi.Point2f(rng.next_float32(), rng.next_float32()))
-                psi = self._on_facet(si, frame, -d)
+                psi = mi.SurfaceInteraction3f(si)
+                psi.sh_frame = frame
+                psi.wi = frame.to_local(si.sh_frame.to_world(-d))
                 # A ray reaches w_p from its front; rounding can put a grazing one a hair
                 # behind it: lift it onto the facet rather than lose the walk.
                 psi.wi = dr.normalize(mi.Vector3f(psi.wi.x, psi.wi.y, dr.maximum(psi.wi.z, 1e-6)))
-                bs, w = self.nested.sample(ctx, psi, rng.next_float32(), u, alive & on_p)
-                d_p = self._from_facet(si, frame, bs.wo)
+                bs, w = self.nested.sample(ctx, psi, rng.next_float32(), inside(u), alive & on_p)
+                d_p = si.sh_frame.to_local(frame.to_world(bs.wo))
                 ok_p = bs.pdf > 0
                 d_new = dr.select(on_p, d_p, reflect(d, wt))
                 weight = dr.select(alive & on_p, dr.select(ok_p, weight * w, 0.0), weight)
@@ -180,76 +284,11 @@ def microfacet_class(variant: str):
             )
             weight = dr.select(escaped, weight, 0.0)
             # The flat case: the nested BSDF as is (its own sampling, in the shading frame).
-            bs0, w0 = self.nested.sample(ctx, si, sample1, sample2, active & flat)
+            bs0, w0 = self.nested.sample(ctx, si, sample1, inside(sample2), active & flat)
             d = dr.select(flat, bs0.wo, d)
             weight = dr.select(flat, dr.select(bs0.pdf > 0, w0, 0.0), weight)
             escaped = dr.select(flat, bs0.pdf > 0, escaped)
             return d, weight, events, escaped
-
-        def sample(self, ctx, si, sample1, sample2, active=True):
-            front = self._front(si, active)
-            wo, weight, events, escaped = self.walk(ctx, si, sample1, sample2, front)
-            # Counting needs evaluated values: only in direct (test) calls, not in a
-            # symbolic vcall, which traces every live BSDF instance.
-            if self.walk_statistics is not None and not dr.flag(dr.JitFlag.SymbolicScope):
-                capped = front & ~escaped & (events >= MAX_EVENTS)
-                stats = self.walk_statistics
-                stats["walks"] = stats.get("walks", 0) + int(dr.count(front)[0])
-                stats["capped"] = stats.get("capped", 0) + int(dr.count(capped)[0])
-                stats["max_events"] = max(stats.get("max_events", 0), int(dr.max(events)[0]))
-            valid = front & escaped & (dr.dot(si.n, si.to_world(wo)) > 0)  # policy 2
-            bs = mi.BSDFSample3f()
-            bs.wo = wo
-            bs.pdf = dr.select(valid, self.pdf(ctx, si, wo, valid), 0.0)
-            bs.eta = 1.0
-            bs.sampled_type = mi.UInt32(+mi.BSDFFlags.DiffuseReflection)
-            bs.sampled_component = mi.UInt32(0)
-            valid &= bs.pdf > 0
-            bs.pdf = dr.select(valid, bs.pdf, 0.0)
-            return bs, dr.select(valid, weight, 0.0)
-
-        # --- eval and pdf: the paths of at most two events --------------------------------
-        def terms(self, ctx, si, wo, active=True, use_pdf=False):
-            """(p, p then t, t then p) contributions to eval * cos (or pdf with `use_pdf`)."""
-            wp, wt, flat, frame = self.microsurface(si, active)
-            wi = si.wi
-            nested = self.nested.pdf if use_pdf else self.nested.eval
-            zero = mi.Float(0.0) if use_pdf else mi.Spectrum(0.0)
-            lam_p = self.lambda_p(wi, wp, wt)
-            g_o = self.g1(wo, wp, wt)
-            psi = self._on_facet(si, frame, wi)
-            single = lam_p * g_o * nested(ctx, psi, self._to_facet(si, frame, wo), active)
-            wo_r = reflect(wo, wt)  # leaves p as wo_r, meets t, leaves as wo
-            ok2 = active & (dr.dot(wo, wt) > 0) & ~flat
-            pt = nested(ctx, psi, self._to_facet(si, frame, wo_r), ok2)
-            pt = dr.select(ok2, lam_p * (1.0 - self.g1(wo_r, wp, wt)) * g_o * pt, zero)
-            wi_r = reflect(wi, wt)  # meets t first, reaches p as if from wi_r
-            ok3 = active & (dr.dot(wi, wt) > 0) & ~flat
-            psi_r = self._on_facet(si, frame, wi_r)
-            tp = nested(ctx, psi_r, self._to_facet(si, frame, wo), ok3)
-            tp = dr.select(ok3, (1.0 - lam_p) * g_o * tp, zero)
-            direct = nested(ctx, si, wo, active & flat)
-            single = dr.select(flat, direct, single)
-            return single, pt, tp
-
-        def _valid(self, si, wo, active):
-            front = self._front(si, active)
-            return front & (wo.z > 0) & (dr.dot(si.n, si.to_world(wo)) > 0)
-
-        def eval(self, ctx, si, wo, active=True):
-            valid = self._valid(si, wo, active)
-            a, b, c = self.terms(ctx, si, wo, valid)
-            return dr.select(valid, a + b + c, 0.0)
-
-        def pdf(self, ctx, si, wo, active=True):
-            valid = self._valid(si, wo, active)
-            a, b, c = self.terms(ctx, si, wo, valid, use_pdf=True)
-            _, _, flat, _ = self.microsurface(si, active)
-            mixed = (1.0 - DEFENSIVE) * (a + b + c) + DEFENSIVE * dr.inv_pi * wo.z
-            return dr.select(valid, dr.select(flat, a, mixed), 0.0)
-
-        def eval_pdf(self, ctx, si, wo, active=True):
-            return self.eval(ctx, si, wo, active), self.pdf(ctx, si, wo, active)
 
     def _frame_from(n, s_hint):
         s = s_hint - n * dr.dot(n, s_hint)
@@ -261,7 +300,15 @@ def microfacet_class(variant: str):
 
 
 def shading(mi, config, obj) -> Shading:
-    bsdf = microfacet_class(mi.variant())(nested_bsdf(mi, obj), normal_texture(mi, obj))
+    from ..errors import UserError
+
+    try:
+        bsdf = microfacet_class(mi.variant())(nested_bsdf(mi, obj), normal_texture(mi, obj))
+    except NotLambertian as exc:
+        raise UserError(
+            f"{config.path}: objects[{obj.index}]: {exc}; render this object in mode tbn, or "
+            "give it a diffuse material."
+        ) from None
 
     def normal(si, active=True):
         wp, _, _, _ = bsdf.microsurface(si, active)
@@ -272,7 +319,8 @@ def shading(mi, config, obj) -> Shading:
 
 MODE = Mode(
     name="microfacet",
-    summary="microfacet-based normal mapping (Schuessler et al. 2017) on tbn's tangent frame",
+    summary="microfacet-based normal mapping (Schuessler et al. 2017) on tbn's frame, all "
+    "orders in closed form: Lambertian of albedo rho c / (1 - rho (1 - c))",
     shading=shading,
     uses_normal_map=True,
     tangent_frame=True,
