@@ -301,6 +301,7 @@ class BenchResult:
     first_renders: dict[str, dict]
     tangents: dict | None = None
     tables: dict = field(default_factory=dict)
+    truth_lights: dict = field(default_factory=dict)  # `nmcompare.truth_lights.compare`
 
 
 class Progress:
@@ -335,6 +336,7 @@ def run_bench(
     objects=None,
     flip: bool = True,
     tangents: bool = True,
+    truth_lights: bool = True,
 ) -> BenchResult:
     """The whole benchmark in this process; see the module docstring."""
     from .backend import load_mitsuba
@@ -506,6 +508,12 @@ def run_bench(
     result.tables = tables(points, truth is not None)
     if tangents:
         result.tangents = tangent_costs(repeat=1 if quick else 3)
+    if truth_lights and truth is not None:
+        from . import truth_lights as one_light
+
+        result.truth_lights = one_light.compare(config, objects, quick, log=progress.log)
+        if "skipped" in result.truth_lights:
+            result.skipped["truth lights"] = result.truth_lights["skipped"]
     return result
 
 
@@ -796,6 +804,7 @@ def to_json(result: BenchResult) -> str:
         "first_render": result.first_renders,
         "tables": result.tables,
         "tangents": result.tangents,
+        "truth_lights": result.truth_lights,
     }
     return json.dumps(_clean(data), indent=1)
 
@@ -869,6 +878,10 @@ def terminal_tables(result: BenchResult) -> list:
         for label, cells in ee["seconds"].items():
             t.add_row(label, *("never" if m == "never" else f"{m}{_fmt(s)}" for s, m in cells))
         out.append(t)
+    if result.truth_lights.get("rows"):
+        from . import truth_lights as one_light
+
+        out.append(one_light.table(result.truth_lights))
     t = Table(title=f"references (own RMSE must be under {REF_RATIO} of the smallest error)")
     for col in ("mode/plan", "spp", "own RMSE", "predicted", "smallest error", "ratio", "cached"):
         t.add_column(col, justify="left" if col == "mode/plan" else "right")

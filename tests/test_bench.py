@@ -202,6 +202,9 @@ def test_cli_writes_schema_and_tables_and_hits_the_cache(
         f"{m}/{p}" for m in ("flat", "tbn") for p in ("auto", "full")
     }
     assert data["tangents"]["triangles"] >= 100_000
+    if bench.TRUTH_MODE in modes_registry.REGISTRY:  # one light per face against the relief
+        assert "against the relief, one light per face" in first.out
+        assert len(data["truth_lights"]["rows"]) == 3 * 3 * 4  # elevations x faces x modes
     assert (out / "bench.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
     assert tiny_cli(monkeypatch, path, out, cache) == 0  # same scene: every reference cached
@@ -290,7 +293,8 @@ def test_flat_against_the_truth_is_clearly_biased(tmp_path):
     config = bench.bench_config(config, quick=True)
     cache = bench.ReferenceCache(tmp_path / "cache")
     result = bench.run_bench(
-        config, ["flat"], ("auto",), cache=cache, spps=[1, 4], flip=False, tangents=False
-    )
+        config, ["flat"], ("auto",), cache=cache, spps=[1, 4], flip=False, tangents=False,
+        truth_lights=False,
+    )  # fmt: skip
     last = result.points[-1]
     assert last["truth_bias"] > 3 * last["bias"] and last["truth_bias"] > 0.5 * last["truth_rmse"]
