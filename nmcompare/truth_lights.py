@@ -7,8 +7,8 @@ face). Each mode in `MODES` is rendered under `--plan auto`, the relief (`TRUTH_
 the `displaced` mode) under `--plan full`, and over the face's interior pixels (3x3
 erosion, `furnace.interior`) this reports
 
-- **RMSE** of the mode against the relief (mean of RGB), and the relief's own noise
-  (from two seeds: it is in every RMSE);
+- **RMSE** of the mode against the relief (mean of RGB; `relative_rmse`: over the
+  relief's mean), and the relief's own noise (from two seeds: it is in every RMSE);
 - **mean / relief**: the ratio of the face's mean radiance, with the standard error the
   relief's noise gives it (the modes' images under the convex plan are noise-free but
   for the pixel footprint).
@@ -138,12 +138,14 @@ def compare(config, objects, quick: bool, modes=MODES, elevations=ELEVATIONS, lo
         for mode in modes:
             values = rendered[mode][i][0].astype(np.float64).mean(-1)[mask]
             ratio = float(values.mean() / truth_mean) if truth_mean > 0 else float("nan")
+            rmse = float(np.sqrt(np.mean((values - reference) ** 2)))
             rows.append(
                 {
                     "elevation": elevation,
                     "face": face,
                     "mode": mode,
-                    "rmse": float(np.sqrt(np.mean((values - reference) ** 2))),
+                    "rmse": rmse,
+                    "relative_rmse": rmse / truth_mean if truth_mean > 0 else None,
                     "mean": float(values.mean()),
                     "truth_mean": truth_mean,
                     "ratio": ratio,

@@ -98,7 +98,7 @@ def walk_sampler(tilt, view, albedo=1.0):
     return sample_func
 
 
-def chi2_test(sample_func, pdf_func, samples=200_000):
+def chi2_test(sample_func, pdf_func, samples=200_000, seed=0):
     from mitsuba import chi2
 
     return chi2.ChiSquareTest(
@@ -109,6 +109,7 @@ def chi2_test(sample_func, pdf_func, samples=200_000):
         res=101,
         ires=8,
         sample_count=samples,
+        seed=seed,
     )
 
 
@@ -123,7 +124,7 @@ WALK_CHI2 = [(30.0, 45.0), (60.0, 85.0), (80.0, 0.0), (87.0, 45.0)]
 def test_walk_leaves_cosine_distributed_about_w_g(tilt, view):
     """mitsuba.chi2: the walk's escape directions follow cos / pi about w_g, the closed
     form's pdf, whatever the tilt and the view (Sidak over the cases)."""
-    test = chi2_test(walk_sampler(tilt, view), cosine_pdf)
+    test = chi2_test(walk_sampler(tilt, view), cosine_pdf, seed=WALK_CHI2.index((tilt, view)))
     assert test.run(test_count=len(WALK_CHI2)), test.messages
 
 
@@ -148,7 +149,8 @@ SAMPLE_CASES = [(t, v) for t in TILTS_DEG for v in VIEWS_DEG]
 @pytest.mark.parametrize(("tilt", "view"), SAMPLE_CASES)
 def test_chi2_sample_matches_pdf(tilt, view):
     """mitsuba.chi2 of `sample` against `pdf` at tilts 0-87 degrees and views 0-85
-    degrees, 200k samples each, Sidak-corrected to 1% over the 15 cases."""
+    degrees, 200k samples each (a seed per case: independent tests), Sidak-corrected to
+    1% over the 15 cases."""
     ctx = mi.BSDFContext()
 
     def sample_func(sample):
@@ -160,7 +162,7 @@ def test_chi2_sample_matches_pdf(tilt, view):
         bsdf, si = interaction(tilted(tilt), incident(view), dr.width(wo), 0.6)
         return bsdf.pdf(ctx, si, wo)
 
-    test = chi2_test(sample_func, pdf_func)
+    test = chi2_test(sample_func, pdf_func, seed=SAMPLE_CASES.index((tilt, view)))
     assert test.run(test_count=len(SAMPLE_CASES)), test.messages
 
 
