@@ -55,8 +55,9 @@ and light sampling, BSDF sampling and MIS agree. `sample` keeps the 2D sample `E
 from the square's border: a coordinate of exactly 0 (PCG32 returns one with probability
 2^-23) puts Mitsuba's concentric map on the disk's rim, a direction in the surface plane
 of pdf 0 that Mitsuba's `diffuse` returns with weight 0. That was the walk that ended
-with weight 0 (about 1 in 20,000 walks at 87-degree normals, where walks are longest):
-every event on w_p drew such a sample; `reference_walk` keeps the same margin.
+with weight 0 (about 1 in 20,000 walks at 87-degree normals, where walks are longest and
+draw most samples): each such walk had an event on w_p that drew a border sample;
+`reference_walk` keeps the same margin.
 
 **Other nested BSDFs are refused** (`NotLambertian`, a `UserError` naming the object from
 `shading`). Steps 2 and 4 need an outgoing distribution on w_p that forgets the incoming
@@ -66,10 +67,11 @@ both fall short of what this mode promises: an unbiased stochastic `eval` by ran
 (as Heitz, Hanika, d'Eon and Dachsbacher 2016 evaluate multiple scattering, "Multiple-
 Scattering Microfacet BSDFs with the Smith Model") needs random numbers that Mitsuba's
 `BSDF.eval` is not given and leaves `pdf` an approximation, so `sample` could not be
-checked against it; the paper's own evaluation of the paths p, p-t and t-p (appleseed's
-`microfacetbrdfwrapper.h` does the same) is a truncation that loses energy (for a
-Lambertian it integrates to c: 0.5 at a 60-degree tilt) unless `sample` draws only those
-paths. Refusing keeps every image of this mode exact; `tbn` renders any material.
+checked against it; evaluating only the explicit paths p, p-t and t-p (as appleseed's
+`microfacetbrdfwrapper.h` does, and this mode did before) is a truncation that loses
+energy (for a Lambertian it integrates to c: 0.5 at a 60-degree tilt) unless `sample`
+draws only those paths. Refusing keeps every image of this mode exact; `tbn` renders any
+material.
 
 Guards: where w_p grazes or faces below the surface (<w_p, w_g> < `MIN_COS`) it is
 lowered onto the cone <w_p, w_g> = `MIN_COS` (the walk stays finite: 1 / c events on w_p
