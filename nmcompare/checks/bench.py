@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from nmcompare import modes as modes_registry
+from nmcompare.checks import truth_lights as truth_lights_mod
 from nmcompare.core import meshes, metrics, provenance
 from nmcompare.core.backend import load_mitsuba
 from nmcompare.core.errors import UserError
@@ -279,6 +280,7 @@ class BenchResult:
     first_renders: dict[str, dict]
     tangents: dict | None = None
     tables: dict = field(default_factory=dict)
+    truth_lights: dict = field(default_factory=dict)  # `nmcompare.checks.truth_lights.compare`
 
 
 class Progress:
@@ -313,6 +315,7 @@ def run_bench(
     objects=None,
     flip: bool = True,
     tangents: bool = True,
+    truth_lights: bool = True,
 ) -> BenchResult:
     """The whole benchmark in this process; see the module docstring."""
 
@@ -481,6 +484,10 @@ def run_bench(
     result.tables = tables(points, truth is not None)
     if tangents:
         result.tangents = tangent_costs(repeat=1 if quick else 3)
+    if truth_lights and truth is not None:
+        result.truth_lights = truth_lights_mod.compare(config, objects, quick, log=progress.log)
+        if "skipped" in result.truth_lights:
+            result.skipped["truth lights"] = result.truth_lights["skipped"]
     return result
 
 
@@ -757,6 +764,7 @@ def to_json(result: BenchResult) -> str:
         "first_render": result.first_renders,
         "tables": result.tables,
         "tangents": result.tangents,
+        "truth_lights": result.truth_lights,
     }
     return json.dumps(_clean(data), indent=1)
 

@@ -111,6 +111,8 @@ def terminal_tables(result) -> list:
         for label, cells in ee["seconds"].items():
             t.add_row(label, *("never" if m == "never" else f"{m}{_fmt(s)}" for s, m in cells))
         out.append(t)
+    if result.truth_lights.get("rows"):
+        out.append(truth_lights_table(result.truth_lights))
     t = Table(title=f"references (own RMSE must be under {REF_RATIO} of the smallest error)")
     for col in ("mode/plan", "spp", "own RMSE", "predicted", "smallest error", "ratio", "cached"):
         t.add_column(col, justify="left" if col == "mode/plan" else "right")
@@ -189,3 +191,20 @@ def parse_plans(text: str) -> tuple[str, ...]:
             "each once."
         )
     return plans
+
+
+def truth_lights_table(data) -> Table:
+    """Each mode against the relief, one light per visible face (`checks.truth_lights`)."""
+    from nmcompare.checks.truth_lights import cells  # deferred: loaded when the command runs
+
+    w, h = data["size"]
+    t = Table(
+        title=f"against the relief, one light per face: RMSE / mean ratio ({w}x{h}, "
+        f"{data['spp']} spp; * closest)"
+    )
+    header, lines = cells(data)
+    for col in header:
+        t.add_column(col, justify="left" if col in ("light", "face") else "right")
+    for row in lines:
+        t.add_row(*row)
+    return t

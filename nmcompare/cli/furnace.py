@@ -65,7 +65,7 @@ def table(report) -> Table:
             row.label,
             f"{fig.mean:.4f}",
             f"{fig.se:.4f}",
-            f"{fig.expected:.4f}" if row.integrator == "furnace" else "(1)",
+            f"{fig.expected:.4f}",
             f"{fig.minimum:.3f}",
             f"{fig.maximum:.3f}",
             ("ok" if ok else "FAILS") if row.checked else "-",
