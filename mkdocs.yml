@@ -24,6 +24,7 @@ markdown_extensions:
   - toc:
       permalink: true
   - tables
+  - sane_lists
   - admonition
   - pymdownx.superfences
 validation:
