@@ -52,6 +52,11 @@ in the world, so every view of one model is lit alike."""
 
 @dataclass(frozen=True)
 class AssetOptions:
+    """How a mesh file is validated or read as a scene: the asset flags of `nmcompare
+    validate model.glb` (`--views`, `--tangents`, `--normal-convention`, `--tolerance`,
+    `--size`) as Python values, plus the modes validated and render's spp and view; None
+    takes what the file implies."""
+
     views: int | None = None  # None: the rig of 6 axes + 8 diagonals (14)
     tangents: str | None = None  # None: 'supplied' if the file has TANGENT, else 'mikktspace'
     normal_convention: str | None = None  # OBJ only; glTF is always OpenGL

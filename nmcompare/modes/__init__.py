@@ -28,6 +28,7 @@ TANGENT_MODES: tuple[str, ...] = tuple(n for n, m in REGISTRY.items() if m.tange
 
 
 def get(name: str) -> Mode:
+    """The `Mode` called `name` (KeyError if there is none; `parse_list` checks user input)."""
     return REGISTRY[name]
 
 
