@@ -1,0 +1,95 @@
+"""`handedness`: the file's TANGENT w against the handedness its geometry and UVs imply.
+
+Per face corner the expected w is sign(dot(cross(N, dP/du), dP/dv)); since dP/du x dP/dv =
+(e1 x e2) / uv_area, that is sign(N . (e1 x e2)) * sign(uv_area): MikkTSpace's UV-area sign
+wherever the vertex normal agrees with the winding. Where it does not (N . Ng <= 0: a flipped
+normal, a fold), the two definitions differ and a baker following MikkTSpace bakes with the
+UV-area sign, so such corners have no expected w: skipped and counted. Faces whose UV area
+or geometric area has no sign in float32 (zero or rounding-sized) are skipped and counted.
+A triangle contradicts when any of its checked corners carries the other w: a shader reads
+that corner's green channel upside down.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .part import CheckPart
+from .result import FAIL, NOT_APPLICABLE, PASS, CheckResult, Row, not_applicable, worst_status
+
+NAME = "handedness"
+MAX_CONTRADICTING = 0
+"""Triangles per island whose w may contradict the UV winding. Zero: with rounding-sized
+UV and geometric areas skipped, every contradicting triangle is one a shader renders with
+its green channel inverted. The Khronos NormalTangentTest, NormalTangentMirrorTest,
+BoomBox, Avocado, WaterBottle... have none (see the calibration table in the module
+`nmcompare.asset_checks`)."""
+
+
+def check(part: CheckPart) -> CheckResult:
+    g = part.geometry
+    if g.supplied is None:
+        return not_applicable(NAME, part.label, "the part has no TANGENT", "triangles")
+    t = g.terms
+    n = g.corner_normals  # (F, 3, 3)
+    facing = np.einsum("fci,fi->fc", n, t["ng"]) > 0  # corner normal agrees with winding
+    expected = np.where(t["uv_area"] < 0, -1.0, 1.0)[:, None]
+    face_ok = t["uv_ok"] & t["geo_ok"]
+    checked = face_ok[:, None] & facing  # (F, 3)
+    wrong_corner = checked & (g.supplied[..., 3] != expected)
+    wrong = wrong_corner.any(axis=1)
+    any_checked = checked.any(axis=1)
+    island, orientation = g.islands
+    ni = g.n_islands
+
+    def per_island(mask):
+        return np.bincount(island[mask], minlength=ni)
+
+    counts = {
+        "triangles": np.bincount(island, minlength=ni),
+        "checked": per_island(any_checked),
+        "contradicting": per_island(wrong),
+        "skipped_degenerate": per_island(~face_ok),
+        "skipped_against_winding": per_island(face_ok & ~any_checked),
+        "corners_contradicting": np.bincount(
+            np.repeat(island, 3)[wrong_corner.ravel()], minlength=ni
+        ),
+    }
+    rows = []
+    for i in range(ni):
+        bad = int(counts["contradicting"][i])
+        status = FAIL if bad > MAX_CONTRADICTING else PASS
+        if not counts["checked"][i]:
+            status = NOT_APPLICABLE  # every triangle skipped: nothing to hold w to
+        values = {k: int(v[i]) for k, v in counts.items()}
+        values["share_contradicting"] = bad / max(int(counts["checked"][i]), 1)
+        rows.append(
+            Row(status, float(bad), island=i, mirrored=bool(orientation[i] < 0), values=values)
+        )
+    total = int(wrong.sum())
+    failing = [r for r in rows if r.status == FAIL]
+    totals = {k: int(v.sum()) for k, v in counts.items()}
+    if failing:
+        worst = max(failing, key=lambda r: r.figure)
+        where = (
+            f"island {worst.island}"
+            if len(failing) == 1
+            else f"{len(failing)} islands (most on island {worst.island}: {int(worst.figure)})"
+        )
+        fix = (
+            f"the TANGENT w of {total} triangle(s) on {where} of {part.label} contradicts "
+            "their UV winding: re-export with MikkTSpace tangents"
+        )
+        message = f"{total} of {totals['checked']} checked triangles have the wrong handedness"
+    else:
+        fix = None
+        message = (
+            f"w agrees with the UV winding on all {totals['checked']} checked triangles"
+            f" ({totals['skipped_degenerate']} skipped: zero UV or geometric area; "
+            f"{totals['skipped_against_winding']}: normals against the winding)"
+        )
+    return CheckResult(
+        NAME, part.label, worst_status(r.status for r in rows), float(total), "triangles",
+        "triangles whose w contradicts the UV winding", float(MAX_CONTRADICTING), message,
+        fix, rows, values=totals,
+    )  # fmt: skip
