@@ -11,8 +11,9 @@ and d/dv = -H d/drow (UV units: a non-square map's texels are not square in UV s
 The curl is the circulation around each 2x2 block of texel centres (central differences
 averaged over the block's two rows or columns): for a gradient sampled at texel centres the
 two mixed-derivative estimates cancel to second order in the texel size. Blocks wrap around
-the image (repeat) and count for an island only when all four texels are that island's. Texels with z <= `MIN_Z` (slopes over 10) are
-left out: a normal at the horizon has no height-field slope. A discontinuity (an island's
+the image (repeat) and count for an island only when all four texels are that island's.
+Texels with z <= `MIN_Z` (slopes over 10) are left out: a normal at the horizon has no
+height-field slope. A discontinuity (an island's
 border in a whole-image reading, a hard crease in the bake) adds the same energy to both
 readings, so it pulls the ratio toward 1 (undecided), never toward the wrong answer.
 """
