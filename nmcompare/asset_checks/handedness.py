@@ -18,12 +18,15 @@ from .part import CheckPart
 from .result import FAIL, NOT_APPLICABLE, PASS, CheckResult, Row, not_applicable, worst_status
 
 NAME = "handedness"
-MAX_CONTRADICTING = 0
-"""Triangles per island whose w may contradict the UV winding. Zero: with rounding-sized
-UV and geometric areas skipped, every contradicting triangle is one a shader renders with
-its green channel inverted. The Khronos NormalTangentTest, NormalTangentMirrorTest,
-BoomBox, Avocado, WaterBottle... have none (see the calibration table in the module
-`nmcompare.asset_checks`)."""
+MAX_AREA_SHARE = 0.001
+"""Largest share of a part's checked surface (world area) whose triangles may contradict
+the UV winding. Every contradicting triangle is one a shader renders with its green channel
+inverted (at the corners with the wrong w), so the count is always reported; the share
+decides. Measured on the Khronos glTF samples with TANGENT: 0 contradicting triangles on
+Avocado, BoomBox, Lantern, NormalTangentMirrorTest, WaterBottle and five of FlightHelmet's
+six parts; 9 of 24,177 on FlightHelmet's meshes[1] (0.029% of its area: scattered
+corners whose w differs from their neighbours', islands of 1-2 triangles among them). A
+lost or negated w covers whole islands: tens of percent."""
 
 
 def check(part: CheckPart) -> CheckResult:
@@ -41,6 +44,10 @@ def check(part: CheckPart) -> CheckResult:
     any_checked = checked.any(axis=1)
     island, orientation = g.islands
     ni = g.n_islands
+    area = t["area"]
+    checked_area = float(area[any_checked].sum())
+    wrong_area = np.bincount(island[wrong], area[wrong], minlength=ni)
+    limit = MAX_AREA_SHARE * checked_area  # the part's own tolerance, in area
 
     def per_island(mask):
         return np.bincount(island[mask], minlength=ni)
@@ -55,20 +62,23 @@ def check(part: CheckPart) -> CheckResult:
             np.repeat(island, 3)[wrong_corner.ravel()], minlength=ni
         ),
     }
+    part_fails = wrong_area.sum() > limit
     rows = []
     for i in range(ni):
         bad = int(counts["contradicting"][i])
-        status = FAIL if bad > MAX_CONTRADICTING else PASS
+        status = FAIL if part_fails and bad else PASS
         if not counts["checked"][i]:
             status = NOT_APPLICABLE  # every triangle skipped: nothing to hold w to
         values = {k: int(v[i]) for k, v in counts.items()}
-        values["share_contradicting"] = bad / max(int(counts["checked"][i]), 1)
+        values["area_share_of_part"] = float(wrong_area[i] / max(checked_area, 1e-300))
         rows.append(
             Row(status, float(bad), island=i, mirrored=bool(orientation[i] < 0), values=values)
         )
     total = int(wrong.sum())
     failing = [r for r in rows if r.status == FAIL]
     totals = {k: int(v.sum()) for k, v in counts.items()}
+    share = float(wrong_area.sum() / max(checked_area, 1e-300))
+    totals["area_share"] = share
     if failing:
         worst = max(failing, key=lambda r: r.figure)
         where = (
@@ -80,16 +90,25 @@ def check(part: CheckPart) -> CheckResult:
             f"the TANGENT w of {total} triangle(s) on {where} of {part.label} contradicts "
             "their UV winding: re-export with MikkTSpace tangents"
         )
-        message = f"{total} of {totals['checked']} checked triangles have the wrong handedness"
+        message = (
+            f"{total} of {totals['checked']} checked triangles have the wrong handedness "
+            f"({100 * share:.3f}% of the area)"
+        )
     else:
         fix = None
-        message = (
+        agreed = (
             f"w agrees with the UV winding on all {totals['checked']} checked triangles"
+            if not total
+            else f"{total} of {totals['checked']} checked triangles contradict the UV winding "
+            f"({100 * share:.3f}% of the area, within {100 * MAX_AREA_SHARE:g}%)"
+        )
+        message = agreed + (
             f" ({totals['skipped_degenerate']} skipped: zero UV or geometric area; "
             f"{totals['skipped_against_winding']}: normals against the winding)"
         )
     return CheckResult(
-        NAME, part.label, worst_status(r.status for r in rows), float(total), "triangles",
-        "triangles whose w contradicts the UV winding", float(MAX_CONTRADICTING), message,
+        NAME, part.label, worst_status(r.status for r in rows), 100 * share, "% of area",
+        "share of the part's checked area whose triangles' w contradicts the UV winding",
+        100 * MAX_AREA_SHARE, message,
         fix, rows, values=totals,
     )  # fmt: skip

@@ -129,6 +129,9 @@ class Geometry:
         p_noise = SIGN_MARGIN * FLOAT32_ROUNDING * p_scale * (le1 + le2)
         ng_len = np.linalg.norm(ng, axis=1)
         return {
+            # dP/du's direction moves by about uv_noise / |uv_area| radians when each UV moves
+            # by its float32 rounding: how well the file determines the face's UV direction.
+            "uv_direction_noise": uv_noise / np.maximum(np.abs(uv_area), 1e-300),
             "uv_area": uv_area,
             "ng": ng,
             "dpdu": dpdu,

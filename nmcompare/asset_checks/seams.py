@@ -7,8 +7,10 @@ normals is meant to crease, so it is skipped and counted. At `POINTS` points alo
 seam edge each side is shaded as a renderer shades it: that side's UV, a bilinear texel
 lookup with repeat wrap, that side's vertex normal, tangent and w interpolated, T made
 orthogonal to N, B = sign(w) cross(N, T), mapped normal = normalize(x T + y B + z N). The
-angle between the two sides' mapped normals is what an artist sees as a seam; statistics
-are per island pair, weighted by edge length. The frames are the file's TANGENT, else
+angle between the two sides' mapped normals, less the dihedral angle of the two faces (the
+crease the geometry itself has, which a bake may reproduce), is the jump an artist sees as a
+seam; statistics are per island pair, weighted by edge length. Faces with no UV area sign
+have no frame and are skipped. The frames are the file's TANGENT, else
 MikkTSpace's (what glTF tells a viewer to compute), and the map is read with the declared
 green convention and scale.
 """
@@ -18,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from .part import CheckPart, angle_deg, bilinear_repeat, grouped_weighted_percentiles
-from .result import FAIL, PASS, CheckResult, Row, not_applicable
+from .result import FAIL, NOT_APPLICABLE, PASS, UNDECIDED, CheckResult, Row, not_applicable
 
 NAME = "seams"
 POINTS = 4
@@ -26,13 +28,25 @@ POINTS = 4
 edges)."""
 NORMAL_AGREE_DEG = 1.0
 """Largest angle between the two sides' vertex normals (at each end) of a smooth seam."""
-MEDIAN_TOLERANCE_DEG = 8.0
-"""Largest length-weighted median jump of an island pair. facts.md (measured on correct
-public models): 0.5-1 degree on a clean bake, 2-6 on a cylinder-like bake with wide padding.
-Placeholder until calibrated on the Khronos models (module `nmcompare.asset_checks`)."""
-P95_TOLERANCE_DEG = 20.0
-"""Largest length-weighted p95 jump of an island pair. facts.md: 3 degrees on a clean bake,
-4-11 on the cylinder-like one."""
+MEDIAN_TOLERANCE_DEG = 15.0
+"""Largest length-weighted median, over an island pair's seam, of the mapped normal's jump
+beyond the geometry's own crease (the dihedral angle of the two faces: a bake may reproduce
+a crease of the high-poly model there; FlightHelmet's metal parts do, with jumps of 45-90
+degrees across 90-degree edges whose vertex normals are shared). Measured on the Khronos
+glTF samples (Avocado, BoomBox, DamagedHelmet, FlightHelmet, Lantern, StainedGlassLamp,
+WaterBottle; 901 pairs of at least `MIN_TEXELS`): at most 11.1 degrees (StainedGlassLamp, a
+map of fine noise, whose two sides sample unrelated texels), 10.1 (a FlightHelmet cylinder
+of 61 texels around), below 8 everywhere else; facts.md: 0.5-1 degree on a clean bake, 2-6
+on a cylinder-like bake with wide padding. A frame tilted by 30 degrees on one island
+jumps by about 30."""
+MIN_TEXELS = 16.0
+"""Shortest seam (summed edge lengths on the map, the shorter side's) judged: shorter seams
+are a few texels of an island's border, where the bilinear lookup reads the neighbouring
+chart (DamagedHelmet: a strip of 13 texels whose one side samples another chart's texels
+jumps by 39 degrees); they get the status undecided, with their figures."""
+P95_TOLERANCE_DEG = None
+"""The p95 is reported, not held to a tolerance: on correct models it reaches 64 degrees
+(FlightHelmet, bake bleeding at sharp corners with shared normals)."""
 
 
 def _welded_positions(positions: np.ndarray) -> np.ndarray:
@@ -93,6 +107,7 @@ def check(part: CheckPart) -> CheckResult:
         return not_applicable(NAME, part.label, "the part has no normal map", "deg")
     g = part.geometry
     island, orientation = g.islands
+    ni = g.n_islands
     f1, a1, b1, f2, a2, b2 = seam_edges(part)
     faces = g.faces
     uv = np.asarray(part.uvs)
@@ -102,65 +117,80 @@ def check(part: CheckPart) -> CheckResult:
     uv_cut |= (uv[faces[f1, b1]] != uv[faces[f2, b2]]).any(1)
     seam = uv_cut | (island[f1] != island[f2])
     f1, a1, b1, f2, a2, b2 = (x[seam] for x in (f1, a1, b1, f2, a2, b2))
-    agree_a = angle_deg(n[faces[f1, a1]], n[faces[f2, a2]]) <= NORMAL_AGREE_DEG
-    agree_b = angle_deg(n[faces[f1, b1]], n[faces[f2, b2]]) <= NORMAL_AGREE_DEG
-    smooth = agree_a & agree_b
+    agree = angle_deg(n[faces[f1, a1]], n[faces[f2, a2]]) <= NORMAL_AGREE_DEG
+    agree &= angle_deg(n[faces[f1, b1]], n[faces[f2, b2]]) <= NORMAL_AGREE_DEG
+    uv_ok = g.terms["uv_ok"]
+    flat_uv = ~(uv_ok[f1] & uv_ok[f2])  # no UV direction on a side: no frame to compare
+    compared = agree & ~flat_uv
     i1, i2 = island[f1], island[f2]
-    ni = g.n_islands
     pair_all = np.minimum(i1, i2) * ni + np.maximum(i1, i2)
-    hard_pairs = pair_all[~smooth]
-    f1, a1, b1, f2, a2, b2 = (x[smooth] for x in (f1, a1, b1, f2, a2, b2))
-    pair = pair_all[smooth]
+    keys, group = np.unique(pair_all, return_inverse=True)
+    group = group.ravel()
+    n_pairs = len(keys)
+    kind = {
+        "hard_edges_skipped": ~agree,
+        "degenerate_uv_edges_skipped": agree & flat_uv,
+    }
+    skipped = {k: np.bincount(group[v], minlength=n_pairs) for k, v in kind.items()}
+    f1, a1, b1, f2, a2, b2 = (x[compared] for x in (f1, a1, b1, f2, a2, b2))
+    gc = group[compared]
     t = (np.arange(POINTS) + 0.5) / POINTS
-    angles = angle_deg(_side(g, part, f1, a1, b1, t), _side(g, part, f2, a2, b2, t))  # (E, P)
+    jump = angle_deg(_side(g, part, f1, a1, b1, t), _side(g, part, f2, a2, b2, t))  # (E, P)
+    ng = g.terms["ng"]
+    crease = angle_deg(ng[f1], ng[f2])  # the geometry's own dihedral angle at the edge
+    excess = np.maximum(jump - crease[:, None], 0.0)
     p = np.asarray(part.positions, np.float64)
     length = np.linalg.norm(p[faces[f1, b1]] - p[faces[f1, a1]], axis=1)
-    keys, group = np.unique(np.concatenate([pair, hard_pairs]), return_inverse=True)
-    group = group.ravel()
-    g_smooth, g_hard = group[: len(pair)], group[len(pair) :]
-    ng = len(keys)
-    pg = np.repeat(g_smooth, POINTS)
-    pct = grouped_weighted_percentiles(
-        pg, angles.ravel(), np.repeat(length / POINTS, POINTS), ng, (50.0, 95.0)
-    )
-    worst = np.full(ng, np.nan)
-    if len(pg):
-        m = np.full(ng, -np.inf)
-        np.maximum.at(m, pg, angles.ravel())
-        worst = np.where(np.isfinite(m), m, np.nan)
-    edges = np.bincount(g_smooth, minlength=ng)
-    hard = np.bincount(g_hard, minlength=ng)
-    seam_len = np.bincount(g_smooth, length, minlength=ng)
+    size = np.array(part.normal_map.shape[1::-1], np.float64)  # (W, H) texels per UV unit
+    texels = np.minimum(
+        np.linalg.norm((uv[faces[f1, b1]] - uv[faces[f1, a1]]) * size, axis=1),
+        np.linalg.norm((uv[faces[f2, b2]] - uv[faces[f2, a2]]) * size, axis=1),
+    )  # the seam's length on the map, on its shorter side
+    pg = np.repeat(gc, POINTS)
+    weight = np.repeat(length / POINTS, POINTS)
+    q = (50.0, 95.0)
+    jump_pct = grouped_weighted_percentiles(pg, jump.ravel(), weight, n_pairs, q)
+    excess_pct = grouped_weighted_percentiles(pg, excess.ravel(), weight, n_pairs, q)
+    top = np.full(n_pairs, -np.inf)
+    np.maximum.at(top, pg, jump.ravel())
+    edges = np.bincount(gc, minlength=n_pairs)
+    seam_len = np.bincount(gc, length, minlength=n_pairs)
+    seam_texels = np.bincount(gc, texels, minlength=n_pairs)
+    crease_med = grouped_weighted_percentiles(gc, crease, length, n_pairs, (50.0,))[:, 0]
     rows = []
     for k, key in enumerate(keys):
         i, j = int(key // ni), int(key % ni)
-        median, p95 = pct[k]
-        compared = edges[k] > 0
-        status = PASS
-        if compared and (median > MEDIAN_TOLERANCE_DEG or p95 > P95_TOLERANCE_DEG):
-            status = FAIL
         values = {
             "edges": int(edges[k]),
-            "hard_edges_skipped": int(hard[k]),
+            **{name: int(v[k]) for name, v in skipped.items()},
             "length": float(seam_len[k]),
-            "median_deg": float(median) if compared else None,
-            "p95_deg": float(p95) if compared else None,
-            "max_deg": float(worst[k]) if compared else None,
+            "texels": float(seam_texels[k]),
         }
-        figure = float(p95) if compared else None
         mirrored = (bool(orientation[i] < 0), bool(orientation[j] < 0))
-        rows.append(
-            Row(status if compared else "not applicable", figure, pair=(i, j), mirrored=mirrored,
-                values=values)
-        )  # fmt: skip
+        if not edges[k]:
+            rows.append(Row(NOT_APPLICABLE, None, pair=(i, j), mirrored=mirrored, values=values))
+            continue
+        e_med, e_p95 = (float(x) for x in excess_pct[k])
+        values.update(
+            excess_median_deg=e_med,
+            excess_p95_deg=e_p95,
+            jump_median_deg=float(jump_pct[k, 0]),
+            jump_p95_deg=float(jump_pct[k, 1]),
+            jump_max_deg=float(top[k]),
+            crease_median_deg=float(crease_med[k]),
+        )
+        status = FAIL if e_med > MEDIAN_TOLERANCE_DEG else PASS
+        if seam_texels[k] < MIN_TEXELS:
+            status = UNDECIDED  # too short on the map to be judged
+        rows.append(Row(status, e_med, pair=(i, j), mirrored=mirrored, values=values))
     failing = [r for r in rows if r.status == FAIL]
     measured = [r for r in rows if r.figure is not None]
-    top = max(measured, key=lambda r: r.figure, default=None)
+    worst = max(measured, key=lambda r: r.figure, default=None)
     totals = {
         "seam_edges": len(pair_all),
-        "compared_edges": len(pair),
-        "hard_edges_skipped": len(hard_pairs),
-        "island_pairs": int(ng),
+        "compared_edges": int(compared.sum()),
+        **{name: int(v.sum()) for name, v in kind.items()},
+        "island_pairs": int(n_pairs),
     }
     fix = None
     if failing:
@@ -168,8 +198,9 @@ def check(part: CheckPart) -> CheckResult:
         i, j = w.pair
         between = f"islands {i} and {j}" if i != j else f"island {i} and itself"
         fix = (
-            f"the seam between {between} of {part.label} jumps by {w.values['median_deg']:.0f} "
-            f"degrees (median; p95 {w.figure:.0f}) over {w.values['edges']} edge(s)"
+            f"the seam between {between} of {part.label} jumps {w.figure:.0f} degrees beyond "
+            f"the geometry's crease (median; p95 {w.values['excess_p95_deg']:.0f}) over "
+            f"{w.values['edges']} edge(s)"
             + (f", and {len(failing) - 1} more island pair(s) jump" if len(failing) > 1 else "")
             + ": re-bake the normal map with the mesh's own tangents and normals"
         )
@@ -177,14 +208,18 @@ def check(part: CheckPart) -> CheckResult:
     else:
         message = (
             f"{totals['compared_edges']} seam edges compared ({totals['hard_edges_skipped']} "
-            "hard edges skipped)"
-            + (f"; worst p95 {top.figure:.1f} degrees, islands {top.pair}" if top else "")
+            f"hard and {totals['degenerate_uv_edges_skipped']} zero-UV-area edges skipped)"
+            + (
+                f"; worst median jump beyond the crease {worst.figure:.1f} degrees, islands "
+                f"{worst.pair}"
+                if worst
+                else ""
+            )
         )
     return CheckResult(
-        NAME, part.label, FAIL if failing else PASS,
-        top.figure if top else None, "deg",
-        "largest per-pair length-weighted p95 of the mapped-normal jump across seams",
-        P95_TOLERANCE_DEG, message, fix, rows,
-        values={**totals, "median_tolerance_deg": MEDIAN_TOLERANCE_DEG,
+        NAME, part.label, FAIL if failing else PASS, worst.figure if worst else None, "deg",
+        "largest per-pair length-weighted median of the mapped-normal jump across seams beyond "
+        "the geometry's dihedral angle", MEDIAN_TOLERANCE_DEG, message, fix, rows,
+        values={**totals, "min_texels": MIN_TEXELS,
                 "normal_agree_deg": NORMAL_AGREE_DEG, "points_per_edge": POINTS},
     )  # fmt: skip

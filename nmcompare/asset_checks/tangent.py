@@ -2,11 +2,13 @@
 against MikkTSpace computed from the file's own positions, normals and UVs.
 
 The UV direction at a corner is the face's dP/du made orthogonal to the corner's normal; the
-supplied T is made orthogonal the same way (as every shader's Gram-Schmidt does). Their
-angle, weighted by face area, gives each island's median and p95. A smooth tangent is an
-average over the faces around a vertex, so it leaves each face's dP/du by a few degrees
-where the UVs are distorted; a frame rotated by a quarter turn, swapped with the
-bitangent, or pointing along -u leaves it by 90 or 180 degrees on most of the island.
+supplied T is made orthogonal the same way (as every shader's Gram-Schmidt does). The signed
+angle from the one to the other about N, averaged over the island as unit vectors weighted
+by face area (a circular mean), is the island's turn. A smooth tangent is an average over
+the faces around a vertex, so it leaves each face's dP/du by a few degrees both ways where
+the UVs are distorted (on long fan triangles by 30 degrees or more) and the turn stays near
+0; a frame rotated by a quarter turn or pointing along -u turns by 90 or 180 degrees. The
+unsigned angle's area-weighted median and p95 are reported beside it.
 
 Faces whose UV area has no sign in float32 have no dP/du and are skipped (production
 files have such faces, and the vertices only they touch carry arbitrary tangents).
@@ -21,11 +23,18 @@ from .result import FAIL, INFO, NOT_APPLICABLE, PASS, CheckResult, Row, not_appl
 
 NAME = "tangent"
 MIKK_NAME = "mikktspace"
-MEDIAN_TOLERANCE_DEG = 20.0
-"""Area-weighted median angle between TANGENT and the UV direction an island may have.
-Placeholder until calibrated on the Khronos models (see the module `nmcompare.asset_checks`)."""
-P95_TOLERANCE_DEG = 45.0
-"""Area-weighted p95 of the same angle: a frame rotated on a part of an island."""
+ROTATION_TOLERANCE_DEG = 20.0
+"""Largest mean turn of an island's tangents about the normal away from the UV direction
+(area-weighted circular mean of the signed corner angles). Measured on the Khronos glTF
+samples with TANGENT (Avocado, BoomBox, FlightHelmet, Lantern, NormalTangentMirrorTest,
+WaterBottle: 499 islands): at most 12.3 degrees (Lantern, islands of long fan triangles
+whose TANGENT equals MikkTSpace's; their unsigned area-weighted median is 29.6 degrees, which
+is why the median is not the criterion), below 6.4 on every other island. T rotated 90
+degrees about N turns by 90, T along -u by 180."""
+MAX_UV_DIRECTION_NOISE_DEG = 1.0
+"""Faces whose dP/du direction float32 rounding of their UVs can move by more than this
+are skipped: slivers in UV space (FlightHelmet has one 24 texels long and 0.003 wide, whose
+dP/du is known to about 17 degrees) have no UV direction to hold a tangent to."""
 QS = (50.0, 95.0)
 
 
@@ -45,35 +54,54 @@ def check(part: CheckPart) -> CheckResult:
     uv_dir, dir_ok = project_unit(np.repeat(t["dpdu"][:, None], 3, axis=1), n)
     tan = g.supplied[..., :3]
     has_t = np.any(tan != 0, axis=-1)
-    ok = (t["uv_ok"] & t["geo_ok"])[:, None] & dir_ok
-    angle = np.where(has_t, angle_deg(tan, uv_dir), 90.0)  # T along N: a quarter turn off
+    well_posed = np.degrees(t["uv_direction_noise"]) <= MAX_UV_DIRECTION_NOISE_DEG
+    good = t["uv_ok"] & t["geo_ok"] & well_posed
+    ok = (good[:, None] & dir_ok).ravel()
+    # Signed rotation of T from the UV direction about N; T along N counts as a quarter turn.
+    cos = np.einsum("fci,fci->fc", uv_dir, tan)
+    sin = np.einsum("fci,fci->fc", n, np.cross(uv_dir, tan))
+    cos, sin = np.where(has_t, cos, 0.0).ravel(), np.where(has_t, sin, 1.0).ravel()
+    angle = np.degrees(np.arctan2(np.abs(sin), cos))
     weight = np.repeat(t["area"] / 3.0, 3)
     island, orientation = g.islands
     ni = g.n_islands
-    okf = ok.ravel()
-    pct = _stats(island, orientation, angle.ravel(), weight, okf)
     ci = np.repeat(island, 3)
-    checked = np.bincount(ci[okf], minlength=ni)
-    parallel = np.bincount(ci[okf & ~has_t.ravel()], minlength=ni)
-    skipped = np.bincount(island[~(t["uv_ok"] & t["geo_ok"])], minlength=ni)
+    pct = _stats(island, orientation, angle, weight, ok)
+    w_ok = np.where(ok, weight, 0.0)
+    c_sum = np.bincount(ci, w_ok * cos, minlength=ni)
+    s_sum = np.bincount(ci, w_ok * sin, minlength=ni)
+    w_sum = np.bincount(ci, w_ok, minlength=ni)
+    rotation = np.degrees(np.arctan2(s_sum, c_sum))
+    consistency = np.hypot(c_sum, s_sum) / np.maximum(w_sum, 1e-300)
+    checked = np.bincount(ci[ok], minlength=ni)
+    parallel = np.bincount(ci[ok & ~has_t.ravel()], minlength=ni)
+    skipped = np.bincount(island[~good], minlength=ni)
     rows = []
     for i in range(ni):
-        median, p95 = (float(x) for x in pct[i])
         if not checked[i]:
-            status = NOT_APPLICABLE
-        elif median > MEDIAN_TOLERANCE_DEG or p95 > P95_TOLERANCE_DEG:
-            status = FAIL
-        else:
-            status = PASS
+            rows.append(
+                Row(
+                    NOT_APPLICABLE,
+                    None,
+                    island=i,
+                    mirrored=bool(orientation[i] < 0),
+                    values={"triangles_skipped_degenerate": int(skipped[i])},
+                )
+            )
+            continue
+        turn = float(rotation[i])
+        status = FAIL if abs(turn) > ROTATION_TOLERANCE_DEG else PASS
         values = {
-            "median_deg": None if np.isnan(median) else median,
-            "p95_deg": None if np.isnan(p95) else p95,
+            "rotation_deg": turn,
+            "consistency": float(consistency[i]),
+            "median_deg": float(pct[i, 0]),
+            "p95_deg": float(pct[i, 1]),
             "corners_checked": int(checked[i]),
             "corners_tangent_along_normal": int(parallel[i]),
             "triangles_skipped_degenerate": int(skipped[i]),
         }
-        figure = None if np.isnan(median) else median
-        rows.append(Row(status, figure, island=i, mirrored=bool(orientation[i] < 0), values=values))
+        rows.append(Row(status, abs(turn), island=i, mirrored=bool(orientation[i] < 0),
+                        values=values))  # fmt: skip
     failing = [r for r in rows if r.status == FAIL]
     measured = [r for r in rows if r.figure is not None]
     worst = max(measured, key=lambda r: r.figure, default=None)
@@ -81,8 +109,8 @@ def check(part: CheckPart) -> CheckResult:
     if failing:
         w = max(failing, key=lambda r: r.figure)
         fix = (
-            f"the TANGENT of island {w.island} of {part.label} is {w.figure:.0f} degrees "
-            f"(median; p95 {w.values['p95_deg']:.0f}) from the UV direction dP/du"
+            f"the TANGENT of island {w.island} of {part.label} is turned {w.figure:.0f} degrees "
+            f"about the normal from the UV direction dP/du"
             + (f", and {len(failing) - 1} more island(s) too" if len(failing) > 1 else "")
             + ": re-export with MikkTSpace tangents"
         )
@@ -90,13 +118,12 @@ def check(part: CheckPart) -> CheckResult:
     else:
         fix = None
         message = "tangents follow the UV gradient on every island" + (
-            f" (worst median {figure:.1f} degrees, island {worst.island})" if worst else ""
+            f" (largest mean turn {figure:.1f} degrees, island {worst.island})" if worst else ""
         )
     return CheckResult(
         NAME, part.label, worst_status(r.status for r in rows), figure, "deg",
-        "largest per-island area-weighted median angle between TANGENT and dP/du",
-        MEDIAN_TOLERANCE_DEG, message, fix, rows,
-        values={"p95_tolerance_deg": P95_TOLERANCE_DEG},
+        "largest per-island area-weighted mean turn of TANGENT from dP/du about the normal",
+        ROTATION_TOLERANCE_DEG, message, fix, rows,
     )  # fmt: skip
 
 
