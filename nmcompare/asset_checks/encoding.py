@@ -17,8 +17,10 @@ texel moves a length by at most ~0.007). Three ways a map goes wrong, each with 
   beyond `STEEP_DEG` from the surface normal where the stored map itself does not (at such
   tilts a lit surface shades as if it were seen edge-on: no baked relief is that steep).
 
-Statistics per island come from histograms (`LENGTH_BINS` bins over lengths 0..2), so the
-cost is one pass over the texels whatever the number of islands.
+The verdict is the part's (a curve or an object-space bake is a property of the image
+file); every island's figures are reported beside it. Statistics come from histograms
+(`LENGTH_BINS` bins over lengths 0..2), so the cost is one pass over the texels whatever the
+number of islands (two more when the lengths need a curve to explain them).
 """
 
 from __future__ import annotations
@@ -27,15 +29,25 @@ import numpy as np
 
 from ..conventions import linear_to_srgb, srgb_to_linear
 from .part import CheckPart
-from .result import FAIL, NOT_APPLICABLE, PASS, CheckResult, Row, not_applicable, worst_status
+from .result import FAIL, INFO, NOT_APPLICABLE, PASS, CheckResult, Row, not_applicable
 from .texels import block_labels, labels_of, row_blocks
 
 NAME = "encoding"
 LENGTH_TOLERANCE = 0.1
-"""Largest |median length - 1| of an island's texels. Placeholder to calibrate (see the
-module `nmcompare.asset_checks`); an sRGB curve moves it by 0.2-0.3 on flat texels."""
+"""|median length - 1| over a part's texels beyond which the lengths need explaining. Measured
+on the Khronos glTF samples: 0.993-1.001 on 8-bit PNG bakes, 0.97 on DamagedHelmet's JPEG,
+1.04 on StainedGlassLamp's glass; an sRGB curve puts a flat texel at 1.20 or 1.29."""
+CURVE_FIT = 0.05
+"""A curve explains the lengths when undoing it brings the median within this of 1 (and at
+least halves the distance)."""
+UNEXPLAINED_TOLERANCE = 0.3
+"""|median length - 1| that fails even with no curve to explain it. Shaders normalise, so a
+uniform length error alone does not change the shading (Lantern's post has islands of
+unnormalised texels at median 1.10-1.15); beyond 0.3 the map was not built of unit normals."""
 NEGATIVE_BLUE_MAX_SHARE = 0.01
-"""Largest share of an island's texels with z < 0."""
+"""Largest share of a part's texels with z < 0. Correct Khronos samples: at most 0.1% over
+a part (StainedGlassLamp's hardware: 11% on two small bevelled islands); an object-space
+map has z < 0 on about half its texels."""
 STEEP_DEG = 75.0
 STEEP_MAX_SHARE = 0.05
 LENGTH_BINS = 1024
@@ -106,6 +118,26 @@ CURVES = {
 }
 
 
+def _decide(hist_row, undone_rows, neg_share, steep_stored, steep_scaled, scale):
+    """The problems found in one set of texels: [(problem, curve or None)]."""
+    found = []
+    median = float(_quantile(hist_row[None], 0.5)[0])
+    if abs(median - 1.0) > LENGTH_TOLERANCE:
+        fits = [
+            (abs(u - 1.0), c) for c, u in undone_rows.items()
+            if abs(u - 1.0) <= CURVE_FIT and abs(u - 1.0) < abs(median - 1.0) / 2
+        ]  # fmt: skip
+        if fits:
+            found.append(("length", min(fits)[1]))
+        elif abs(median - 1.0) > UNEXPLAINED_TOLERANCE:
+            found.append(("length", None))
+    if neg_share > NEGATIVE_BLUE_MAX_SHARE:
+        found.append(("negative_blue", None))
+    if scale > 1 and steep_scaled > STEEP_MAX_SHARE >= steep_stored:
+        found.append(("scale", None))
+    return found
+
+
 def check(part: CheckPart) -> CheckResult:
     if part.normal_map is None:
         return not_applicable(NAME, part.label, "the part has no normal map", "length")
@@ -113,112 +145,100 @@ def check(part: CheckPart) -> CheckResult:
     name = part.map_name or "the normal map"
     labels, n_labels, ids = labels_of(part, stored.shape[:2])
     hist = _histograms(stored, labels, n_labels)
+    counts = _counts(stored, labels, n_labels, part.scale)
+    whole = hist.sum(axis=0)
+    total = {k: int(v.sum()) for k, v in counts.items()}
+    undone, undone_whole = {}, {}
+    if abs(float(_quantile(whole[None], 0.5)[0]) - 1.0) > LENGTH_TOLERANCE:
+        for key, (curve, _) in CURVES.items():
+            h = _histograms(stored, labels, n_labels, curve)
+            undone[key] = _quantile(h, 0.5)
+            undone_whole[key] = float(_quantile(h.sum(axis=0)[None], 0.5)[0])
+    n = max(total["texels"], 1)
+    found = _decide(
+        whole, undone_whole, total["negative_blue"] / n, total["steep_stored"] / n,
+        total["steep_scaled"] / n, part.scale,
+    )  # fmt: skip
     median = _quantile(hist, 0.5)
     p5, p95 = _quantile(hist, 0.05), _quantile(hist, 0.95)
-    counts = _counts(stored, labels, n_labels, part.scale)
-    off = np.abs(median - 1.0) > LENGTH_TOLERANCE
-    undone = {}
-    if np.any(off):
-        for key, (curve, _) in CURVES.items():
-            undone[key] = _quantile(_histograms(stored, labels, n_labels, curve), 0.5)
     texels = np.maximum(counts["texels"], 1)
-    neg_share = counts["negative_blue"] / texels
-    steep_stored = counts["steep_stored"] / texels
-    steep_scaled = counts["steep_scaled"] / texels
     orientation = part.geometry.islands[1] if labels is not None else None
-    rows, problems = [], []
+    rows = []
     for k, island in enumerate(ids):
+        mirrored = None if orientation is None else bool(orientation[island] < 0)
         if not counts["texels"][k]:
-            rows.append(Row(NOT_APPLICABLE, None, island=island, values={"texels": 0}))
+            rows.append(Row(NOT_APPLICABLE, None, island=island, mirrored=mirrored,
+                            values={"texels": 0}))  # fmt: skip
             continue
-        found = []
         values = {
             "texels": int(counts["texels"][k]),
             "median_length": float(median[k]),
             "p5_length": float(p5[k]),
             "p95_length": float(p95[k]),
-            "negative_blue_share": float(neg_share[k]),
-            "steep_share_stored": float(steep_stored[k]),
-            "steep_share_scaled": float(steep_scaled[k]),
-            "curve": None,
+            "negative_blue_share": float(counts["negative_blue"][k] / texels[k]),
+            "steep_share_stored": float(counts["steep_stored"][k] / texels[k]),
+            "steep_share_scaled": float(counts["steep_scaled"][k] / texels[k]),
         }
-        if off[k]:
-            fits = [
-                (abs(undone[c][k] - 1.0), c) for c in CURVES
-                if abs(undone[c][k] - 1.0) <= LENGTH_TOLERANCE
-            ]  # fmt: skip
-            curve = min(fits)[1] if fits else None
-            values["curve"] = curve
-            for c in CURVES:
-                values[f"median_length_{c}_undone"] = float(undone[c][k])
-            found.append(("length", curve))
-        if neg_share[k] > NEGATIVE_BLUE_MAX_SHARE:
-            found.append(("negative_blue", None))
-        scale_bad = part.scale > 1 and steep_scaled[k] > STEEP_MAX_SHARE >= steep_stored[k]
-        if scale_bad:
-            found.append(("scale", None))
-        values["problems"] = ",".join(p for p, _ in found) or None
-        mirrored = None if orientation is None else bool(orientation[island] < 0)
-        rows.append(
-            Row(FAIL if found else PASS, float(median[k]), island=island, mirrored=mirrored,
-                values=values)
-        )  # fmt: skip
-        problems += [(island, p, c, values) for p, c in found]
-    status = worst_status(r.status for r in rows)
-    scale_fix = None
+        for c, u in undone.items():
+            values[f"median_length_{c}_undone"] = float(u[k])
+        rows.append(Row(INFO, float(median[k]), island=island, mirrored=mirrored, values=values))
+    part_median = float(_quantile(whole[None], 0.5)[0])
+    figures = {
+        "texels": total["texels"],
+        "median_length": part_median,
+        "p5_length": float(_quantile(whole[None], 0.05)[0]),
+        "p95_length": float(_quantile(whole[None], 0.95)[0]),
+        "negative_blue_share": total["negative_blue"] / n,
+        "steep_share_stored": total["steep_stored"] / n,
+        "steep_share_scaled": total["steep_scaled"] / n,
+        **{f"median_length_{c}_undone": u for c, u in undone_whole.items()},
+        "scale": float(part.scale),
+    }
+    fixes = []
     if part.scale <= 0:
-        status = FAIL
-        scale_fix = (
+        fixes.append(
             f"the normal scale of {part.label} is {part.scale:g}: "
             + ("0 switches the normal map off" if part.scale == 0
                else "a negative scale turns every slope by 180 degrees")
             + "; set it to 1"
         )  # fmt: skip
-    fixes = [scale_fix] if scale_fix else []
-    where = "" if labels is None else " on island {island}"
-    seen = set()
-    for island, problem, curve, values in problems:
-        if problem in seen:
-            continue
-        seen.add(problem)
-        place = where.format(island=island)
-        if problem == "length":
-            length = values["median_length"]
-            if curve:
-                fixes.append(
-                    f"{name}{place} decodes to median length {length:.3f}, not 1: "
-                    + CURVES[curve][1].format(name=name)
-                )
-            else:
-                fixes.append(
-                    f"{name}{place} decodes to median length {length:.3f}, not 1, and no "
-                    "sRGB curve explains it: re-bake it with normalised normals"
-                )
+    for problem, curve in found:
+        if problem == "length" and curve:
+            fixes.append(
+                f"{name} decodes to median length {part_median:.3f}, not 1 "
+                f"({undone_whole[curve]:.3f} with the curve undone): "
+                + CURVES[curve][1].format(name=name)
+            )
+        elif problem == "length":
+            fixes.append(
+                f"{name} decodes to median length {part_median:.3f}, not 1, and no sRGB curve "
+                "explains it: re-bake it with normalised normals"
+            )
         elif problem == "negative_blue":
             fixes.append(
-                f"{100 * values['negative_blue_share']:.1f}% of the texels of {name}{place} have "
+                f"{100 * figures['negative_blue_share']:.1f}% of the texels of {name} have "
                 "negative blue (z < 0): it is not a tangent-space normal map; bake it in "
                 "tangent space"
             )
         else:
             fixes.append(
-                f"normal scale {part.scale:g} tilts {100 * values['steep_share_scaled']:.0f}% of "
-                f"{name}{place} beyond {STEEP_DEG:.0f} degrees (the map itself "
-                f"{100 * values['steep_share_stored']:.0f}%): set the scale to 1 or re-bake "
+                f"normal scale {part.scale:g} tilts {100 * figures['steep_share_scaled']:.0f}% "
+                f"of {name} beyond {STEEP_DEG:.0f} degrees (the map itself "
+                f"{100 * figures['steep_share_stored']:.0f}%): set the scale to 1 or re-bake "
                 "the map stronger"
             )
-    measured = [r for r in rows if r.figure is not None]
-    worst = max(measured, key=lambda r: abs(r.figure - 1.0), default=None)
+    status = FAIL if fixes else PASS
     message = (
-        f"median decoded length {worst.figure:.3f} (worst island)"
-        f"; negative blue up to {100 * max(r.values['negative_blue_share'] for r in measured):.2f}%"
+        f"median decoded length {part_median:.3f} over {total['texels']} texels"
+        f"; negative blue {100 * figures['negative_blue_share']:.2f}%"
         f"; normal scale {part.scale:g}"
-        if worst else "no texel is covered by the part"
-    )  # fmt: skip
+        + (f"; problems: {', '.join(p for p, _ in found)}" if found else "")
+    )
     return CheckResult(
-        NAME, part.label, status, worst.figure if worst else None, "length",
-        "median decoded texel length |2 rgb - 1| of the worst island", LENGTH_TOLERANCE,
+        NAME, part.label, status, part_median, "length",
+        "median decoded texel length |2 rgb - 1| over the part's texels", LENGTH_TOLERANCE,
         message, "; ".join(fixes) or None, rows,
-        values={"scale": float(part.scale), "negative_blue_max_share": NEGATIVE_BLUE_MAX_SHARE,
-                "steep_deg": STEEP_DEG, "steep_max_share": STEEP_MAX_SHARE},
+        values={**figures, "curve_fit": CURVE_FIT, "unexplained_tolerance": UNEXPLAINED_TOLERANCE,
+                "negative_blue_max_share": NEGATIVE_BLUE_MAX_SHARE, "steep_deg": STEEP_DEG,
+                "steep_max_share": STEEP_MAX_SHARE},
     )  # fmt: skip

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from .part import CheckPart
-from .result import FAIL, PASS, UNDECIDED, CheckResult, Row, not_applicable, worst_status
+from .result import FAIL, PASS, UNDECIDED, CheckResult, Row, not_applicable
 from .texels import WHOLE_IMAGE, block_labels, labels_of, row_blocks
 
 NAME = "green"
@@ -31,21 +31,52 @@ MIN_CONFIDENCE = 3.0
 """Energy ratio below which the convention is undecided. Placeholder to calibrate (see the
 module `nmcompare.asset_checks`); facts.md: 10-80 on maps with clear relief, near 1 on
 maps of fine noise."""
-MIN_BLOCKS = 64
-"""2x2 texel blocks an island needs before its ratio means anything (an 8x8 texel patch)."""
+ISLAND_MIN_CONFIDENCE = 5.0
+"""The same for one island, which fails alone when it reads the other way at this
+confidence (an inconsistent map). Higher than the part's: an island is a smaller sample,
+and where shells are stacked in UV space its texels are shared. Measured on correct
+Khronos samples: islands reading DirectX reach 4.6 (FlightHelmet's metal parts: two stacked
+washer shells), none above."""
+GEOMETRY_MIN_CORRELATION = 0.3
+"""`frame_correlation` overrules a curl verdict (to undecided) when both its correlations
+are at least this large and its green reading is the other one. FlightHelmet's metal,
+leather and glass parts: x +0.59..+0.84, y +0.67..+0.87; Avocado +0.65 / +0.64; bakes
+without smooth-normal corrections: |corr| < 0.2."""
+MIN_ACTIVE_BLOCKS = 64
+"""Blocks whose curl, in either reading, is above the stored values' quantisation noise
+(`ACTIVE_FACTOR`) an island needs before its ratio means anything: flat regions carry no
+relief, and a handful of textured texels is not evidence (NormalTangentTest has an island of
+53,000 blocks whose energy is that of two quantisation-sized blocks, at ratio 0.22)."""
+ACTIVE_FACTOR = 2.0
+"""A block is active when |curl| > ACTIVE_FACTOR * q * (W + H), q the stored values' step
+(1/255 for 8 bits): the curl a step in one texel's slope can make is about q (W + H)."""
 MIN_Z = 0.1
 """Texels whose decoded z is at most this are left out of the curl (slopes beyond 10)."""
 MAX_CONFIDENCE = 1e6
 """Cap of the reported ratio (a synthetic exact gradient has zero curl in one reading)."""
 
 
+def value_step(stored: np.ndarray) -> float:
+    """The step between stored values: 1/255 or 1/65535 when every value is a multiple of it
+    (8- or 16-bit images), else 2^-12 (float images, JPEG decoded to 8 bits is 1/255)."""
+    sample = np.asarray(stored[:: max(1, stored.shape[0] // 64), :: max(1, stored.shape[1] // 64)])
+    for levels in (255, 65535):
+        codes = sample * levels
+        if np.allclose(codes, np.round(codes), atol=1e-3):
+            return 1.0 / levels
+    return 2.0**-12
+
+
 def curl_energies(stored: np.ndarray, labels: np.ndarray | None, n_labels: int):
-    """(E_opengl, E_directx, blocks) per label: sums of the squared curl of each reading over
-    the 2x2 blocks wholly inside the label, in (1 / UV unit)^2, and the block counts."""
+    """(E_opengl, E_directx, blocks, active) per label: sums of the squared curl of each
+    reading over the 2x2 blocks wholly inside the label, in (1 / UV unit)^2, the block
+    counts, and the counts of blocks above the quantisation noise."""
     h, w = stored.shape[:2]
     e_gl = np.zeros(n_labels)
     e_dx = np.zeros(n_labels)
     blocks = np.zeros(n_labels, np.int64)
+    active = np.zeros(n_labels, np.int64)
+    noise = ACTIVE_FACTOR * value_step(stored) * (w + h)
     for r0, r1 in row_blocks(h):
         rows = np.arange(r0, r1 + 1) % h  # one more row: the blocks' lower texels
         t = stored[rows, :, :3].astype(np.float32) * np.float32(2) - np.float32(1)
@@ -75,78 +106,141 @@ def curl_energies(stored: np.ndarray, labels: np.ndarray | None, n_labels: int):
         e_gl += np.bincount(key, c_gl[keep], minlength=n_labels)
         e_dx += np.bincount(key, c_dx[keep], minlength=n_labels)
         blocks += np.bincount(key, minlength=n_labels)
-    return e_gl, e_dx, blocks
+        loud = np.maximum(c_gl, c_dx)[keep] > noise**2
+        active += np.bincount(key[loud], minlength=n_labels)
+    return e_gl, e_dx, blocks, active
 
 
-def _verdict(e_gl: float, e_dx: float, blocks: int):
+def _verdict(e_gl: float, e_dx: float, active: int, threshold: float):
     """(detected, confidence) from the two energies."""
     low, high = min(e_gl, e_dx), max(e_gl, e_dx)
     confidence = MAX_CONFIDENCE if low <= high / MAX_CONFIDENCE else high / low
-    if high == 0 or blocks < MIN_BLOCKS:
+    if high == 0 or active < MIN_ACTIVE_BLOCKS:
         return "undecided", 1.0
     detected = "opengl" if e_gl < e_dx else "directx"
-    return (detected if confidence >= MIN_CONFIDENCE else "undecided"), float(confidence)
+    return (detected if confidence >= threshold else "undecided"), float(confidence)
+
+
+def frame_correlation(part: CheckPart) -> tuple[float, float]:
+    """(corr_x, corr_y): a second, independent reading of the green channel.
+
+    A bake onto a low-poly mesh with smooth vertex normals stores, besides the relief, the
+    turn from the interpolated normal back to the flat face (its geometric normal Ng), so
+    over many faces the map's stored x follows Ng . T and its y follows +-Ng . B, the sign
+    being the green convention (+ for OpenGL). Area-weighted correlations over the faces,
+    the map read at each face's UV centroid with the part's tangent frames (TANGENT, else
+    MikkTSpace). Near 0 when the bake stores relief only (or the normals are flat).
+    """
+    from .part import bilinear_repeat
+
+    g = part.geometry
+    frames = g.shading_tangents
+    n = g.corner_normals.mean(axis=1)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+    t = frames[..., :3].mean(axis=1)
+    t -= np.sum(t * n, axis=1, keepdims=True) * n
+    t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-30)
+    w = np.where(frames[..., 3].sum(axis=1) < 0, -1.0, 1.0)
+    b = w[:, None] * np.cross(n, t)
+    ng = g.terms["ng"] / np.maximum(2.0 * g.terms["area"], 1e-300)[:, None]
+    stored = bilinear_repeat(part.normal_map, np.asarray(part.uvs)[g.faces].mean(axis=1))
+    m = stored.astype(np.float64) * 2.0 - 1.0
+    weight = g.terms["area"] * (g.terms["uv_ok"] & g.terms["geo_ok"])
+
+    def corr(x, y):
+        if not weight.sum():
+            return 0.0
+        x = x - np.average(x, weights=weight)
+        y = y - np.average(y, weights=weight)
+        den = np.sqrt(np.sum(weight * x * x) * np.sum(weight * y * y))
+        return float(np.sum(weight * x * y) / den) if den > 0 else 0.0
+
+    return corr(m[:, 0], np.sum(ng * t, axis=1)), corr(m[:, 1], np.sum(ng * b, axis=1))
 
 
 def check(part: CheckPart) -> CheckResult:
     if part.normal_map is None:
         return not_applicable(NAME, part.label, "the part has no normal map", "ratio")
     labels, n_labels, ids = labels_of(part, part.normal_map.shape[:2])
-    e_gl, e_dx, blocks = curl_energies(part.normal_map, labels, n_labels)
+    e_gl, e_dx, blocks, active = curl_energies(part.normal_map, labels, n_labels)
     required = "opengl" if part.container == "gltf" else part.convention
     rows = []
     orientation = part.geometry.islands[1] if labels is not None else None
     for k, island in enumerate(ids):
-        detected, confidence = _verdict(e_gl[k], e_dx[k], int(blocks[k]))
+        detected, confidence = _verdict(
+            e_gl[k],
+            e_dx[k],
+            int(active[k]),
+            MIN_CONFIDENCE if labels is None else ISLAND_MIN_CONFIDENCE,
+        )
         if detected == "undecided":
             status = UNDECIDED
         else:
             status = PASS if detected == required else FAIL
         values = {
             "detected": detected,
-            "declared": part.convention,
             "confidence": confidence,
             "energy_opengl": float(e_gl[k] / max(blocks[k], 1)),
             "energy_directx": float(e_dx[k] / max(blocks[k], 1)),
             "blocks": int(blocks[k]),
+            "active_blocks": int(active[k]),
         }
         mirrored = None if orientation is None else bool(orientation[island] < 0)
         rows.append(Row(status, confidence, island=island, mirrored=mirrored, values=values))
-    total_gl, total_dx, total_blocks = float(e_gl.sum()), float(e_dx.sum()), int(blocks.sum())
-    detected, confidence = _verdict(total_gl, total_dx, total_blocks)
-    status = worst_status(r.status for r in rows)
+    total_gl, total_dx = float(e_gl.sum()), float(e_dx.sum())
+    detected, confidence = _verdict(total_gl, total_dx, int(active.sum()), MIN_CONFIDENCE)
+    corr_x, corr_y = frame_correlation(part)
+    geometry_says = None
+    if abs(corr_x) >= GEOMETRY_MIN_CORRELATION and abs(corr_y) >= GEOMETRY_MIN_CORRELATION:
+        geometry_says = "opengl" if corr_y > 0 else "directx"
+    vetoed = detected != "undecided" and geometry_says not in (None, detected)
+    if detected == "undecided" or vetoed:
+        status = UNDECIDED
+    else:
+        status = PASS if detected == required else FAIL
+    failing = [r for r in rows if r.status == FAIL]
+    if failing and labels is not None:
+        status = FAIL  # islands that read the other way: an inconsistent map
     name = part.map_name or "the normal map"
     region = "the whole image" if labels is None else f"{len(rows)} island(s)"
     fix = None
-    failing = [r for r in rows if r.status == FAIL]
-    if failing:
-        where = (
-            "" if labels is None
-            else f" on island(s) {', '.join(str(r.island) for r in failing[:5])}"
-            + (f" (and {len(failing) - 5} more)" if len(failing) > 5 else "")
-        )  # fmt: skip
-        wrong = failing[0].values["detected"]
+    if status == FAIL:
+        wrong = "directx" if required == "opengl" else "opengl"
+        worst = max(failing, key=lambda r: r.figure) if failing else None
+        where = ""
+        if failing and (detected != wrong or len(failing) < len(rows)):
+            where = f" on island(s) {', '.join(str(r.island) for r in failing[:5])}" + (
+                f" (and {len(failing) - 5} more)" if len(failing) > 5 else ""
+            )
+        shown = worst.figure if worst and where else confidence
         if part.container == "gltf":
             fix = (
                 f"flip the green channel of {name}{where}: it is DirectX (confidence "
-                f"{failing[0].figure:.1f}), and glTF requires OpenGL"
+                f"{shown:.1f}), and glTF requires OpenGL"
             )
         else:
             fix = (
-                f"{name}{where} reads as {wrong} (confidence {failing[0].figure:.1f}) but the "
-                f"scene declares {part.convention}: flip its green channel or declare "
+                f"{name}{where} reads as {wrong} (confidence {shown:.1f}) but the scene "
+                f"declares {part.convention}: flip its green channel or declare "
                 f"normal_convention: {wrong}"
             )
     message = (
         f"detected {detected} over {region} (confidence {confidence:.1f}, "
-        f"{total_blocks} texel blocks); declared {part.convention}"
+        f"{int(active.sum())} active texel blocks)"
+        + (f", {len(failing)} island(s) reading {failing[0].values['detected']}" if failing else "")
+        + f"; frame correlation x {corr_x:+.2f}, y {corr_y:+.2f}"
+        + (" contradicts it: undecided" if vetoed else "")
+        + f"; declared {part.convention}"
     )
     return CheckResult(
         NAME, part.label, status, float(confidence), "ratio",
         "larger over smaller curl energy of the two green readings (whole part)",
         MIN_CONFIDENCE, message, fix, rows,
         values={"detected": detected, "declared": part.convention, "required": required,
-                "region": "whole image" if labels is None else "islands"},
+                "region": "whole image" if labels is None else "islands",
+                "island_min_confidence": ISLAND_MIN_CONFIDENCE,
+                "frame_correlation_x": corr_x, "frame_correlation_y": corr_y,
+                "frame_reading": geometry_says},
     )  # fmt: skip
 
 

@@ -32,9 +32,10 @@ class CheckPart:
     (V, 4) is the file's TANGENT (unit xyz, w = +-1) or None. `normal_map` (H, W, 3)
     float32 holds the stored values of the part's normal map or None; `convention` is the
     green convention the file declares (glTF: always opengl), `scale` the normal scale
-    (glTF normalTexture.scale, OBJ -bm). `container` is "gltf" or "obj". `texel_islands`
-    (H, W) int32 names the UV island covering each texel (-1: none), as the UV-space
-    raster gives it; None: the whole image is treated as one region (island -1).
+    (glTF normalTexture.scale, OBJ -bm). `container` is "gltf" or "obj". The texture-space
+    checks look at the texels each UV island covers (`texel_raster`, drawn on first use);
+    `texel_islands` (H, W) int32 gives them instead (-1: no island), and `whole_image=True`
+    treats the whole image as one region (island -1).
     """
 
     label: str
@@ -50,6 +51,7 @@ class CheckPart:
     container: str = "gltf"
     material: str = ""
     texel_islands: np.ndarray | None = None
+    whole_image: bool = False
 
     @functools.cached_property
     def geometry(self) -> Geometry:
@@ -139,6 +141,19 @@ class Geometry:
             "geo_ok": (ng_len > p_noise) & (ng_len > 1e-9 * le1 * le2),
             "area": 0.5 * ng_len,
         }
+
+    @functools.cached_property
+    def texel_islands(self) -> np.ndarray | None:
+        """(H, W) island per texel of the normal map (-1: none), or None: the whole image."""
+        p = self.part
+        if p.texel_islands is not None:
+            return np.asarray(p.texel_islands)
+        if p.whole_image or p.normal_map is None:
+            return None
+        from .texel_raster import island_texels
+
+        h, w = p.normal_map.shape[:2]
+        return island_texels(p.uvs, self.faces, self.island, w, h)
 
     @functools.cached_property
     def corner_normals(self) -> np.ndarray:

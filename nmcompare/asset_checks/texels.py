@@ -15,12 +15,13 @@ ROW_BLOCK = 256
 def labels_of(part, shape) -> tuple[np.ndarray | None, int, list[int]]:
     """(labels or None for the whole image, number of label values, island ids in order).
 
-    With labels, texel label k >= 0 is island k and -1 is uncovered; without, every texel
-    belongs to `WHOLE_IMAGE`, counted as label 0 here.
+    With labels, texel label k >= 0 is island k and -1 is uncovered; without (`whole_image`,
+    or UVs repeated too often to draw), every texel belongs to `WHOLE_IMAGE`, counted as
+    label 0 here.
     """
-    if part.texel_islands is None:
+    labels = part.geometry.texel_islands
+    if labels is None:
         return None, 1, [WHOLE_IMAGE]
-    labels = np.asarray(part.texel_islands)
     if labels.shape != tuple(shape):
         raise ValueError(f"texel_islands has shape {labels.shape}, the map {tuple(shape)}")
     n = part.geometry.n_islands
