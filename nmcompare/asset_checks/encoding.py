@@ -62,7 +62,7 @@ def _histograms(stored, labels, n_labels, curve=None):
     for r0, r1 in row_blocks(h):
         t = stored[r0:r1, :, :3].astype(np.float32)
         if curve is not None:
-            t = curve(t).astype(np.float32)
+            t = curve(np.clip(t, 0.0, 1.0)).astype(np.float32)
         d = t * np.float32(2) - np.float32(1)
         length = np.sqrt(np.einsum("ijk,ijk->ij", d, d))
         lab = block_labels(labels, r0, r1, w)

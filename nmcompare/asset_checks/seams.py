@@ -9,10 +9,14 @@ lookup with repeat wrap, that side's vertex normal, tangent and w interpolated, 
 orthogonal to N, B = sign(w) cross(N, T), mapped normal = normalize(x T + y B + z N). The
 angle between the two sides' mapped normals, less the dihedral angle of the two faces (the
 crease the geometry itself has, which a bake may reproduce), is the jump an artist sees as a
-seam; statistics are per island pair, weighted by edge length. Faces with no UV area sign
-have no frame and are skipped. The frames are the file's TANGENT, else
-MikkTSpace's (what glTF tells a viewer to compute), and the map is read with the declared
-green convention and scale.
+seam. The allowance is a whole angle: on a creased seam an error at right angles to the
+crease adds in quadrature (a 20-degree tilt across a 30-degree crease jumps 36 degrees, 6
+beyond it) and hides below the tolerance; splitting the jump into its turn about the edge and
+its tilt along the edge does not help, because bakes of curved high-poly rims legitimately
+tilt along the edge too (FlightHelmet's metal parts: 16-18 degrees median). Statistics are
+per island pair, weighted by edge length. Faces with no UV area sign have no frame and are
+skipped. The frames are the file's TANGENT, else MikkTSpace's (what glTF tells a viewer to
+compute), and the map is read with the declared green convention and scale.
 """
 
 from __future__ import annotations

@@ -1,0 +1,274 @@
+"""The renderer-free asset checks (`nmcompare.asset_checks`) on a generated panel
+(tests/check_assets.py) and its deliberately broken copies: each check passes the intact
+asset and catches its broken variant, with the figure asserted."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from check_assets import (
+    HEIGHT,
+    WIDTH,
+    bake,
+    panel,
+    rotated_tangents,
+    write_gltf,
+    write_obj,
+)
+
+from nmcompare.asset_checks import (
+    check_asset,
+    encoding,
+    green,
+    handedness,
+    run_checks,
+    seams,
+    tangent,
+)
+from nmcompare.asset_checks.part import grouped_weighted_percentiles
+from nmcompare.asset_checks.texel_raster import island_texels
+from nmcompare.conventions import linear_to_srgb, srgb_to_linear
+
+TRIANGLES = 256  # 2 islands x 8 x 8 quads x 2
+
+
+def by_name(results):
+    return {r.name: r for r in results}
+
+
+@pytest.fixture(scope="module")
+def intact():
+    return by_name(run_checks(panel()))
+
+
+def test_intact_panel_passes_every_check(intact):
+    assert {n: r.status for n, r in intact.items()} == {
+        "handedness": "pass", "tangent": "pass", "mikktspace": "info", "green": "pass",
+        "encoding": "pass", "seams": "pass",
+    }  # fmt: skip
+    assert intact["handedness"].values["checked"] == TRIANGLES
+    assert intact["handedness"].values["contradicting"] == 0
+    assert intact["tangent"].figure < 0.01
+    assert intact["mikktspace"].figure < 0.01
+    assert intact["green"].values["detected"] == "opengl"
+    assert intact["green"].figure > 10
+    assert intact["encoding"].figure == pytest.approx(1.0, abs=0.005)
+    assert intact["seams"].values["compared_edges"] == 8  # the seam at x = 1
+    assert intact["seams"].figure < 0.5
+    json.dumps([r.to_json() for r in intact.values()])  # plain JSON types
+
+
+def test_handedness_catches_negated_w():
+    broken = panel()
+    broken.tangents[:, 3] *= -1
+    r = handedness.check(broken)
+    assert r.status == "fail"
+    assert r.values["contradicting"] == TRIANGLES
+    assert r.figure == pytest.approx(100.0)
+    assert [row.values["contradicting"] for row in r.rows] == [128, 128]
+    assert "256 triangle(s)" in r.fix and "MikkTSpace" in r.fix
+
+
+def test_handedness_names_the_island_whose_w_was_lost():
+    broken = panel()
+    right = broken.positions[:, 0] > 1.0 - 1e-9
+    island1 = np.zeros(len(broken.positions), bool)
+    island1[broken.faces[broken.geometry.island == 1].ravel()] = True
+    broken.tangents[island1, 3] = 1.0  # the mirrored half exported with w = +1
+    r = handedness.check(broken)
+    assert right[island1].all()
+    assert r.status == "fail"
+    assert [row.status for row in r.rows] == ["pass", "fail"]
+    assert r.rows[1].values["contradicting"] == 128
+    assert r.figure == pytest.approx(50.0)
+    assert "on island 1 of panel" in r.fix
+
+
+def test_handedness_skips_zero_uv_area_triangles():
+    part = panel()
+    f = part.faces[0]
+    part.uvs[f[1]] = part.uvs[f[0]]  # collapses face 0 and the faces sharing that corner
+    flat = np.flatnonzero(np.isin(part.faces, [f[1]]).any(axis=1))
+    part.tangents[:, 3] *= -1
+    r = handedness.check(part)
+    assert r.values["skipped_degenerate"] >= 1
+    assert r.values["contradicting"] == TRIANGLES - r.values["skipped_degenerate"]
+    assert r.values["skipped_degenerate"] <= len(flat)
+
+
+@pytest.mark.parametrize("degrees, turn", [(90.0, 90.0), (180.0, 180.0), (10.0, 10.0)])
+def test_tangent_measures_a_turned_frame(degrees, turn):
+    part = panel()
+    part = panel(tangents=rotated_tangents(part, degrees))
+    r = tangent.check(part)
+    assert r.figure == pytest.approx(turn, abs=0.01)
+    assert r.status == ("fail" if turn > tangent.ROTATION_TOLERANCE_DEG else "pass")
+    assert all(row.values["median_deg"] == pytest.approx(turn, abs=0.01) for row in r.rows)
+    if r.status == "fail":
+        assert f"turned {turn:.0f} degrees" in r.fix
+
+
+def test_mikktspace_reports_the_frame_angle_as_information():
+    part = panel(tangents=rotated_tangents(panel(), 30.0))
+    r = tangent.check_mikktspace(part)
+    assert r.status == "info"
+    assert r.figure == pytest.approx(30.0, abs=0.01)
+    w = panel()
+    w.tangents[:, 3] *= -1
+    assert tangent.check_mikktspace(w).figure == pytest.approx(180.0, abs=0.01)
+
+
+def flipped_green(stored):
+    out = stored.copy()
+    out[..., 1] = 1.0 - out[..., 1]
+    return out
+
+
+def test_green_detects_an_inverted_green_channel(intact):
+    r = green.check(panel(normal_map=flipped_green(bake())))
+    assert r.status == "fail"
+    assert r.values["detected"] == "directx"
+    # Inverting green swaps the two readings exactly: the same confidence, the other way.
+    assert r.figure == pytest.approx(intact["green"].figure, rel=1e-5)
+    assert "flip the green channel of panel_normal.png" in r.fix
+    # the OpenGL reading of the intact map is (nearly) curl-free on the 2:1 texture
+    rows = intact["green"].rows
+    assert sum(x.values["energy_opengl"] for x in rows) < 0.05 * sum(
+        x.values["energy_directx"] for x in rows
+    )
+
+
+def test_green_for_obj_compares_with_the_declared_convention():
+    as_obj = dict(container="obj", convention="directx")
+    wrong = green.check(panel(**as_obj))
+    assert wrong.status == "fail" and wrong.values["detected"] == "opengl"
+    assert "declares directx" in wrong.fix
+    right = green.check(panel(normal_map=flipped_green(bake()), **as_obj))
+    assert right.status == "pass" and right.values["detected"] == "directx"
+
+
+def test_green_is_undecided_on_a_flat_map():
+    flat = np.tile(np.float32([128, 128, 255]) / 255, (HEIGHT, WIDTH, 1))
+    r = green.check(panel(normal_map=flat))
+    assert r.status == "undecided"
+    assert r.fix is None
+
+
+def test_encoding_catches_a_map_saved_through_the_srgb_curve():
+    r = encoding.check(panel(normal_map=linear_to_srgb(bake()).astype(np.float32)))
+    assert r.status == "fail"
+    assert r.figure == pytest.approx(1.20, abs=0.01)  # mostly flat texels: 1.20
+    assert r.values["median_length_srgb_encoded_undone"] == pytest.approx(1.0, abs=0.01)
+    assert "linear-to-sRGB" in r.fix
+    other = encoding.check(panel(normal_map=srgb_to_linear(bake()).astype(np.float32)))
+    assert other.status == "fail"
+    assert other.figure == pytest.approx(1.29, abs=0.02)
+    assert other.values["median_length_srgb_decoded_undone"] == pytest.approx(1.0, abs=0.01)
+    assert "linearised" in other.fix
+
+
+def test_encoding_catches_negative_blue():
+    stored = bake()
+    stored[HEIGHT // 2 :, :, 2] = 1.0 - stored[HEIGHT // 2 :, :, 2]  # z < 0: the islands' rows
+    r = encoding.check(panel(normal_map=stored))
+    assert r.status == "fail"
+    assert r.values["negative_blue_share"] == pytest.approx(1.0, abs=0.01)  # the islands' texels
+    assert "negative blue" in r.fix
+
+
+@pytest.mark.parametrize("scale, status", [(1.0, "pass"), (0.0, "fail"), (40.0, "fail")])
+def test_encoding_judges_the_normal_scale(scale, status):
+    r = encoding.check(panel(scale=scale))
+    assert r.status == status
+    assert r.values["steep_share_stored"] < encoding.STEEP_MAX_SHARE
+    if scale == 40.0:
+        assert r.values["steep_share_scaled"] == pytest.approx(0.247, abs=0.01)
+        assert "normal scale 40" in r.fix
+    if scale == 0.0:
+        assert "switches the normal map off" in r.fix
+
+
+def test_seams_catch_an_island_baked_with_a_tilted_frame():
+    r = seams.check(panel(normal_map=bake(tilt_island=1, tilt_deg=20.0)))
+    assert r.status == "fail"
+    assert r.figure == pytest.approx(20.0, abs=1.0)
+    (row,) = r.rows
+    assert row.pair == (0, 1) and row.values["edges"] == 8
+    assert "between islands 0 and 1" in r.fix
+
+
+def test_seams_skip_hard_edges():
+    part = panel()
+    seam = np.abs(part.positions[:, 0] - 1.0) < 1e-9
+    right = seam & np.isin(np.arange(len(seam)), part.faces[part.geometry.island == 1])
+    a = np.radians(10.0)
+    part.normals[right] = [np.sin(a), 0.0, np.cos(a)]  # split normals: a crease meant
+    r = seams.check(part)
+    assert r.values["hard_edges_skipped"] == 8 and r.values["compared_edges"] == 0
+    assert r.status == "pass"
+
+
+def test_texel_islands_cover_each_island_s_rectangle():
+    part = panel()
+    labels = island_texels(part.uvs, part.faces, part.geometry.island, WIDTH, HEIGHT)
+    u = (np.arange(WIDTH) + 0.5) / WIDTH
+    v = 1 - (np.arange(HEIGHT) + 0.5) / HEIGHT
+    rows = ((v > 0.05) & (v < 0.45)).sum()
+    assert (labels == 0).sum() == rows * ((u > 0.05) & (u < 0.45)).sum()
+    assert (labels == 1).sum() == rows * ((u > 0.55) & (u < 0.95)).sum()
+    shifted = island_texels([*part.uvs, 2.0, -1.0], part.faces, part.geometry.island, WIDTH, HEIGHT)
+    np.testing.assert_array_equal(shifted, labels)  # repeat wrap
+
+
+def test_grouped_weighted_percentiles_match_a_direct_computation():
+    rng = np.random.default_rng(3)
+    group = rng.integers(0, 5, 500)
+    value, weight = rng.normal(size=500), rng.uniform(0.1, 2.0, 500)
+    got = grouped_weighted_percentiles(group, value, weight, 6, (50.0, 95.0))
+    for g in range(5):
+        v, w = value[group == g], weight[group == g]
+        order = np.argsort(v)
+        cum = np.cumsum(w[order])
+        for k, q in enumerate((0.5, 0.95)):
+            assert got[g, k] == v[order][np.searchsorted(cum, q * cum[-1])]
+    assert np.isnan(got[5]).all()
+
+
+def test_files_read_through_the_project_s_readers(tmp_path):
+    part = panel()
+    results = by_name(check_asset(write_gltf(tmp_path / "panel.gltf", part)).results)
+    assert {n: r.status for n, r in results.items()} == {
+        "handedness": "pass", "tangent": "pass", "mikktspace": "info", "green": "pass",
+        "encoding": "pass", "seams": "pass",
+    }  # fmt: skip
+    w = panel()
+    w.tangents[:, 3] *= -1
+    (tmp_path / "w").mkdir()
+    negated = by_name(check_asset(write_gltf(tmp_path / "w" / "panel.gltf", w)).results)
+    assert negated["handedness"].values["contradicting"] == TRIANGLES
+    obj = write_obj(tmp_path, part)
+    assert by_name(check_asset(obj).results)["green"].status == "pass"
+    declared = by_name(check_asset(obj, normal_convention="directx").results)["green"]
+    assert declared.status == "fail" and declared.values["declared"] == "directx"
+
+
+def test_seams_allow_the_crease_the_geometry_has():
+    creased = seams.check(panel(crease_deg=30.0))
+    (row,) = creased.rows
+    assert row.values["crease_median_deg"] == pytest.approx(30.0)
+    assert row.values["jump_median_deg"] == pytest.approx(30.0, abs=1.5)  # the bake's crease
+    assert creased.status == "pass" and creased.figure < 1.0
+    # A tilt across the crease adds in quadrature: 40 degrees on a 30-degree crease jumps
+    # 50, 20 beyond the crease.
+    tilted = seams.check(panel(crease_deg=30.0, normal_map=bake(1, 40.0, crease_deg=30.0)))
+    assert tilted.status == "fail" and tilted.figure == pytest.approx(20.0, abs=1.5)
+
+
+def test_green_frame_correlation_reads_a_smooth_normal_bake():
+    x, _ = green.frame_correlation(panel(crease_deg=30.0))
+    assert x > 0.5  # the map turns the smooth seam normals back to each half's plane
+    assert green.check(panel(crease_deg=30.0)).status == "pass"
+    flat_x, flat_y = green.frame_correlation(panel())
+    assert abs(flat_x) < 0.05 and abs(flat_y) < 0.05
