@@ -218,7 +218,9 @@ def test_texel_islands_cover_each_island_s_rectangle():
     rows = ((v > 0.05) & (v < 0.45)).sum()
     assert (labels == 0).sum() == rows * ((u > 0.05) & (u < 0.45)).sum()
     assert (labels == 1).sum() == rows * ((u > 0.55) & (u < 0.95)).sum()
-    shifted = island_texels([*part.uvs, 2.0, -1.0], part.faces, part.geometry.island, WIDTH, HEIGHT)
+    shifted = island_texels(
+        part.uvs + np.array([2.0, -1.0]), part.faces, part.geometry.island, WIDTH, HEIGHT
+    )
     np.testing.assert_array_equal(shifted, labels)  # repeat wrap
 
 
