@@ -251,3 +251,24 @@ def write_obj(folder, part: CheckPart, bm: float = 1.0):
     path = folder / "panel.obj"
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def tube(around: int = 64, along: int = 4, size: int = 64) -> CheckPart:
+    """An open cylinder (radius 1, height 2) in one UV island, u = 0.1 + 0.8 angle / 2 pi:
+    the column of faces at angle 0 meets the one at 2 pi along a seam whose UVs jump from
+    0.9 to 0.1 inside the island; shared positions and normals, a dihedral of 360 / `around`
+    degrees between neighbouring faces. Flat map, no TANGENT (MikkTSpace)."""
+    a = np.linspace(0.0, 2 * np.pi, around + 1)
+    h = np.linspace(0.0, 2.0, along + 1)
+    aa, hh = (x.ravel() for x in np.meshgrid(a, h))
+    ring = np.where(np.isclose(aa, 2 * np.pi), 0.0, aa)  # the seam's positions are shared
+    positions = np.stack([np.cos(ring), np.sin(ring), hh], 1)
+    normals = np.stack([np.cos(ring), np.sin(ring), np.zeros_like(ring)], 1)
+    uvs = np.stack([0.1 + 0.8 * aa / (2 * np.pi), 0.1 + 0.4 * hh], 1)
+    faces = []
+    for j in range(along):
+        for i in range(around):
+            p = j * (around + 1) + i
+            faces += [(p, p + 1, p + around + 2), (p, p + around + 2, p + around + 1)]
+    flat = np.tile(np.float32([128, 128, 255]) / 255, (size, size, 1))
+    return CheckPart("tube", positions, normals, uvs, np.array(faces), normal_map=flat)

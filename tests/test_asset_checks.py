@@ -4,6 +4,7 @@ asset and catches its broken variant, with the figure asserted."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -14,6 +15,7 @@ from check_assets import (
     bake,
     panel,
     rotated_tangents,
+    tube,
     write_gltf,
     write_obj,
 )
@@ -274,3 +276,40 @@ def test_green_frame_correlation_reads_a_smooth_normal_bake():
     assert green.check(panel(crease_deg=30.0)).status == "pass"
     flat_x, flat_y = green.frame_correlation(panel())
     assert abs(flat_x) < 0.05 and abs(flat_y) < 0.05
+
+
+def test_green_fails_an_island_whose_green_alone_is_inverted():
+    stored = bake()
+    right = (np.arange(WIDTH) + 0.5) / WIDTH > 0.5
+    stored[:, right, 1] = 1.0 - stored[:, right, 1]  # island 1's texels only
+    r = green.check(panel(normal_map=stored))
+    assert r.values["detected"] == "undecided"  # the part as a whole reads both ways
+    assert [row.status for row in r.rows] == ["pass", "fail"]
+    assert r.rows[1].values["detected"] == "directx"
+    assert r.status == "fail" and "on island(s) 1" in r.fix
+
+
+def test_texel_islands_put_v_up():
+    part = panel()
+    labels = island_texels(part.uvs, part.faces, part.geometry.island, WIDTH, HEIGHT)
+    row = int((1 - 0.25) * HEIGHT)  # v = 0.25 is in the lower half of the image
+    assert labels[row, int(0.25 * WIDTH)] == 0 and labels[row, int(0.75 * WIDTH)] == 1
+    assert (labels[: HEIGHT // 2] == -1).all()
+
+
+def test_seams_inside_one_island_where_its_uvs_jump():
+    part = tube()
+    r = seams.check(part)
+    assert part.geometry.n_islands == 1
+    assert r.values["compared_edges"] == 4 and r.rows[0].pair == (0, 0)
+    assert r.status == "pass" and r.figure < 0.5
+    stored = part.normal_map.copy()
+    u = (np.arange(stored.shape[1]) + 0.5) / stored.shape[1]
+    tilt = np.array([np.sin(np.radians(30.0)), 0.0, np.cos(np.radians(30.0))])
+    stored[:, u > 0.8] = (tilt * 0.5 + 0.5).astype(np.float32)  # the seam's u = 0.9 side only
+    broken = seams.check(dataclasses.replace(part, normal_map=stored))
+    (row,) = broken.rows
+    assert row.values["crease_median_deg"] == pytest.approx(360 / 64)
+    assert row.values["jump_median_deg"] == pytest.approx(30.0, abs=1.0)
+    assert broken.status == "fail"
+    assert broken.figure == pytest.approx(30.0 - 360 / 64, abs=1.0)
