@@ -313,3 +313,29 @@ def test_seams_inside_one_island_where_its_uvs_jump():
     assert row.values["jump_median_deg"] == pytest.approx(30.0, abs=1.0)
     assert broken.status == "fail"
     assert broken.figure == pytest.approx(30.0 - 360 / 64, abs=1.0)
+
+
+def test_handedness_skips_corners_whose_normal_is_against_the_winding():
+    part = panel()
+    island0 = np.unique(part.faces[part.geometry.island == 0])
+    part.normals[island0] *= -1  # normals against the winding: no expected w there
+    r = handedness.check(part)
+    assert r.values["skipped_against_winding"] == TRIANGLES // 2
+    assert r.values["contradicting"] == 0 and r.status == "pass"
+
+
+def test_tangent_skips_a_uv_sliver_whose_direction_float32_cannot_fix():
+    part = panel()
+    n = len(part.positions)
+    sliver = dataclasses.replace(
+        part,
+        positions=np.vstack([part.positions, [[3, 0, 0], [4, 0, 0], [3.5, 1, 0]]]),
+        normals=np.vstack([part.normals, np.tile([0.0, 0.0, 1.0], (3, 1))]),
+        uvs=np.vstack([part.uvs, [[0.5, 0.5], [0.501, 0.5], [0.5005, 0.50001]]]),
+        faces=np.vstack([part.faces, [[n, n + 1, n + 2]]]),
+        tangents=np.vstack([part.tangents, np.tile([0.0, 1.0, 0.0, 1.0], (3, 1))]),
+    )  # its dP/du is +x by the float64 numbers, but float32 UVs fix it only to ~5 degrees
+    r = tangent.check(sliver)
+    assert r.rows[2].status == "not applicable"
+    assert r.rows[2].values["triangles_skipped_degenerate"] == 1
+    assert r.status == "pass"
