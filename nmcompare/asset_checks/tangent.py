@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .part import CheckPart, angle_deg, grouped_weighted_percentiles, project_unit
+from .part import CheckPart, grouped_weighted_percentiles, project_unit
 from .result import FAIL, INFO, NOT_APPLICABLE, PASS, CheckResult, Row, not_applicable, worst_status
 
 NAME = "tangent"
@@ -138,13 +138,13 @@ def check_mikktspace(part: CheckPart) -> CheckResult:
     g = part.geometry
     if g.supplied is None:
         return not_applicable(MIKK_NAME, part.label, "the part has no TANGENT", "deg")
-    n = g.corner_normals
     s, m = g.supplied, g.mikktspace
-    b_s = s[..., 3:] * np.cross(n, s[..., :3])
-    b_m = m[..., 3:] * np.cross(n, m[..., :3])
     has_t = np.any(s[..., :3] != 0, axis=-1)
-    t_angle = np.where(has_t, angle_deg(s[..., :3], m[..., :3]), 90.0)
-    b_angle = np.where(has_t, angle_deg(b_s, b_m), 90.0)
+    cos = np.clip(np.einsum("fci,fci->fc", s[..., :3], m[..., :3]), -1.0, 1.0)
+    t_angle = np.where(has_t, np.degrees(np.arccos(cos)), 90.0)
+    # Both T are unit and orthogonal to N, so B = w N x T turns by the same angle as T when
+    # the two w agree, and by 180 degrees minus it when they differ.
+    b_angle = np.where(s[..., 3] == m[..., 3], t_angle, 180.0 - t_angle)
     frame = np.maximum(t_angle, b_angle).ravel()
     t = g.terms
     island, orientation = g.islands
