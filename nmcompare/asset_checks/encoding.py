@@ -54,46 +54,37 @@ LENGTH_BINS = 1024
 _BIN = 2.0 / LENGTH_BINS
 
 
-def _histograms(stored, labels, n_labels, curve=None):
-    """Per label: the length histogram (n_labels, LENGTH_BINS) and, for the stored values
-    (curve None), texel counts, z < 0 counts and steep counts at scale 1 and `scale`."""
+def _histograms(stored, labels, n_labels, curve=None, scale=None):
+    """Per label the length histogram (n_labels, LENGTH_BINS) of the stored values (through
+    `curve` when given) and, with `scale`, in the same pass, the texel counts, z < 0 counts
+    and counts tilted beyond `STEEP_DEG` at scale 1 and at `scale`."""
     h, w = stored.shape[:2]
     hist = np.zeros(n_labels * LENGTH_BINS, np.int64)
+    names = ("texels", "negative_blue", "steep_stored", "steep_scaled")
+    counts = {k: np.zeros(n_labels, np.int64) for k in names}
+    tan = np.float32(np.tan(np.radians(STEEP_DEG)))
     for r0, r1 in row_blocks(h):
         t = stored[r0:r1, :, :3].astype(np.float32)
         if curve is not None:
             t = curve(np.clip(t, 0.0, 1.0)).astype(np.float32)
-        d = t * np.float32(2) - np.float32(1)
-        length = np.sqrt(np.einsum("ijk,ijk->ij", d, d))
         lab = block_labels(labels, r0, r1, w)
         keep = lab >= 0
-        b = np.minimum((length[keep] / _BIN).astype(np.int64), LENGTH_BINS - 1)
-        hist += np.bincount(lab[keep] * LENGTH_BINS + b, minlength=n_labels * LENGTH_BINS)
-    return hist.reshape(n_labels, LENGTH_BINS)
-
-
-def _counts(stored, labels, n_labels, scale):
-    h, w = stored.shape[:2]
-    names = ("texels", "negative_blue", "steep_stored", "steep_scaled")
-    out = {k: np.zeros(n_labels, np.int64) for k in names}
-    tan = np.float32(np.tan(np.radians(STEEP_DEG)))
-    for r0, r1 in row_blocks(h):
-        d = stored[r0:r1, :, :3].astype(np.float32) * np.float32(2) - np.float32(1)
-        xy = np.sqrt(d[..., 0] ** 2 + d[..., 1] ** 2)
-        z = d[..., 2]
-        lab = block_labels(labels, r0, r1, w)
-        keep = lab >= 0
+        d = t[keep] * np.float32(2) - np.float32(1)  # (n, 3) texels of some island
         key = lab[keep]
-        up = z[keep] > 0
-        flags = {
-            "texels": np.ones(len(key), bool),
-            "negative_blue": z[keep] < 0,
-            "steep_stored": up & (xy[keep] > tan * z[keep]),
-            "steep_scaled": up & (np.float32(abs(scale)) * xy[keep] > tan * z[keep]),
-        }
-        for k in names:
-            out[k] += np.bincount(key[flags[k]], minlength=n_labels)
-    return out
+        length = np.sqrt(np.einsum("ij,ij->i", d, d))
+        b = np.minimum((length / _BIN).astype(np.int64), LENGTH_BINS - 1)
+        hist += np.bincount(key * LENGTH_BINS + b, minlength=n_labels * LENGTH_BINS)
+        if scale is None:
+            continue
+        xy = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2)
+        z = d[:, 2]
+        up = z > 0
+        counts["texels"] += np.bincount(key, minlength=n_labels)
+        counts["negative_blue"] += np.bincount(key[z < 0], minlength=n_labels)
+        counts["steep_stored"] += np.bincount(key[up & (xy > tan * z)], minlength=n_labels)
+        steep = up & (np.float32(abs(scale)) * xy > tan * z)
+        counts["steep_scaled"] += np.bincount(key[steep], minlength=n_labels)
+    return hist.reshape(n_labels, LENGTH_BINS), counts
 
 
 def _quantile(hist: np.ndarray, q: float) -> np.ndarray:
@@ -144,14 +135,13 @@ def check(part: CheckPart) -> CheckResult:
     stored = part.normal_map
     name = part.map_name or "the normal map"
     labels, n_labels, ids = labels_of(part, stored.shape[:2])
-    hist = _histograms(stored, labels, n_labels)
-    counts = _counts(stored, labels, n_labels, part.scale)
+    hist, counts = _histograms(stored, labels, n_labels, scale=part.scale)
     whole = hist.sum(axis=0)
     total = {k: int(v.sum()) for k, v in counts.items()}
     undone, undone_whole = {}, {}
     if abs(float(_quantile(whole[None], 0.5)[0]) - 1.0) > LENGTH_TOLERANCE:
         for key, (curve, _) in CURVES.items():
-            h = _histograms(stored, labels, n_labels, curve)
+            h, _ = _histograms(stored, labels, n_labels, curve)
             undone[key] = _quantile(h, 0.5)
             undone_whole[key] = float(_quantile(h.sum(axis=0)[None], 0.5)[0])
     n = max(total["texels"], 1)

@@ -42,6 +42,7 @@ GEOMETRY_MIN_CORRELATION = 0.3
 are at least this large and its green reading is the other one. FlightHelmet's metal,
 leather and glass parts: x +0.59..+0.84, y +0.67..+0.87; Avocado +0.65 / +0.64; bakes
 without smooth-normal corrections: |corr| < 0.2."""
+CORRELATION_FACES = 200_000
 MIN_ACTIVE_BLOCKS = 64
 """Blocks whose curl, in either reading, is above the stored values' quantisation noise
 (`ACTIVE_FACTOR`) an island needs before its ratio means anything: flat regions carry no
@@ -94,8 +95,8 @@ def curl_energies(stored: np.ndarray, labels: np.ndarray | None, n_labels: int):
         del db, da, a, b
         du = np.float32(w) * db_dcol  # d b / d u
         dv = np.float32(h) * da_drow  # -(d a / d v)
-        c_gl = (du + dv).astype(np.float64) ** 2
-        c_dx = (dv - du).astype(np.float64) ** 2
+        c_gl = np.square(du + dv)  # float32; bincount sums in float64
+        c_dx = np.square(dv - du)
         lab = block_labels(labels, r0, r1 + 1, w)
         ok = valid[:-1] & valid[1:]
         ok &= np.roll(ok, -1, axis=1)
@@ -127,25 +128,30 @@ def frame_correlation(part: CheckPart) -> tuple[float, float]:
     A bake onto a low-poly mesh with smooth vertex normals stores, besides the relief, the
     turn from the interpolated normal back to the flat face (its geometric normal Ng), so
     over many faces the map's stored x follows Ng . T and its y follows +-Ng . B, the sign
-    being the green convention (+ for OpenGL). Area-weighted correlations over the faces,
-    the map read at each face's UV centroid with the part's tangent frames (TANGENT, else
-    MikkTSpace). Near 0 when the bake stores relief only (or the normals are flat).
+    being the green convention (+ for OpenGL). Area-weighted correlations over the faces
+    (every k-th of a large part, `CORRELATION_FACES`), the map's nearest texel at each face's
+    UV centroid, the part's tangent frames (TANGENT, else MikkTSpace). Near 0 when the bake
+    stores relief only (or the normals are flat).
     """
-    from .part import bilinear_repeat
-
     g = part.geometry
-    frames = g.shading_tangents
-    n = g.corner_normals.mean(axis=1)
+    # Every k-th face: a correlation's standard error over n faces is at most 1 / sqrt(n).
+    pick = slice(None, None, max(1, g.nf // CORRELATION_FACES))
+    frames = g.shading_tangents[pick]
+    n = g.corner_normals[pick].mean(axis=1)
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
     t = frames[..., :3].mean(axis=1)
     t -= np.sum(t * n, axis=1, keepdims=True) * n
     t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-30)
     w = np.where(frames[..., 3].sum(axis=1) < 0, -1.0, 1.0)
     b = w[:, None] * np.cross(n, t)
-    ng = g.terms["ng"] / np.maximum(2.0 * g.terms["area"], 1e-300)[:, None]
-    stored = bilinear_repeat(part.normal_map, np.asarray(part.uvs)[g.faces].mean(axis=1))
-    m = stored.astype(np.float64) * 2.0 - 1.0
-    weight = g.terms["area"] * (g.terms["uv_ok"] & g.terms["geo_ok"])
+    area = g.terms["area"][pick]
+    ng = g.terms["ng"][pick] / np.maximum(2.0 * area, 1e-300)[:, None]
+    h, w_ = part.normal_map.shape[:2]
+    centre = np.asarray(part.uvs)[g.faces[pick]].mean(axis=1)  # nearest texel: a correlation
+    col = np.floor(centre[:, 0] * w_).astype(np.int64) % w_
+    row = np.floor((1.0 - centre[:, 1]) * h).astype(np.int64) % h
+    m = part.normal_map[row, col, :2].astype(np.float64) * 2.0 - 1.0
+    weight = area * (g.terms["uv_ok"] & g.terms["geo_ok"])[pick]
 
     def corr(x, y):
         if not weight.sum():

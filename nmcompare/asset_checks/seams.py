@@ -67,20 +67,20 @@ def seam_edges(part: CheckPart):
     faces = part.geometry.faces
     nf = len(faces)
     pid = _welded_positions(part.positions)[faces]  # (F, 3)
-    face = np.repeat(np.arange(nf), 3)
+    nv = int(pid.max()) + 1 if nf else 0
     ca = np.tile(np.arange(3), nf)
     cb = (ca + 1) % 3
-    pa, pb = pid[face, ca], pid[face, cb]
+    pa, pb = pid.ravel(), pid[:, [1, 2, 0]].ravel()
     lo_c = np.where(pa <= pb, ca, cb)
     hi_c = np.where(pa <= pb, cb, ca)
-    lo, hi = np.minimum(pa, pb), np.maximum(pa, pb)
-    live = lo != hi  # an edge collapsed by welding has no sides
-    order = np.lexsort((face[live], hi[live], lo[live]))
-    idx = np.flatnonzero(live)[order]
-    same = (lo[idx[1:]] == lo[idx[:-1]]) & (hi[idx[1:]] == hi[idx[:-1]])
-    same &= face[idx[1:]] != face[idx[:-1]]
+    key = np.minimum(pa, pb).astype(np.int64) * nv + np.maximum(pa, pb)
+    live = np.flatnonzero(pa != pb)  # an edge collapsed by welding has no sides
+    idx = live[np.argsort(key[live], kind="stable")]  # half-edges of one edge in face order
+    face = idx // 3
+    same = (key[idx[1:]] == key[idx[:-1]]) & (face[1:] != face[:-1])
     i1, i2 = idx[:-1][same], idx[1:][same]
-    return face[i1], lo_c[i1], hi_c[i1], face[i2], lo_c[i2], hi_c[i2]
+    f1, f2 = i1 // 3, i2 // 3
+    return f1, lo_c[i1], hi_c[i1], f2, lo_c[i2], hi_c[i2]
 
 
 def _side(g, part, f, a, b, t):
@@ -117,9 +117,14 @@ def check(part: CheckPart) -> CheckResult:
     uv = np.asarray(part.uvs)
     n = np.asarray(part.normals, np.float64)
     n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
-    uv_cut = (uv[faces[f1, a1]] != uv[faces[f2, a2]]).any(1)
-    uv_cut |= (uv[faces[f1, b1]] != uv[faces[f2, b2]]).any(1)
-    seam = uv_cut | (island[f1] != island[f2])
+    # Sides through the same two vertices are continuous unless their islands differ (a
+    # mirror seam over shared vertices); only the others have UVs to compare.
+    va1, vb1, va2, vb2 = faces[f1, a1], faces[f1, b1], faces[f2, a2], faces[f2, b2]
+    seam = island[f1] != island[f2]
+    other = np.flatnonzero(~seam & ((va1 != va2) | (vb1 != vb2)))
+    seam[other] = (uv[va1[other]] != uv[va2[other]]).any(1) | (
+        uv[vb1[other]] != uv[vb2[other]]
+    ).any(1)
     f1, a1, b1, f2, a2, b2 = (x[seam] for x in (f1, a1, b1, f2, a2, b2))
     agree = angle_deg(n[faces[f1, a1]], n[faces[f2, a2]]) <= NORMAL_AGREE_DEG
     agree &= angle_deg(n[faces[f1, b1]], n[faces[f2, b2]]) <= NORMAL_AGREE_DEG

@@ -152,7 +152,6 @@ def check_mikktspace(part: CheckPart) -> CheckResult:
     ok = np.repeat(t["uv_ok"] & t["geo_ok"], 3)
     weight = np.repeat(t["area"] / 3.0, 3)
     pct = _stats(island, orientation, frame, weight, ok)
-    tpct = _stats(island, orientation, t_angle.ravel(), weight, ok)
     ci = np.repeat(island, 3)
     w_differs = np.bincount(ci[ok & (s[..., 3] != m[..., 3]).ravel()], minlength=ni)
     rows = []
@@ -170,8 +169,6 @@ def check_mikktspace(part: CheckPart) -> CheckResult:
                 values={
                     "frame_median_deg": float(median),
                     "frame_p95_deg": float(p95),
-                    "tangent_median_deg": float(tpct[i][0]),
-                    "tangent_p95_deg": float(tpct[i][1]),
                     "corners_w_differs": int(w_differs[i]),
                 },
             )
