@@ -258,16 +258,21 @@ def test_files_read_through_the_project_s_readers(tmp_path):
     assert declared.status == "fail" and declared.values["declared"] == "directx"
 
 
-def test_seams_allow_the_crease_the_geometry_has():
+def test_seams_skip_edges_along_a_geometric_crease():
+    # A 30-degree fold with shared normals: the bake reproduces the crease (the mapped normal
+    # jumps by the dihedral angle there), so the seam is not judged but counted, like a
+    # hard edge; below MAX_DIHEDRAL_DEG it is judged.
     creased = seams.check(panel(crease_deg=30.0))
-    (row,) = creased.rows
-    assert row.values["crease_median_deg"] == pytest.approx(30.0)
-    assert row.values["jump_median_deg"] == pytest.approx(30.0, abs=1.5)  # the bake's crease
-    assert creased.status == "pass" and creased.figure < 1.0
-    # A tilt across the crease adds in quadrature: 40 degrees on a 30-degree crease jumps
-    # 50, 20 beyond the crease.
-    tilted = seams.check(panel(crease_deg=30.0, normal_map=bake(1, 40.0, crease_deg=30.0)))
-    assert tilted.status == "fail" and tilted.figure == pytest.approx(20.0, abs=1.5)
+    assert creased.values["creased_edges_skipped"] == 8 and creased.values["compared_edges"] == 0
+    assert creased.status == "pass" and creased.rows[0].status == "not applicable"
+    intact = seams.check(panel(crease_deg=8.0))
+    assert intact.status == "pass" and intact.figure < 0.5  # the 8-degree crease is allowed
+    assert intact.rows[0].values["jump_median_deg"] == pytest.approx(8.0, abs=0.5)
+    gentle = seams.check(panel(crease_deg=8.0, normal_map=bake(1, 30.0, crease_deg=8.0)))
+    (row,) = gentle.rows
+    assert row.values["crease_median_deg"] == pytest.approx(8.0)
+    assert row.values["jump_median_deg"] == pytest.approx(31.0, abs=1.0)  # tilt and crease
+    assert gentle.status == "fail" and gentle.figure == pytest.approx(23.0, abs=1.0)
 
 
 def test_green_frame_correlation_reads_a_smooth_normal_bake():

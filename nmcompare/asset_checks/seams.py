@@ -7,13 +7,13 @@ normals is meant to crease, so it is skipped and counted. At `POINTS` points alo
 seam edge each side is shaded as a renderer shades it: that side's UV, a bilinear texel
 lookup with repeat wrap, that side's vertex normal, tangent and w interpolated, T made
 orthogonal to N, B = sign(w) cross(N, T), mapped normal = normalize(x T + y B + z N). The
-angle between the two sides' mapped normals, less the dihedral angle of the two faces (the
-crease the geometry itself has, which a bake may reproduce), is the jump an artist sees as a
-seam. The allowance is a whole angle: on a creased seam an error at right angles to the
-crease adds in quadrature (a 20-degree tilt across a 30-degree crease jumps 36 degrees, 6
-beyond it) and hides below the tolerance; splitting the jump into its turn about the edge and
-its tilt along the edge does not help, because bakes of curved high-poly rims legitimately
-tilt along the edge too (FlightHelmet's metal parts: 16-18 degrees median). Statistics are
+angle between the two sides' mapped normals is what an artist sees as a seam. Only seams over
+smooth geometry are judged: where the two faces meet at a dihedral angle over
+`MAX_DIHEDRAL_DEG` the high-poly model may have a crease the bake reproduces with shared
+vertex normals (FlightHelmet's metal parts jump by 45-90 degrees across their 90-degree
+edges, correctly), and a mapped-normal jump there says nothing about the seam; such edges are
+skipped and counted, like hard edges. On the smooth seams the jump less the dihedral angle
+(at most `MAX_DIHEDRAL_DEG`) is held to the tolerance. Statistics are
 per island pair, weighted by edge length. Faces with no UV area sign have no frame and are
 skipped. The frames are the file's TANGENT, else MikkTSpace's (what glTF tells a viewer to
 compute), and the map is read with the declared green convention and scale.
@@ -33,21 +33,21 @@ edges)."""
 NORMAL_AGREE_DEG = 1.0
 """Largest angle between the two sides' vertex normals (at each end) of a smooth seam."""
 MEDIAN_TOLERANCE_DEG = 15.0
-"""Largest length-weighted median, over an island pair's seam, of the mapped normal's jump
-beyond the geometry's own crease (the dihedral angle of the two faces: a bake may reproduce
-a crease of the high-poly model there; FlightHelmet's metal parts do, with jumps of 45-90
-degrees across 90-degree edges whose vertex normals are shared). Measured on the Khronos
-glTF samples (Avocado, BoomBox, DamagedHelmet, FlightHelmet, Lantern, StainedGlassLamp,
-WaterBottle; 901 pairs of at least `MIN_TEXELS`): at most 11.1 degrees (StainedGlassLamp, a
-map of fine noise, whose two sides sample unrelated texels), 10.1 (a FlightHelmet cylinder
-of 61 texels around), below 8 everywhere else; facts.md: 0.5-1 degree on a clean bake, 2-6
-on a cylinder-like bake with wide padding. A frame tilted by 30 degrees on one island
-jumps by about 30."""
+"""Largest length-weighted median, over an island pair's smooth seam edges, of the mapped
+normal's jump less the dihedral angle. Measured on the Khronos glTF samples (Avocado,
+BoomBox, DamagedHelmet, FlightHelmet, Lantern, StainedGlassLamp, WaterBottle; 175 pairs of
+at least `MIN_TEXELS`): at most 10.6 degrees (a FlightHelmet cylinder 41 texels around, whose
+u-wrap seam jumps 10-14 degrees all along), 8.9 on another, below 6 everywhere else;
+facts.md: 0.5-1 degree on a clean bake, 2-6 on a cylinder-like bake with wide padding. A
+frame tilted by 20 degrees on one island jumps by about 20."""
 MIN_TEXELS = 16.0
 """Shortest seam (summed edge lengths on the map, the shorter side's) judged: shorter seams
 are a few texels of an island's border, where the bilinear lookup reads the neighbouring
 chart (DamagedHelmet: a strip of 13 texels whose one side samples another chart's texels
 jumps by 39 degrees); they get the status undecided, with their figures."""
+MAX_DIHEDRAL_DEG = 10.0
+"""Largest dihedral angle of a judged seam edge: a 36-segment cylinder's facets meet at 10
+degrees. Beyond it the geometry has a crease a bake may legitimately reproduce."""
 P95_TOLERANCE_DEG = None
 """The p95 is reported, not held to a tolerance: on correct models it reaches 64 degrees
 (FlightHelmet, bake bleeding at sharp corners with shared normals)."""
@@ -130,7 +130,10 @@ def check(part: CheckPart) -> CheckResult:
     agree &= angle_deg(n[faces[f1, b1]], n[faces[f2, b2]]) <= NORMAL_AGREE_DEG
     uv_ok = g.terms["uv_ok"]
     flat_uv = ~(uv_ok[f1] & uv_ok[f2])  # no UV direction on a side: no frame to compare
-    compared = agree & ~flat_uv
+    ng = g.terms["ng"]
+    dihedral = angle_deg(ng[f1], ng[f2])  # the geometry's own crease at the edge
+    creased = dihedral > MAX_DIHEDRAL_DEG
+    compared = agree & ~flat_uv & ~creased
     i1, i2 = island[f1], island[f2]
     pair_all = np.minimum(i1, i2) * ni + np.maximum(i1, i2)
     keys, group = np.unique(pair_all, return_inverse=True)
@@ -139,14 +142,14 @@ def check(part: CheckPart) -> CheckResult:
     kind = {
         "hard_edges_skipped": ~agree,
         "degenerate_uv_edges_skipped": agree & flat_uv,
+        "creased_edges_skipped": agree & ~flat_uv & creased,
     }
     skipped = {k: np.bincount(group[v], minlength=n_pairs) for k, v in kind.items()}
     f1, a1, b1, f2, a2, b2 = (x[compared] for x in (f1, a1, b1, f2, a2, b2))
     gc = group[compared]
     t = (np.arange(POINTS) + 0.5) / POINTS
     jump = angle_deg(_side(g, part, f1, a1, b1, t), _side(g, part, f2, a2, b2, t))  # (E, P)
-    ng = g.terms["ng"]
-    crease = angle_deg(ng[f1], ng[f2])  # the geometry's own dihedral angle at the edge
+    crease = dihedral[compared]
     excess = np.maximum(jump - crease[:, None], 0.0)
     p = np.asarray(part.positions, np.float64)
     length = np.linalg.norm(p[faces[f1, b1]] - p[faces[f1, a1]], axis=1)
@@ -217,7 +220,8 @@ def check(part: CheckPart) -> CheckResult:
     else:
         message = (
             f"{totals['compared_edges']} seam edges compared ({totals['hard_edges_skipped']} "
-            f"hard and {totals['degenerate_uv_edges_skipped']} zero-UV-area edges skipped)"
+            f"hard, {totals['creased_edges_skipped']} creased and "
+            f"{totals['degenerate_uv_edges_skipped']} zero-UV-area edges skipped)"
             + (
                 f"; worst median jump beyond the crease {worst.figure:.1f} degrees, islands "
                 f"{worst.pair}"
@@ -230,5 +234,6 @@ def check(part: CheckPart) -> CheckResult:
         "largest per-pair length-weighted median of the mapped-normal jump across seams beyond "
         "the geometry's dihedral angle", MEDIAN_TOLERANCE_DEG, message, fix, rows,
         values={**totals, "min_texels": MIN_TEXELS,
-                "normal_agree_deg": NORMAL_AGREE_DEG, "points_per_edge": POINTS},
+                "normal_agree_deg": NORMAL_AGREE_DEG, "max_dihedral_deg": MAX_DIHEDRAL_DEG,
+                "points_per_edge": POINTS},
     )  # fmt: skip
