@@ -10,8 +10,9 @@ Broken copies (the same defects as tests/test_asset_checks.py's, on real files):
   T rotated 90      every TANGENT turned 90 degrees about its normal -> tangent
   green inverted    the map's green channel g -> 1 - g             -> green
   sRGB encoded      the map's values through linear-to-sRGB         -> encoding
-  island tilted     the texels of the island with the longest compared seam re-baked with
-                    the frame tilted 20 degrees about T             -> seams
+  island tilted     the texels of the island with the longest compared seam (and the free
+                    texels within 2 of them, its padding) re-baked with the frame tilted
+                    30 degrees about T                              -> seams
 """
 
 from __future__ import annotations
@@ -68,9 +69,12 @@ def _green(m):
     return m
 
 
+TILT_DEG = 30.0
+
+
 def _tilted_island(part):
     """Re-bake the island with the longest compared seam: its texels' tangent-space normal
-    turned 20 degrees about x (the frame tilted about T)."""
+    turned `TILT_DEG` about x (the frame tilted about T)."""
     from nmcompare.asset_checks import seams
 
     if part.normal_map is None:
@@ -79,11 +83,15 @@ def _tilted_island(part):
     if not rows:
         return None
     island = max(rows, key=lambda r: r.values["texels"]).pair[1]
+    from scipy.ndimage import binary_dilation
+
     labels = part.geometry.texel_islands
     m = part.normal_map.copy()
+    # the island's texels and the uncovered ones within 2 texels: a baker's padding
     sel = labels == island
+    sel |= binary_dilation(sel, iterations=2) & (labels < 0)
     d = m[sel].astype(np.float64) * 2 - 1
-    a = np.radians(20.0)
+    a = np.radians(TILT_DEG)
     y, z = d[:, 1] * np.cos(a) - d[:, 2] * np.sin(a), d[:, 1] * np.sin(a) + d[:, 2] * np.cos(a)
     d[:, 1], d[:, 2] = y, z
     m[sel] = (np.clip(d * 0.5 + 0.5, 0, 1)).astype(np.float32)

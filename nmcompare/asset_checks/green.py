@@ -28,15 +28,24 @@ from .texels import WHOLE_IMAGE, block_labels, labels_of, row_blocks
 
 NAME = "green"
 MIN_CONFIDENCE = 3.0
-"""Energy ratio below which the convention is undecided. Placeholder to calibrate (see the
-module `nmcompare.asset_checks`); facts.md: 10-80 on maps with clear relief, near 1 on
-maps of fine noise."""
+"""Energy ratio (pooled over a part's island blocks) below which the convention is
+undecided. Measured on the Khronos glTF samples (17 maps): OpenGL at 61 (NormalTangentTest,
+-MirrorTest), 27.9 (BoomBox), 3.0-6.1 (Avocado, Lantern, FlightHelmet's metal and glass,
+StainedGlassLamp's frame), 1.0-2.0 on fine-noise, leather and flat maps; the two maps that
+lean DirectX, StainedGlassLamp's base (2.7) and DamagedHelmet (2.2), are maps with DirectX
+islands (see `ISLAND_MIN_CONFIDENCE`). Inverting green swaps the two energies exactly, so an
+inverted map is caught at the confidence its intact copy reached: at 3, Avocado (4.1) and
+everything above it. facts.md: 10-80 on maps with clear relief, near 1 on fine noise."""
 ISLAND_MIN_CONFIDENCE = 5.0
 """The same for one island, which fails alone when it reads the other way at this
 confidence (an inconsistent map). Higher than the part's: an island is a smaller sample,
-and where shells are stacked in UV space its texels are shared. Measured on correct
-Khronos samples: islands reading DirectX reach 4.6 (FlightHelmet's metal parts: two stacked
-washer shells), none above."""
+and where shells are stacked in UV space its texels are shared. Measured on the Khronos
+samples: on maps whose pooled reading is OpenGL, islands reading DirectX reach 4.6
+(FlightHelmet's metal parts: two stacked washer shells); above 5: 5 islands of
+DamagedHelmet (up to 11; KhronosGroup/glTF-Sample-Assets issue 59 reports its normal map's
+light directions inconsistent between parts) and 11 + 6 islands of StainedGlassLamp's
+hardware and base maps (up to 8.9; an octagonal plate's bevel there reads as DirectX by eye
+too: its rim's red and green profiles run the same way from every side)."""
 GEOMETRY_MIN_CORRELATION = 0.3
 """`frame_correlation` overrules a curl verdict (to undecided) when both its correlations
 are at least this large and its green reading is the other one. FlightHelmet's metal,

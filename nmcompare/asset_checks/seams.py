@@ -32,14 +32,18 @@ POINTS = 4
 edges)."""
 NORMAL_AGREE_DEG = 1.0
 """Largest angle between the two sides' vertex normals (at each end) of a smooth seam."""
-MEDIAN_TOLERANCE_DEG = 15.0
+MEDIAN_TOLERANCE_DEG = 12.0
 """Largest length-weighted median, over an island pair's smooth seam edges, of the mapped
 normal's jump less the dihedral angle. Measured on the Khronos glTF samples (Avocado,
 BoomBox, DamagedHelmet, FlightHelmet, Lantern, StainedGlassLamp, WaterBottle; 175 pairs of
 at least `MIN_TEXELS`): at most 10.6 degrees (a FlightHelmet cylinder 41 texels around, whose
 u-wrap seam jumps 10-14 degrees all along), 8.9 on another, below 6 everywhere else;
-facts.md: 0.5-1 degree on a clean bake, 2-6 on a cylinder-like bake with wide padding. A
-frame tilted by 20 degrees on one island jumps by about 20."""
+facts.md: 0.5-1 degree on a clean bake, 2-6 on a cylinder-like bake with wide padding. 12
+leaves 13% above the worst correct pair. A frame tilted by 20 degrees on one island of the
+test panel jumps by 20; tilted by 30 degrees on one island of a Khronos model, its seams
+measured 15-53 beyond the crease where the tilted island was the judged pair's
+(benchmarks/asset_checks_table.py --broken): the dihedral allowance and the bilinear
+lookup's reach into untouched texels take their share."""
 MIN_TEXELS = 16.0
 """Shortest seam (summed edge lengths on the map, the shorter side's) judged: shorter seams
 are a few texels of an island's border, where the bilinear lookup reads the neighbouring
