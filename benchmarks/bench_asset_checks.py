@@ -55,29 +55,30 @@ def main() -> None:
     part = CheckPart("sphere", positions, normals, uvs, faces, tangents=tangents,
                      normal_map=stored, map_name="normal.png")  # fmt: skip
     stages = {}
-    t = time.perf_counter()
-    _ = part.geometry.islands
-    stages["islands (validate.uv_islands)"] = time.perf_counter() - t
-    t = time.perf_counter()
-    _ = part.geometry.terms, part.geometry.corner_normals, part.geometry.supplied
-    stages["face terms, corner normals and TANGENT"] = time.perf_counter() - t
-    t = time.perf_counter()
-    _ = part.geometry.texel_islands
-    stages["texel raster (OpenGL)"] = time.perf_counter() - t
-    t = time.perf_counter()
-    _ = part.geometry.mikktspace
-    stages["MikkTSpace from the file (compute_tangents)"] = time.perf_counter() - t
+
+    def timed(name, work):
+        t, c = time.perf_counter(), time.process_time()
+        out = work()
+        stages[name] = (time.perf_counter() - t, time.process_time() - c)
+        return out
+
+    g = part.geometry
+    timed("islands (validate.uv_islands)", lambda: g.islands)
+    timed("face terms, corner normals and TANGENT", lambda: (g.terms, g.corner_normals, g.supplied))
+    timed("texel raster (OpenGL)", lambda: g.texel_islands)
+    mikk = "MikkTSpace from the file (compute_tangents)"
+    timed(mikk, lambda: g.mikktspace)
     for name, check in CHECKS.items():
-        t = time.perf_counter()
-        result = check(part)
-        stages[name] = time.perf_counter() - t
+        result = timed(name, lambda check=check: check(part))
         fig = "-" if result.figure is None else f"{result.figure:.3g}"
         print(f"  {name}: {result.status}, {fig} {result.unit}")
-    mikk = "MikkTSpace from the file (compute_tangents)"
-    own = sum(v for k, v in stages.items() if k != mikk)
-    for k, v in stages.items():
-        print(f"{k:45s} {v:6.2f} s")
-    print(f"{'checks, without compute_tangents':45s} {own:6.2f} s (target: well under 10 s)")
+    # CPU seconds (all threads) beside wall seconds: on a shared machine the wall clock
+    # waits for other processes; numpy here is single-threaded, llvmpipe is not.
+    print(f"{'stage':45s} {'wall s':>7s} {'cpu s':>7s}")
+    for k, (wall, cpu) in stages.items():
+        print(f"{k:45s} {wall:7.2f} {cpu:7.2f}")
+    own = [sum(v[i] for k, v in stages.items() if k != mikk) for i in (0, 1)]
+    print(f"{'checks, without compute_tangents':45s} {own[0]:7.2f} {own[1]:7.2f}")
     print(f"load average: {os.getloadavg()[0]:.2f}")
 
 

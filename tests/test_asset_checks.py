@@ -29,7 +29,7 @@ from nmcompare.asset_checks import (
     seams,
     tangent,
 )
-from nmcompare.asset_checks.part import grouped_weighted_percentiles
+from nmcompare.asset_checks.part import ANGLE_BIN_DEG, grouped_weighted_percentiles
 from nmcompare.asset_checks.texel_raster import island_texels
 from nmcompare.conventions import linear_to_srgb, srgb_to_linear
 
@@ -53,7 +53,7 @@ def test_intact_panel_passes_every_check(intact):
     assert intact["handedness"].values["checked"] == TRIANGLES
     assert intact["handedness"].values["contradicting"] == 0
     assert intact["tangent"].figure < 0.01
-    assert intact["mikktspace"].figure < 0.01
+    assert intact["mikktspace"].figure <= ANGLE_BIN_DEG  # percentiles to the bin width
     assert intact["green"].values["detected"] == "opengl"
     assert intact["green"].figure > 10
     assert intact["encoding"].figure == pytest.approx(1.0, abs=0.005)
@@ -107,7 +107,7 @@ def test_tangent_measures_a_turned_frame(degrees, turn):
     r = tangent.check(part)
     assert r.figure == pytest.approx(turn, abs=0.01)
     assert r.status == ("fail" if turn > tangent.ROTATION_TOLERANCE_DEG else "pass")
-    assert all(row.values["median_deg"] == pytest.approx(turn, abs=0.01) for row in r.rows)
+    assert all(row.values["median_deg"] == pytest.approx(turn, abs=ANGLE_BIN_DEG) for row in r.rows)
     if r.status == "fail":
         assert f"turned {turn:.0f} degrees" in r.fix
 
@@ -116,10 +116,10 @@ def test_mikktspace_reports_the_frame_angle_as_information():
     part = panel(tangents=rotated_tangents(panel(), 30.0))
     r = tangent.check_mikktspace(part)
     assert r.status == "info"
-    assert r.figure == pytest.approx(30.0, abs=0.01)
+    assert r.figure == pytest.approx(30.0, abs=ANGLE_BIN_DEG)
     w = panel()
     w.tangents[:, 3] *= -1
-    assert tangent.check_mikktspace(w).figure == pytest.approx(180.0, abs=0.01)
+    assert tangent.check_mikktspace(w).figure == pytest.approx(180.0, abs=ANGLE_BIN_DEG)
 
 
 def flipped_green(stored):
@@ -344,3 +344,14 @@ def test_tangent_skips_a_uv_sliver_whose_direction_float32_cannot_fix():
     assert r.rows[2].status == "not applicable"
     assert r.rows[2].values["triangles_skipped_degenerate"] == 1
     assert r.status == "pass"
+
+
+def test_angle_percentiles_match_the_sort_to_the_bin_width():
+    from nmcompare.asset_checks.part import angle_percentiles
+
+    rng = np.random.default_rng(5)
+    group = rng.integers(0, 4, 20000)
+    angle, weight = rng.uniform(0, 180, 20000) ** 2 / 180, rng.uniform(0.1, 2.0, 20000)
+    exact = grouped_weighted_percentiles(group, angle, weight, 4, (50.0, 95.0))
+    binned = angle_percentiles(group, angle, weight, 4, (50.0, 95.0))
+    np.testing.assert_allclose(binned, exact, atol=ANGLE_BIN_DEG)

@@ -197,6 +197,30 @@ class Geometry:
         return adjust_encoded_normals(p.normal_map[..., :3], p.convention, p.scale)
 
 
+ANGLE_BIN_DEG = 0.05
+"""Bin width of `angle_percentiles`' histograms: percentiles of angles to 0.025 degrees."""
+
+
+def angle_percentiles(group, angle, weight, n_groups: int, qs) -> np.ndarray:
+    """`grouped_weighted_percentiles` of angles in [0, 180] degrees from one weighted
+    histogram per group (bins of `ANGLE_BIN_DEG`, the bin's centre returned): linear in the
+    corners, where the sort costs n log n; the sort is used when the histograms would
+    outnumber the values."""
+    bins = round(180.0 / ANGLE_BIN_DEG)
+    if n_groups * bins > max(4 * len(angle), 1 << 20):
+        return grouped_weighted_percentiles(group, angle, weight, n_groups, qs)
+    b = np.clip((np.asarray(angle) / ANGLE_BIN_DEG).astype(np.int64), 0, bins - 1)
+    hist = np.bincount(group * bins + b, weight, minlength=n_groups * bins)
+    cum = np.cumsum(hist.reshape(n_groups, bins), axis=1)
+    total = cum[:, -1:]
+    out = np.full((n_groups, len(qs)), np.nan)
+    has = total[:, 0] > 0
+    for k, q in enumerate(np.asarray(qs, np.float64) / 100.0):
+        idx = np.argmax(cum >= q * total * (1 - 1e-12), axis=1)
+        out[has, k] = ((idx + 0.5) * ANGLE_BIN_DEG)[has]
+    return out
+
+
 def grouped_weighted_percentiles(
     group: np.ndarray, value: np.ndarray, weight: np.ndarray, n_groups: int, qs
 ) -> np.ndarray:

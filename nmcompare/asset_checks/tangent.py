@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .part import CheckPart, grouped_weighted_percentiles, project_unit
+from .part import CheckPart, angle_percentiles, project_unit
 from .result import FAIL, INFO, NOT_APPLICABLE, PASS, CheckResult, Row, not_applicable, worst_status
 
 NAME = "tangent"
@@ -41,7 +41,7 @@ QS = (50.0, 95.0)
 def _stats(island, orientation, angle, weight, ok):
     ni = len(orientation)
     ci = np.repeat(island, 3)
-    pct = grouped_weighted_percentiles(ci[ok], angle[ok], weight[ok], ni, QS)
+    pct = angle_percentiles(ci[ok], angle[ok], weight[ok], ni, QS)
     return pct
 
 
