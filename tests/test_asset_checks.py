@@ -355,3 +355,11 @@ def test_angle_percentiles_match_the_sort_to_the_bin_width():
     exact = grouped_weighted_percentiles(group, angle, weight, 4, (50.0, 95.0))
     binned = angle_percentiles(group, angle, weight, 4, (50.0, 95.0))
     np.testing.assert_allclose(binned, exact, atol=ANGLE_BIN_DEG)
+
+
+def test_whole_image_reading_when_no_island_texels_are_drawn():
+    r = green.check(panel(whole_image=True))
+    assert [row.island for row in r.rows] == [-1] and r.values["region"] == "whole image"
+    assert r.values["detected"] == "opengl"
+    e = encoding.check(panel(whole_image=True))
+    assert e.rows[0].values["texels"] == WIDTH * HEIGHT  # padding and gutter included

@@ -8,10 +8,20 @@ texture space, on every triangle (and every texel an island covers), with no vie
     encoding     decoded texel lengths: sRGB curves, negative blue, the normal scale
     seams        the mapped normal's jump across UV seams with agreeing vertex normals
 
-Each returns a `CheckResult` (module `result`): name, status (pass, fail, info, undecided,
-not applicable), the figure with its unit, the tolerance, a fix sentence and one row per
-island (per island pair for seams). Tolerances are named constants in each check's module,
-with where their numbers come from.
+Each returns a `CheckResult` (module `result`): name, status, the figure with its unit, the
+tolerance, a fix sentence and one row per island (per island pair for seams), all plain JSON
+types (`to_json`). Tolerances are named constants in each check's module, with the
+measurements (Khronos glTF samples, facts.md) their numbers come from.
+
+Statuses: `fail` is an error in the file; `pass` is checked and right; `undecided` means the
+content cannot tell (a green convention from a flat or noise-like map, a seam a few texels
+long) and is not an error; `info` is a figure for renderer compatibility (`mikktspace`), never
+an error; `not applicable` means there is nothing to check (no TANGENT, no normal map).
+
+Texture-space checks (green, encoding, seams' lookups) read the texels each island covers,
+drawn by OpenGL on the map's own grid (`texel_raster`, all texels: the curl needs 2x2 blocks,
+so a sampled grid would not do). `load_parts` reads a mesh file through nmcompare's readers;
+`run_checks` runs the checks on one part; `check_asset` does both for a file.
 """
 
 from __future__ import annotations
