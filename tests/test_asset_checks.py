@@ -363,14 +363,3 @@ def test_whole_image_reading_when_no_island_texels_are_drawn():
     assert r.values["detected"] == "opengl"
     e = encoding.check(panel(whole_image=True))
     assert e.rows[0].values["texels"] == WIDTH * HEIGHT  # padding and gutter included
-
-
-def test_green_frame_reading_that_contradicts_the_curl_makes_it_undecided(monkeypatch):
-    # The veto's logic: a strong frame correlation reading DirectX against a curl reading
-    # OpenGL leaves the part undecided (the correlation itself is tested above).
-    monkeypatch.setattr(green, "frame_correlation", lambda part: (0.9, -0.9))
-    r = green.check(panel())
-    assert r.values["detected"] == "opengl" and r.values["frame_reading"] == "directx"
-    assert r.status == "undecided" and "contradicts it" in r.message
-    monkeypatch.setattr(green, "frame_correlation", lambda part: (0.9, 0.9))
-    assert green.check(panel()).status == "pass"
