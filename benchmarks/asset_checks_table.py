@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from nmcompare.asset_checks import CHECKS, load_parts, run_checks
-from nmcompare.conventions import linear_to_srgb
-from nmcompare.errors import UserError
+from nmcompare.checks.asset import CHECKS, load_parts, run_checks
+from nmcompare.core.conventions import linear_to_srgb
+from nmcompare.core.errors import UserError
 
 SUFFIXES = (".gltf", ".glb", ".obj")
 
@@ -75,7 +75,7 @@ TILT_DEG = 30.0
 def _tilted_island(part):
     """Re-bake the island with the longest compared seam: its texels' tangent-space normal
     turned `TILT_DEG` about x (the frame tilted about T)."""
-    from nmcompare.asset_checks import seams
+    from nmcompare.checks.asset import seams
 
     if part.normal_map is None:
         return None

@@ -25,8 +25,8 @@ sys.path.insert(0, os.path.dirname(__file__))
 
 from bench_assets import displaced_sphere
 
-from nmcompare.asset_checks import CHECKS, CheckPart
-from nmcompare.tangents import compute_tangents
+from nmcompare.checks.asset import CHECKS, CheckPart
+from nmcompare.core.tangents import compute_tangents
 
 
 def normal_map(n: int) -> np.ndarray:

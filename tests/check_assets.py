@@ -1,4 +1,4 @@
-"""Small generated assets for the asset checks (`nmcompare.asset_checks`): a flat panel in two
+"""Small generated assets for the asset checks (`nmcompare.checks.asset`): a flat panel in two
 UV islands whose normal map is baked from a height field, and its deliberately broken copies.
 
 The panel is x in [0, 2], y in [0, 1], facing +z, `cells` x `cells` quads per half. The left
@@ -19,9 +19,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from nmcompare.asset_checks import CheckPart
-from nmcompare.conventions import encode_normals
-from nmcompare.tangents import compute_tangents
+from nmcompare.checks.asset import CheckPart
+from nmcompare.core.conventions import encode_normals
+from nmcompare.core.tangents import compute_tangents
 
 WIDTH, HEIGHT = 128, 64
 PAD = 4

@@ -1,4 +1,4 @@
-"""The renderer-free asset checks (`nmcompare.asset_checks`) on a generated panel
+"""The renderer-free asset checks (`nmcompare.checks.asset`) on a generated panel
 (tests/check_assets.py) and its deliberately broken copies: each check passes the intact
 asset and catches its broken variant, with the figure asserted."""
 
@@ -20,7 +20,7 @@ from check_assets import (
     write_obj,
 )
 
-from nmcompare.asset_checks import (
+from nmcompare.checks.asset import (
     check_asset,
     encoding,
     green,
@@ -29,9 +29,9 @@ from nmcompare.asset_checks import (
     seams,
     tangent,
 )
-from nmcompare.asset_checks.part import ANGLE_BIN_DEG, grouped_weighted_percentiles
-from nmcompare.asset_checks.texel_raster import island_texels
-from nmcompare.conventions import linear_to_srgb, srgb_to_linear
+from nmcompare.checks.asset.part import ANGLE_BIN_DEG, grouped_weighted_percentiles
+from nmcompare.checks.asset.texel_raster import island_texels
+from nmcompare.core.conventions import linear_to_srgb, srgb_to_linear
 
 TRIANGLES = 256  # 2 islands x 8 x 8 quads x 2
 
@@ -347,7 +347,7 @@ def test_tangent_skips_a_uv_sliver_whose_direction_float32_cannot_fix():
 
 
 def test_angle_percentiles_match_the_sort_to_the_bin_width():
-    from nmcompare.asset_checks.part import angle_percentiles
+    from nmcompare.checks.asset.part import angle_percentiles
 
     rng = np.random.default_rng(5)
     group = rng.integers(0, 4, 20000)

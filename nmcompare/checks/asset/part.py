@@ -14,7 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..conventions import adjust_encoded_normals
+from nmcompare.checks.asset.texel_raster import island_texels
+from nmcompare.checks.validate import uv_islands
+from nmcompare.core.conventions import adjust_encoded_normals
+from nmcompare.core.tangents import compute_tangents
 
 FLOAT32_ROUNDING = 2.0**-24
 """Relative rounding of a float32 (half an ulp): glTF stores positions and UVs in float32,
@@ -99,7 +102,6 @@ class Geometry:
     @functools.cached_property
     def islands(self) -> tuple[np.ndarray, np.ndarray]:
         """(island per face, orientation per island), `nmcompare.validate.uv_islands`."""
-        from ..validate import uv_islands
 
         p = self.part
         return uv_islands(p.positions, p.normals, p.uvs, self.faces)
@@ -150,7 +152,6 @@ class Geometry:
             return np.asarray(p.texel_islands)
         if p.whole_image or p.normal_map is None:
             return None
-        from .texel_raster import island_texels
 
         h, w = p.normal_map.shape[:2]
         return island_texels(p.uvs, self.faces, self.island, w, h)
@@ -176,7 +177,6 @@ class Geometry:
     @functools.cached_property
     def mikktspace(self) -> np.ndarray:
         """(F, 3, 4) MikkTSpace from the part's own positions, normals and UVs."""
-        from ..tangents import compute_tangents
 
         p = self.part
         return compute_tangents(p.positions, p.normals, p.uvs, self.faces).astype(np.float64)

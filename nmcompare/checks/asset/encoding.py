@@ -27,10 +27,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..conventions import linear_to_srgb, srgb_to_linear
-from .part import CheckPart
-from .result import FAIL, INFO, NOT_APPLICABLE, PASS, CheckResult, Row, not_applicable
-from .texels import block_labels, labels_of, row_blocks
+from nmcompare.checks.asset.part import CheckPart
+from nmcompare.checks.asset.result import (
+    FAIL,
+    INFO,
+    NOT_APPLICABLE,
+    PASS,
+    CheckResult,
+    Row,
+    not_applicable,
+)
+from nmcompare.checks.asset.texels import block_labels, labels_of, row_blocks
+from nmcompare.core.conventions import linear_to_srgb, srgb_to_linear
 
 NAME = "encoding"
 LENGTH_TOLERANCE = 0.1

@@ -29,10 +29,10 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
-from . import encoding, green, handedness, seams, tangent
-from .load import load_parts
-from .part import CheckPart
-from .result import (
+from nmcompare.checks.asset import encoding, green, handedness, seams, tangent
+from nmcompare.checks.asset.load import load_parts
+from nmcompare.checks.asset.part import CheckPart
+from nmcompare.checks.asset.result import (
     FAIL,
     INFO,
     NOT_APPLICABLE,

@@ -22,9 +22,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .part import CheckPart
-from .result import FAIL, PASS, UNDECIDED, CheckResult, Row, not_applicable
-from .texels import WHOLE_IMAGE, block_labels, labels_of, row_blocks
+from nmcompare.checks.asset.part import CheckPart
+from nmcompare.checks.asset.result import FAIL, PASS, UNDECIDED, CheckResult, Row, not_applicable
+from nmcompare.checks.asset.texels import WHOLE_IMAGE, block_labels, labels_of, row_blocks
 
 NAME = "green"
 MIN_CONFIDENCE = 3.0

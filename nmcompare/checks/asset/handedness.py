@@ -14,8 +14,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from .part import CheckPart
-from .result import FAIL, NOT_APPLICABLE, PASS, CheckResult, Row, not_applicable, worst_status
+from nmcompare.checks.asset.part import CheckPart
+from nmcompare.checks.asset.result import (
+    FAIL,
+    NOT_APPLICABLE,
+    PASS,
+    CheckResult,
+    Row,
+    not_applicable,
+    worst_status,
+)
 
 NAME = "handedness"
 MAX_AREA_SHARE = 0.001

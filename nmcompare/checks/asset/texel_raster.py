@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from nmcompare.checks.raster import gl_context
+
 TILE = 4096
 MAX_REPEATS = 16
 """Largest factor by which repeats may multiply a part's triangles; past it (a floor tiled a
@@ -50,8 +52,6 @@ def island_texels(uvs, faces, island, width: int, height: int) -> np.ndarray | N
     row 0 at the top of the image; None when repeats would multiply the triangles by more
     than `MAX_REPEATS`."""
     import moderngl
-
-    from ..raster import gl_context
 
     uv = np.asarray(uvs, np.float64)[np.asarray(faces)]  # (F, 3, 2)
     px = np.empty_like(uv)

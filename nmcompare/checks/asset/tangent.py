@@ -18,8 +18,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from .part import CheckPart, angle_percentiles, project_unit
-from .result import FAIL, INFO, NOT_APPLICABLE, PASS, CheckResult, Row, not_applicable, worst_status
+from nmcompare.checks.asset.part import CheckPart, angle_percentiles, project_unit
+from nmcompare.checks.asset.result import (
+    FAIL,
+    INFO,
+    NOT_APPLICABLE,
+    PASS,
+    CheckResult,
+    Row,
+    not_applicable,
+    worst_status,
+)
 
 NAME = "tangent"
 MIKK_NAME = "mikktspace"

@@ -23,8 +23,21 @@ from __future__ import annotations
 
 import numpy as np
 
-from .part import CheckPart, angle_deg, bilinear_repeat, grouped_weighted_percentiles
-from .result import FAIL, NOT_APPLICABLE, PASS, UNDECIDED, CheckResult, Row, not_applicable
+from nmcompare.checks.asset.part import (
+    CheckPart,
+    angle_deg,
+    bilinear_repeat,
+    grouped_weighted_percentiles,
+)
+from nmcompare.checks.asset.result import (
+    FAIL,
+    NOT_APPLICABLE,
+    PASS,
+    UNDECIDED,
+    CheckResult,
+    Row,
+    not_applicable,
+)
 
 NAME = "seams"
 POINTS = 4

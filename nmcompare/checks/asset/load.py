@@ -8,7 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .part import CheckPart
+from nmcompare.checks.asset.part import CheckPart
+from nmcompare.io.materials import opened, read_parts, texture_entry
+from nmcompare.io.mesh_files import load_mesh_file
+from nmcompare.io.textures import read_image
 
 
 def load_parts(path, normal_convention: str | None = None, where: str | None = None):
@@ -16,9 +19,6 @@ def load_parts(path, normal_convention: str | None = None, where: str | None = N
     declared convention (glTF is OpenGL by definition). Images shared by parts are read
     once. A file whose primitives do not all carry TANGENT gives no part tangents (the
     mesh reader keeps tangents only when every primitive has them)."""
-    from ..materials import opened, read_parts, texture_entry
-    from ..mesh_files import load_mesh_file
-    from ..textures import read_image
 
     path = Path(path)
     where = where or str(path)
