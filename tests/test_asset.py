@@ -290,7 +290,10 @@ def test_each_primitive_keeps_its_maps_and_a_primitive_without_one_is_not_checke
     row = validate_asset(path, tmp_path / "out", TINY)
     assert row["primitives"] == 2 and row["not_checked"] == ["meshes[0].primitives[1]"]
     saved = json.loads((tmp_path / "out" / "two.glb.asset.json").read_text())
-    assert {r["material"] for r in saved["islands"] if r["status"] == "not checked"} == {"green"}
+    islands = saved["views"]["islands"]
+    assert {r["material"] for r in islands if r["status"] == "no normal map"} == {"green"}
+    checked = {c["part"] for c in saved["checks"] if c["status"] != "not applicable"}
+    assert checked == {"meshes[0].primitives[0]"}  # green (no normal map): nothing to check
 
 
 def test_tangents_supplied_when_the_file_has_them_and_the_flag_overrides(tmp_path):
@@ -384,49 +387,75 @@ def cube_asset(tmp_path, name="cube.glb", inner=False):
 
 
 def test_coverage_one_view_sees_three_faces_the_default_views_all_six(tmp_path):
+    """The views see what they see; the checks and the compatibility table check every
+    triangle whatever the views (and the verdict does not depend on them)."""
     path = cube_asset(tmp_path)
     one, detail = check_asset(path, AssetOptions(size=24, views=1))
-    assert one["coverage"] == {"triangles": 0.5, "islands_seen": 3, "islands_unchecked": 3}
-    assert one["verdict"] == "unchecked" and one["islands"] == 6
-    assert sorted(r["area_seen"] for r in detail["islands"]) == [0, 0, 0, 1, 1, 1]
+    cov = {"triangles_checked": 1.0, "triangles_seen": 0.5, "islands_unseen": 3}
+    assert one["coverage"] == cov
+    assert one["verdict"] == "right" and one["islands"] == 6, one["failed"]
+    views = detail["views"]
+    assert sorted(r["area_seen"] for r in views["islands"]) == [0, 0, 0, 1, 1, 1]
     every, detail = check_asset(path, AssetOptions(size=24))
-    assert len(detail["views"]) == 14
-    assert every["coverage"] == {"triangles": 1.0, "islands_seen": 6, "islands_unchecked": 0}
-    assert every["verdict"] == "agrees", every["worst"]
+    views = detail["views"]
+    assert len(views["views"]) == 14
+    cov = {"triangles_checked": 1.0, "triangles_seen": 1.0, "islands_unseen": 0}
+    assert every["coverage"] == cov
+    assert every["verdict"] == "right", every["failed"]
     # Merged per island, not per view: every compared pixel of every view is in one island.
-    views_px = sum(v["compared_px"] for v in detail["views"])
-    assert sum(r["pixels"] for r in detail["islands"]) == views_px
-    assert max(r["pixels"] for r in detail["islands"]) > max(
-        v["compared_px"] for v in detail["views"]
+    views_px = sum(v["compared_px"] for v in views["views"])
+    assert sum(r["pixels"] for r in views["islands"]) == views_px
+    assert max(r["pixels"] for r in views["islands"]) > max(
+        v["compared_px"] for v in views["views"]
     )
+    none, detail = check_asset(path, AssetOptions(size=24, views=0))
+    assert detail["views"] is None and none["coverage"]["triangles_seen"] is None
+    assert none["verdict"] == "right" and none["checks"] == every["checks"]
 
 
-def test_island_inside_a_closed_box_is_unchecked(tmp_path):
+def test_island_inside_a_closed_box_is_unseen_but_checked(tmp_path):
+    """A self-occluding asset of two parts: no view sees the inner box, yet every one of its
+    triangles is checked by the asset checks and sampled by the compatibility table."""
     path = cube_asset(tmp_path, "boxed.glb", inner=True)
     row, detail = check_asset(path, AssetOptions(size=24, views=2))
-    inner = [r for r in detail["islands"] if r["material"] == "inner"]
-    outer = [r for r in detail["islands"] if r["material"] == "outer"]
-    assert len(inner) == 6 and {r["status"] for r in inner} == {"unchecked"}
+    inner = [r for r in detail["views"]["islands"] if r["material"] == "inner"]
+    outer = [r for r in detail["views"]["islands"] if r["material"] == "outer"]
+    assert len(inner) == 6 and {r["status"] for r in inner} == {"unseen"}
     assert {r["pixels"] for r in inner} == {0} and {r["status"] for r in outer} == {"agrees"}
-    assert row["verdict"] == "unchecked"
-    assert row["coverage"]["islands_unchecked"] == 6 and row["coverage"]["triangles"] == 0.5
+    assert row["coverage"] == {"triangles_checked": 1.0, "triangles_seen": 0.5, "islands_unseen": 6}
+    assert row["verdict"] == "right" and row["islands"] == 12
+    parts = detail["compatibility"]["parts"]
+    assert [p["triangles_sampled"] for p in parts] == [p["triangles"] for p in parts] == [12, 12]
+    tbn = detail["compatibility"]["renderers"]["tbn"]["islands"]
+    assert len(tbn) == 12 and all(i["samples"] > 0 for i in tbn)
+    seams = [c for c in detail["checks"] if c["name"] == "seams"]
+    assert {c["part"] for c in seams} == {"meshes[0].primitives[0]", "meshes[0].primitives[1]"}
 
 
-def test_mirrored_uvs_disagree_under_mitsuba_with_the_mirrored_cause(tmp_path):
+def test_mirrored_uvs_are_right_and_mitsuba_would_shade_them_off(tmp_path):
+    """A correct file with a mirrored island: the asset is right; Mitsuba's frame (no
+    handedness) would shade the mirrored island visibly off, which makes the verdict wrong
+    only when the user names it (`renderers`)."""
     quads = [face((-1, 0, 0), (1, 0, 0), (0, 1, 0)), face((1, 0, 0), (1, 0, 0), (0, 1, 0), True)]
     p, n, uv, f = merge(quads)
     path = write_gltf(tmp_path / "mirrored.glb", [(p, n, uv, f, 0)], [material("m", normal=0)],
                       [png(normal_codes())])  # fmt: skip
     row, detail = check_asset(path, AssetOptions(size=32, views=1))
-    assert row["verdict"] == "disagrees"
-    worst = row["worst"]
-    assert worst["mode"] == "mitsuba" and worst["cause"].startswith("green flipped")
-    islands = {r["island"]: r for r in detail["islands"]}
-    mirrored = [r for r in islands.values() if r["mirrored"]]
-    assert len(mirrored) == 1 and worst["island"] == mirrored[0]["island"]
+    assert row["verdict"] == "right" and row["renderers_off"] == []
+    mitsuba = detail["compatibility"]["renderers"]["mitsuba"]["islands"]
+    off = {i["island"] for i in mitsuba if i["visibly_off"]}
+    mirrored = {i["island"] for i in mitsuba if i["mirrored"]}
+    assert off == mirrored and len(mirrored) == 1
+    assert all(i["p99"] < 0.05 for i in detail["compatibility"]["renderers"]["tbn"]["islands"])
+    islands = {r["island"]: r for r in detail["views"]["islands"]}
+    worst = max(islands.values(), key=lambda r: r["modes"]["mitsuba"]["p99"])
+    assert worst["mirrored"] and worst["modes"]["mitsuba"]["cause"].startswith("green flipped")
     assert all(r["modes"]["tbn"]["p99"] <= 0.5 for r in islands.values())
-    plain = [r for r in islands.values() if not r["mirrored"]]
-    assert plain[0]["modes"]["mitsuba"]["p99"] <= 0.5
+    named, _ = check_asset(path, AssetOptions(size=32, views=0, renderers=("mitsuba",)))
+    assert named["verdict"] == "wrong" and named["renderers_off"] == ["mitsuba"]
+    assert named["failed"] == []  # the file is right; the named renderer is not
+    tbn, _ = check_asset(path, AssetOptions(size=32, views=0, renderers=("tbn", "threejs")))
+    assert tbn["verdict"] == "right"
 
 
 # ---------------------------------------------------------------------------------- CLI
@@ -439,9 +468,13 @@ def test_cli_validate_and_render_a_mesh_file(tmp_path, capsys):
                       [png(normal_codes())])  # fmt: skip
     out = tmp_path / "out"
     small = ["--out", str(out), "--size", "24"]
-    assert main(["validate", str(path), *small, "--views", "1", "--json"]) == 1
+    assert main(["validate", str(path), *small, "--views", "1", "--json"]) == 0
     printed = json.loads(capsys.readouterr().out)
-    assert printed["verdict"] == "disagrees" and len(printed["views"]) == 1
+    assert printed["verdict"] == "right" and len(printed["views"]["views"]) == 1
+    assert main(["validate", str(path), *small, "--views", "0", "--renderer", "mitsuba"]) == 1
+    text = capsys.readouterr().out
+    assert "m.glb: wrong: 0 check(s) failed" in text and "renderer mitsuba: 1 of 2" in text
+    assert main(["validate", str(path), *small, "--views", "0", "--renderer", "blender"]) == 0
     assert (out / "m.glb.asset.json").is_file()
     assert main(["validate", str(path), *small, "--views", "1", "--tangents", "bogus"]) == 2
     bad = ["--views", "1", "--normal-convention", "directx"]
@@ -509,7 +542,9 @@ def test_views_sharing_one_cache_match_fresh_validations(tmp_path):
     [
         (AssetOptions(modes=("flat",)), "tangent-space modes"),
         (AssetOptions(modes=("tbn", "tbn")), "twice"),
-        (AssetOptions(views=0), "--views 0 is not valid"),
+        (AssetOptions(views=-1), "--views -1 is not valid"),
+        (AssetOptions(renderers=("unity",)), "--renderer unity is not valid"),
+        (AssetOptions(renderer_tolerance=0.0), "--renderer-tolerance 0.0 is not valid"),
         (AssetOptions(tangents="sideways"), "--tangents sideways"),
     ],
 )

@@ -150,7 +150,7 @@ def test_each_asset_is_a_row_and_a_broken_one_is_one_sentence(folder, tmp_path):
     ("hook", "timeout_s", "message"),
     [
         ("NMCOMPARE_TEST_CRASH_ON", 60, "killed by SIGSEGV"),
-        ("NMCOMPARE_TEST_HANG_ON", 5, "timed out after 5 s"),
+        ("NMCOMPARE_TEST_HANG_ON", 15, "timed out after 15 s"),  # slack for a loaded machine
         ("NMCOMPARE_TEST_MEMORY_ON", 60, "used more than 0.5 GiB"),
     ],
 )
@@ -237,28 +237,39 @@ def read_rows(out: Path) -> list[dict]:
     return [json.loads(line) for line in (out / "assets.jsonl").read_text().splitlines()]
 
 
-def test_a_folder_names_the_mirrored_asset_and_its_cause(two_jobs):
+def test_a_folder_gives_each_asset_its_verdict_and_folder(two_jobs):
     proc, out, rows = two_jobs
-    assert proc.returncode == 1, proc.stderr
+    assert proc.returncode == 1, proc.stderr  # broken.glb could not be validated
     assert "Traceback" not in proc.stderr
     broken, plain, mirrored = rows
     assert [r["asset"] for r in rows] == ["broken.glb", "plain.glb", "sub/mirrored.gltf"]
-    assert plain["verdict"] == "agrees" and plain["islands"] == 6
-    assert plain["coverage"]["triangles"] == 1.0 and plain["worst"]["p99_deg"] < 0.5
-    assert mirrored["verdict"] == "disagrees"
-    worst = mirrored["worst"]
-    assert worst["mode"] == "mitsuba" and worst["p99_deg"] > 10.0
-    assert worst["island"] in (0, 2, 4)  # a mirrored face
-    assert worst["cause"].startswith("green flipped")
+    for row in (plain, mirrored):  # mirrored UVs with the right tangents: a correct file
+        assert row["verdict"] == "right" and row["islands"] == 6 and row["failed"] == []
+        assert row["coverage"]["triangles_checked"] == 1.0
+    assert plain["renderers"]["mitsuba"]["islands_visibly_off"] == 0
+    assert mirrored["renderers"]["mitsuba"]["islands_visibly_off"] == 3  # faces 0, 2 and 4
     assert broken["verdict"] == "error" and broken["primitives"] is None
     assert "broken.glb" in broken["error"] and "\n" not in broken["error"]
     assert "internal error" not in broken["error"]
-    # The table names the mirrored asset with its cause; each asset has its own folder.
     (line,) = [line for line in proc.stdout.splitlines() if "sub/mirrored.gltf" in line]
-    assert "disagrees" in line and "green flipped" in line
+    assert "right" in line
     assert (out / "plain_glb" / "plain.glb.asset.json").is_file()
     assert (out / "sub__mirrored_gltf" / "mirrored.gltf.asset.json").is_file()
-    assert "sub/mirrored.gltf" in proc.stderr and "broken.glb" in proc.stderr
+    assert "broken.glb" in proc.stderr and "sub/mirrored.gltf" not in proc.stderr
+
+
+def test_a_named_renderer_makes_a_library_row_wrong(boxes, tmp_path):
+    """`--renderer mitsuba`: the box with mirrored faces is wrong for a team shipping on
+    Mitsuba (its frame has no handedness), the plain box is right."""
+    proc = nmcompare(boxes / "plain.glb", boxes / "sub", "--out", tmp_path, "--renderer",
+                     "mitsuba", *ASSET_FLAGS)  # fmt: skip
+    assert proc.returncode == 1, proc.stderr
+    plain, mirrored = read_rows(tmp_path)
+    assert plain["verdict"] == "right" and plain["renderers_off"] == []
+    assert mirrored["verdict"] == "wrong" and mirrored["renderers_off"] == ["mitsuba"]
+    (line,) = [line for line in proc.stdout.splitlines() if "sub/mirrored.gltf" in line]
+    assert "wrong" in line and "mitsuba" in line
+    assert "sub/mirrored.gltf" in proc.stderr
 
 
 def test_serial_gives_the_same_json(boxes, two_jobs, tmp_path):
@@ -303,7 +314,8 @@ def test_a_crashing_worker_is_one_row_and_json_lines_go_to_stdout(boxes, tmp_pat
         (("--timeout", "-1"), "--timeout"),
         (("--memory-gib", "0"), "--memory-gib"),
         (("--dask", "nosuch://127.0.0.1:9"), "--dask"),
-        (("--views", "0"), "--views"),
+        (("--views", "-1"), "--views"),
+        (("--renderer", "bogus"), "--renderer"),
         (("--normal-convention", "sideways"), "--normal-convention"),
     ],
 )

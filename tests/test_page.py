@@ -74,14 +74,13 @@ def outputs(tmp_path_factory):
         assert main(["stress", "--quick", "--modes", "flat", "--out", str(out)]) == 0
         assert main(["furnace", "--quick", "--modes", "flat,tbn", "--out", str(out)]) == 0
     rows = [
-        {"asset": "a/good.glb", "primitives": 2, "islands": 7, "verdict": "agrees",
-         "worst": {"primitive": 1, "material": "skin", "island": 3, "cause": "agrees",
-                   "p99_deg": 0.123456},
-         "coverage": {"triangles": 0.9875, "islands_seen": 7, "islands_unchecked": 0},
+        {"asset": "a/good.glb", "primitives": 2, "islands": 7, "verdict": "right",
+         "failed": [], "renderers_off": [],
+         "coverage": {"triangles_checked": 0.9875, "triangles_seen": 0.5, "islands_unseen": 1},
          "not_checked": [], "seconds": 1.5, "error": None},
         {"asset": "b/broken.obj", "primitives": 0, "islands": 0, "verdict": "error",
-         "worst": None, "coverage": None, "not_checked": [], "seconds": 0.01,
-         "error": "b/broken.obj: not an OBJ file."},
+         "failed": [], "renderers_off": [], "coverage": None, "not_checked": [],
+         "seconds": 0.01, "error": "b/broken.obj: not an OBJ file."},
     ]  # fmt: skip
     (out / "a__good_glb").mkdir()  # its per-asset outputs (issue 13's OUT/<asset-id>/)
     (out / "assets.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
@@ -322,7 +321,7 @@ def test_every_figure_in_a_table_equals_its_json(loaded, outputs):
     furnace = found["furnace.json"]["rows"]  # flat and tbn on the tilt and the brick map
     assert [r["label"] for r in furnace] == ["flat", "tbn", "tbn"]
     assert by_source["furnace.json"] == 5 * len(furnace)
-    assert by_source["assets.jsonl#1"] == 6 and by_source["assets.jsonl#2"] == 3
+    assert by_source["assets.jsonl#1"] == 4 and by_source["assets.jsonl#2"] == 3
     assert "b/broken.obj: not an OBJ file." in tab.inner_text("#assets")
     links = tab.eval_on_selector_all("#assets a", "els => els.map(e => e.getAttribute('href'))")
     assert links == ["a__good_glb/"]  # the broken asset has no folder, so no link
@@ -406,7 +405,7 @@ def test_a_missing_kind_is_a_missing_section(outputs, tmp_path):
         ("cube.exr", b"\x76\x2f\x31\x01garbage", "cube.exr is not a readable nmcompare output"),
         ("bench.json", b"{not json", "bench.json is not a readable nmcompare output"),
         ("stress.json", b'{"schema": 1}', "stress.json is not a readable nmcompare output"),
-        ("assets.jsonl", b'{"asset": "x", "verdict": "agrees"}\n[1]\n', "assets.jsonl line 2"),
+        ("assets.jsonl", b'{"asset": "x", "verdict": "right"}\n[1]\n', "assets.jsonl line 2"),
     ],
 )
 def test_a_corrupt_output_is_one_sentence_and_nothing_is_written(

@@ -1,18 +1,24 @@
-"""One mesh file validated with no scene file: its own materials, an automatic camera,
-views all around, statistics per UV island merged across views, and coverage.
+"""One mesh file validated with no scene file: a verdict about the file, and how each
+renderer would shade it.
 
-`config_for_asset` writes the scene a person would have written (one object per part of
-the file, `albedo: material`, `camera: auto`, the default light rig) as YAML text and reads
-it with `config.parse_config`, so render, validate, budget and outputs take exactly the
-path a YAML scene takes. `validate_asset` runs `validate.validate` once per view and merges
-the per-pixel angles per (primitive, UV island) across views.
+The verdict (`check_asset`) is about the asset, not about a renderer: the checks of
+`nmcompare.checks.asset` (handedness, tangent, green, encoding, seams; each per part and UV
+island, on every triangle and every texel an island covers) decide it. `right` (exit 0)
+when no check fails, `wrong` (exit 1) when one does, with the island, the check, the figure
+and the fix named. How each renderer would shade the file is a second, separate answer
+(`nmcompare.checks.compat`, in texture space, every triangle sampled): it counts toward
+the verdict only for the renderers a user names (`AssetOptions.renderers`, the CLI's
+`--renderer`), a team's CI for the engine it ships on.
 
-Coverage, stated once: a triangle is *seen* when at least one pixel centre that both
-renderers agree lands on it (a compared pixel) falls on it in at least one view; an island's
-area seen is the world area of its seen triangles over its whole area. An island is
-*checked* when its compared pixels over all views number at least `MIN_ISLAND_PIXELS`;
-one that is not is "unchecked", never "agrees". Cost: linear in pixels x views plus
-triangles (np.bincount), one sort of the compared pixels per mode for the percentiles.
+Views stay, for pictures and the screen-space comparison with the OpenGL reference
+(`views` in the detail): `config_for_asset` writes the scene a person would have written
+(one object per part of the file, `albedo: material`, `camera: auto`, the default light
+rig) as YAML text and reads it with `config.parse_config`, so render, validate, budget and
+outputs take exactly the path a YAML scene takes; `screen_views` runs `validate.validate`
+once per view and merges the per-pixel angles per (primitive, UV island). A triangle is
+*seen* when a pixel centre both renderers agree on falls on it in some view; an island is
+*unseen* with fewer than `MIN_ISLAND_PIXELS` compared pixels. Seen or not, every triangle is
+*checked* by the asset checks and sampled by the compatibility table.
 """
 
 from __future__ import annotations
@@ -26,6 +32,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from nmcompare.checks import asset as asset_checks
+from nmcompare.checks.compat import RENDERERS, VISIBLE_DEG, check_compat
 from nmcompare.checks.validate import DEFAULT_TOLERANCE, AngleStats, uv_islands, validate
 from nmcompare.core import budget
 from nmcompare.core.backend import load_mitsuba
@@ -38,6 +46,8 @@ from nmcompare.scene.config import MATERIAL, TANGENT_METHODS, SceneConfig, load_
 from nmcompare.scene.framing import framed, view_directions
 from nmcompare.scene.prepare import prepare_objects
 
+RIGHT, WRONG = "right", "wrong"
+"""The asset verdicts (a library row may also be "error": the file could not be read)."""
 MIN_ISLAND_PIXELS = 16
 """Compared pixels (over all views) an island needs to be checked: a p99 of fewer is noise."""
 DEFAULT_MODES = ("mitsuba", "tbn")
@@ -60,6 +70,8 @@ class AssetOptions:
     modes: tuple[str, ...] = DEFAULT_MODES  # tangent-space modes validated
     spp: int = 16  # samples per pixel for `nmcompare render model.glb`
     view: tuple[float, float, float] | None = None  # render's camera direction (None: default)
+    renderers: tuple[str, ...] = ()  # renderers whose "visibly off" makes the verdict wrong
+    renderer_tolerance: float = VISIBLE_DEG  # degrees on an island's p99, for "visibly off"
 
 
 def is_asset(path) -> bool:
@@ -91,8 +103,21 @@ def check_options(path: Path, options: AssetOptions) -> None:
         )
     if len(set(options.modes)) != len(options.modes):
         raise UserError(f"modes {list(options.modes)} list a mode twice (for {path}).")
-    if options.views is not None and not 1 <= options.views <= 1000:
-        raise UserError(f"--views {options.views} is not valid (for {path}); use 1 to 1000.")
+    if options.views is not None and not 0 <= options.views <= 1000:
+        raise UserError(
+            f"--views {options.views} is not valid (for {path}); use 0 (no views) to 1000."
+        )
+    unknown = [r for r in options.renderers if r not in RENDERERS]
+    if unknown or len(set(options.renderers)) != len(options.renderers):
+        raise UserError(
+            f"--renderer {','.join(options.renderers)} is not valid (for {path}); use a "
+            f"comma-separated list of {', '.join(RENDERERS)}, each once."
+        )
+    if not (0 < options.renderer_tolerance < 180):
+        raise UserError(
+            f"--renderer-tolerance {options.renderer_tolerance} is not valid (for {path}); "
+            "use a positive angle in degrees below 180."
+        )
     if not 1 <= options.size <= 16384:
         raise UserError(f"the view size {options.size} is not valid; use 1 to 16384 pixels.")
 
@@ -210,19 +235,69 @@ def validate_and_write(path: Path, out_dir, options: AssetOptions, holder=None):
 
 
 def check_asset(path: Path, options: AssetOptions = AssetOptions()) -> tuple[dict, dict]:
-    """(summary row, detail: per-island and per-view figures), nothing written."""
+    """(summary row, detail), nothing written: the verdict from the asset checks, the
+    renderer compatibility table, and (with views) the screen-space comparison per view.
 
+    Parameters
+    ----------
+    path : Path
+        A .gltf, .glb or .obj file.
+    options : AssetOptions
+        Views, tangents, normal convention, tolerances, size, modes and the renderers
+        whose compatibility counts toward the verdict.
+
+    Returns
+    -------
+    tuple of dict
+        The summary row (`verdict` "right" or "wrong", the failed checks with their fix,
+        each renderer's islands visibly off, coverage, seconds) and the detail (every
+        check's rows, the compatibility table, the views), plain JSON types.
+    """
     start = time.perf_counter()
     config = config_for_asset(path, options)
     parts = part_materials(config)
     objects = prepare_objects(config)
-    modes = list(options.modes)
-    job = budget.estimate_job(config, modes, 1, objects, validate=True)
+    job = budget.estimate_job(config, list(options.modes), 1, objects, validate=True)
     budget.check_fits(job, str(path))
-    load_mitsuba(config.scene.render.variant)
+    seconds = {"prepare": time.perf_counter() - start}
+    clock = time.perf_counter()
+    checks = asset_checks.check_asset(path, options.normal_convention)
+    seconds["checks"] = time.perf_counter() - clock
     islands = [
         uv_islands(o.mesh.positions, o.mesh.normals, o.mesh.uvs, o.mesh.faces) for o in objects
     ]
+    clock = time.perf_counter()
+    compat = check_compat(config, objects, tuple(RENDERERS), options.renderer_tolerance, islands)
+    seconds["compatibility"] = time.perf_counter() - clock
+    clock = time.perf_counter()
+    views = screen_views(path, config, objects, parts, islands, options)
+    seconds["views"] = time.perf_counter() - clock
+    seconds["total"] = time.perf_counter() - start
+    row = _summary(path, objects, parts, checks, compat, views, options, seconds)
+    detail = {
+        "scene": config.scene.name,
+        "options": asdict(options),
+        "verdict_rule": "wrong when an asset check fails (or, with --renderer, when a named "
+        "renderer shades an island visibly off); right otherwise",
+        "checks": [r.to_json() for r in checks.results],
+        "stage_seconds": {k: float(v) for k, v in seconds.items()},
+        "check_seconds": checks.seconds,
+        "compatibility": compat.to_json(),
+        "views": views["detail"] if views else None,
+    }
+    return row, detail
+
+
+def screen_views(path, config, objects, parts, islands, options: AssetOptions) -> dict | None:
+    """The screen-space comparison with the OpenGL reference from `options.views` views (None
+    for 0): per view the compared pixels and each mode's p99, per island the angles merged
+    over the views and the area seen. For pictures and the lab's per-pixel check; the
+    verdict does not depend on it."""
+    directions = view_directions(options.views) if options.views != 0 else []
+    if not directions:
+        return None
+    load_mitsuba(config.scene.render.variant)
+    modes = list(options.modes)
     counts = [int(island.max()) + 1 for island, _ in islands]
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     seen = [np.zeros(len(o.mesh.faces), bool) for o in objects]
@@ -231,7 +306,7 @@ def check_asset(path: Path, options: AssetOptions = AssetOptions()) -> tuple[dic
     views = []
     points = [o.mesh.positions for o in objects]
     cache: dict = {}  # vertex buffers, Mitsuba scene and BSDFs: built once for every view
-    for direction in view_directions(options.views):
+    for direction in directions:
         camera = framed(
             config.scene.camera.model_copy(update={"view": direction}), points, str(path)
         )
@@ -244,8 +319,7 @@ def check_asset(path: Path, options: AssetOptions = AssetOptions()) -> tuple[dic
         mask = ids["object"] >= 0
         obj, prim, isl = ids["object"][mask], ids["prim"][mask], ids["island"][mask]
         for k in range(len(objects)):
-            hit = np.bincount(prim[obj == k], minlength=len(seen[k])) > 0
-            seen[k] |= hit
+            seen[k] |= np.bincount(prim[obj == k], minlength=len(seen[k])) > 0
         key = offsets[obj] + isl
         for mode in modes:
             angles[mode].append((key, report.angle_images[mode][mask]))
@@ -263,19 +337,21 @@ def check_asset(path: Path, options: AssetOptions = AssetOptions()) -> tuple[dic
             }
         )
     island_rows = _merge(objects, parts, islands, offsets, seen, angles, causes, options)
-    row = _summary(path, objects, parts, island_rows, seen, time.perf_counter() - start)
-    detail = {
-        "scene": config.scene.name,
-        "tolerance_deg": options.tolerance,
-        "modes": modes,
-        "min_island_px": MIN_ISLAND_PIXELS,
-        "coverage_rule": "a triangle is seen when a compared pixel centre falls on it in some "
-        "view; an island is checked with at least min_island_px compared pixels",
-        "options": asdict(options),
-        "views": views,
-        "islands": island_rows,
+    triangles = sum(len(s) for s in seen)
+    mapped = [r for r in island_rows if r["normal_map"]]
+    return {
+        "seen": float(sum(int(s.sum()) for s in seen) / triangles) if triangles else 0.0,
+        "islands_unseen": sum(r["status"] == "unseen" for r in mapped),
+        "detail": {
+            "tolerance_deg": options.tolerance,
+            "modes": modes,
+            "min_island_px": MIN_ISLAND_PIXELS,
+            "coverage_rule": "a triangle is seen when a compared pixel centre falls on it in "
+            "some view; an island is unseen with fewer than min_island_px compared pixels",
+            "views": views,
+            "islands": island_rows,
+        },
     }
-    return row, detail
 
 
 def _merge(objects, parts, islands, offsets, seen, angles, causes, options) -> list[dict]:
@@ -306,7 +382,7 @@ def _merge(objects, parts, islands, offsets, seen, angles, causes, options) -> l
             pixels = stats[next(iter(stats))][g].pixels if stats else 0
             checked = pixels >= MIN_ISLAND_PIXELS
             per_mode = {}
-            status = "unchecked" if not checked else "agrees"
+            status = "unseen" if not checked else "agrees"
             for mode in stats:
                 s = stats[mode][g]
                 agrees = s.p99 <= options.tolerance
@@ -326,50 +402,65 @@ def _merge(objects, parts, islands, offsets, seen, angles, causes, options) -> l
                     "normal_map": o.normal_map is not None,
                     "pixels": int(pixels),
                     "area_seen": float(area_seen[g] / area_all[g]) if area_all[g] > 0 else 0.0,
-                    "status": status if o.normal_map is not None else "not checked",
+                    "status": status if o.normal_map is not None else "no normal map",
                     "modes": per_mode,
                 }
             )
     return rows
 
 
-def _summary(path, objects, parts, island_rows, seen, seconds) -> dict:
-    mapped = [r for r in island_rows if r["normal_map"]]
-    statuses = {r["status"] for r in mapped}
-    verdict = (
-        "disagrees"
-        if "disagrees" in statuses
-        else "unchecked"
-        if not mapped or "unchecked" in statuses
-        else "agrees"
-    )
-    worst = None
-    for r in mapped:
-        if r["status"] == "unchecked":
-            continue
-        for mode, s in r["modes"].items():
-            if worst is None or s["p99"] > worst["p99_deg"]:
-                worst = {
-                    "primitive": r["primitive"],
-                    "material": r["material"],
-                    "island": r["island"],
-                    "cause": s["cause"] or "within tolerance",
-                    "p99_deg": float(s["p99"]),
-                    "mode": mode,
-                }
-    triangles = sum(len(s) for s in seen)
+def _summary(path, objects, parts, checks, compat, views, options, seconds) -> dict:
+    """The asset's row: its verdict and why, in plain JSON types (a library's assets.jsonl)."""
+    failed = []
+    for result in checks.failed:
+        rows = result.failing_rows()
+        islands = [r.island if r.pair is None else list(r.pair) for r in rows]
+        failed.append(
+            {
+                "check": result.name,
+                "part": result.part,
+                "figure": result.figure,
+                "unit": result.unit,
+                "tolerance": result.tolerance,
+                "islands": islands,
+                "message": result.message,
+                "fix": result.fix,
+            }
+        )
+    renderers = {}
+    for name, r in compat.renderers.items():
+        worst = r.worst
+        renderers[name] = {
+            "islands_visibly_off": sum(i.visibly_off for i in r.islands),
+            "islands": len(r.checked),
+            "worst_p99_deg": float(worst.p99) if worst else None,
+            "worst": {"part": worst.part, "island": worst.island, "mirrored": worst.mirrored}
+            if worst
+            else None,
+            "counts": name in options.renderers,
+            "fix": RENDERERS[name].fix,
+        }
+    off = compat.visibly_off(list(options.renderers)) if options.renderers else []
+    triangles = sum(p.triangles for p in compat.parts)
+    sampled = sum(p.triangles_sampled for p in compat.parts)
     return {
         "asset": str(path),
+        "verdict": WRONG if failed or off else RIGHT,
+        "failed": failed,
+        "checks": {
+            name: asset_checks.worst_status(r.status for r in checks.results if r.name == name)
+            for name in asset_checks.CHECKS
+        },
+        "renderers_off": off,
+        "renderers": renderers,
         "primitives": len(objects),
-        "islands": len(mapped),
-        "verdict": verdict,
-        "worst": worst,
+        "islands": int(sum(p.islands for p in compat.parts)),
         "coverage": {
-            "triangles": float(sum(int(s.sum()) for s in seen) / triangles) if triangles else 0.0,
-            "islands_seen": sum(r["status"] != "unchecked" for r in mapped),
-            "islands_unchecked": sum(r["status"] == "unchecked" for r in mapped),
+            "triangles_checked": float(sampled / triangles) if triangles else 1.0,
+            "triangles_seen": views["seen"] if views else None,
+            "islands_unseen": views["islands_unseen"] if views else None,
         },
         "not_checked": [parts[k].label for k, o in enumerate(objects) if o.normal_map is None],
-        "seconds": float(seconds),
+        "seconds": float(seconds["total"]),
         "error": None,
     }

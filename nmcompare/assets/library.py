@@ -2,8 +2,8 @@
 
 `nmcompare validate DIR` (or several paths, or a glob) runs `asset.validate_asset` once per
 mesh file and writes one row per asset to `OUT/assets.jsonl`, per-asset outputs to
-`OUT/<asset-id>/`, and a summary table. Exit 0 when every asset agrees (or is unchecked), 1
-when one disagrees or fails, 2 only for a bad command line (nothing found, a bad flag).
+`OUT/<asset-id>/`, and a summary table. Exit 0 when every asset is right, 1 when one is wrong
+or fails, 2 only for a bad command line (nothing found, a bad flag).
 
 Fault isolation. Every asset runs in a fresh interpreter (`subprocess`, never `fork`: Dr.Jit's
 and LLVM's threads do not survive a fork), watched by `run_isolated`: past `timeout_s` it is
@@ -239,7 +239,8 @@ def error_row(asset: str, message: str, seconds: float = 0.0) -> dict:
         "primitives": None,
         "islands": None,
         "verdict": "error",
-        "worst": None,
+        "failed": [],
+        "renderers_off": [],
         "coverage": None,
         "not_checked": [],
         "seconds": round(seconds, 3),
@@ -623,8 +624,8 @@ def _run_dask(jobs: list[Job], backend, workers: int, on_row) -> list[dict]:
 
 
 def exit_code(rows: list[dict]) -> int:
-    """0 when every asset agrees or is unchecked; 1 when one disagrees or failed."""
-    return int(any(row["verdict"] in ("disagrees", "error") for row in rows))
+    """0 when every asset is right; 1 when one is wrong or could not be validated."""
+    return int(any(row["verdict"] in ("wrong", "error") for row in rows))
 
 
 # --- what the command line shows ---------------------------------------------------------

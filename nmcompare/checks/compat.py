@@ -247,6 +247,8 @@ class Renderer:
     with_tangent: Callable | None = None  # numpy frame when the part has TANGENT
     without_tangent: Callable | None = None  # ... and when it has none
     recomputes_mikktspace: bool = False
+    fix: str = "export the file with MikkTSpace tangents (TANGENT) and bake the map with them"
+    """What the artist can do when this renderer shades an island visibly off."""
 
     def frame_for(self, has_tangent: bool) -> Callable | None:
         return self.with_tangent if has_tangent else self.without_tangent
@@ -276,6 +278,8 @@ RENDERERS: dict[str, Renderer] = {
             "mitsuba3 v3.9.1 src/bsdfs/normalmap.cpp, src/render/mesh.cpp (evaluated by "
             "Mitsuba itself)",
             mode="mitsuba",
+            fix="Mitsuba's normalmap ignores TANGENT and has no handedness: un-mirror the UVs "
+            "of those islands (mirrored ones read green inverted), or render them in mode tbn",
         ),
         Renderer(
             "tbn",
@@ -299,6 +303,8 @@ RENDERERS: dict[str, Renderer] = {
             SAMPLE_VIEWER_SRC,
             with_tangent=vertex_bitangent_frame,
             without_tangent=sample_viewer_derivative_frame,
+            fix="add TANGENT (MikkTSpace) to the file: the viewer's fallback without it has no "
+            "handedness, so mirrored islands read green inverted",
         ),
         Renderer(
             "blender",
@@ -311,6 +317,8 @@ RENDERERS: dict[str, Renderer] = {
             with_tangent=recomputed_pixel_bitangent_frame,
             without_tangent=recomputed_pixel_bitangent_frame,
             recomputes_mikktspace=True,
+            fix="this renderer recomputes MikkTSpace and ignores TANGENT: bake the map against "
+            "MikkTSpace tangents (and export those as TANGENT)",
         ),
         Renderer(
             "unreal",
@@ -322,6 +330,8 @@ RENDERERS: dict[str, Renderer] = {
             with_tangent=recomputed_pixel_bitangent_frame,
             without_tangent=recomputed_pixel_bitangent_frame,
             recomputes_mikktspace=True,
+            fix="this renderer recomputes MikkTSpace and ignores TANGENT: bake the map against "
+            "MikkTSpace tangents (and export those as TANGENT)",
         ),
         Renderer(
             "unity-urp",
@@ -351,6 +361,8 @@ RENDERERS: dict[str, Renderer] = {
             with_tangent=mikktspace_frame,
             without_tangent=mikktspace_frame,
             recomputes_mikktspace=True,
+            fix="engines that recompute MikkTSpace ignore TANGENT: bake the map against "
+            "MikkTSpace tangents (and export those as TANGENT)",
         ),
     )
 }
@@ -461,6 +473,7 @@ class CompatReport:
                 "source": r.source,
                 "frame": r.frame,
                 "visibly_off": r.visibly_off,
+                "fix": RENDERERS[name].fix,
                 "islands_visibly_off": sum(i.visibly_off for i in r.islands),
                 "worst": asdict(worst) if worst else None,
                 "undefined": r.undefined,

@@ -136,10 +136,21 @@ def options_from(args):
     from nmcompare.assets.asset import AssetOptions  # deferred: only mesh files need it
     from nmcompare.checks.validate import DEFAULT_TOLERANCE  # deferred: as above
 
+    renderers = getattr(args, "renderer", None)
     return AssetOptions(
         views=getattr(args, "views", None),
         tangents=getattr(args, "tangents", None),
         normal_convention=getattr(args, "normal_convention", None),
         tolerance=getattr(args, "tolerance", DEFAULT_TOLERANCE),
         size=getattr(args, "size", AssetOptions.size),
+        renderers=() if renderers is None else parse_renderers(renderers),
+        renderer_tolerance=getattr(args, "renderer_tolerance", None)
+        or AssetOptions.renderer_tolerance,
     )
+
+
+def parse_renderers(text: str) -> tuple[str, ...]:
+    """`--renderer a,b`: renderers of the compatibility table, each once."""
+    from nmcompare.checks.compat import parse_renderers as parse  # deferred: as above
+
+    return parse(text)

@@ -23,7 +23,7 @@ from nmcompare.cli.common import (
     print_notes,
     start_backend,
 )
-from nmcompare.core.errors import cut
+from nmcompare.core.errors import UserError, cut
 
 if TYPE_CHECKING:
     from nmcompare.checks.validate import ValidationReport
@@ -40,7 +40,9 @@ def add_parser(sub) -> None:
         run,
         "check tangent-space modes against the OpenGL raster reference",
         "Per-pixel angle between each tangent-space mode's shading normal and the raster "
-        "reference's. Exit 0: every mode agrees; 1: some mode disagrees; 2: bad input.",
+        "reference's. A mesh file gets a verdict about the file (asset checks on every "
+        "triangle) and a renderer compatibility table. Exit 0: the scene's modes agree / the "
+        "asset is right; 1: a mode disagrees / the asset is wrong; 2: bad input.",
         paths=True,
     )
     add_library_arguments(p)
@@ -55,6 +57,19 @@ def add_parser(sub) -> None:
         "--verbose", action="store_true", help="print every UV island's figures and likely cause"
     )
     add_asset_arguments(p, views=True)
+    p.add_argument(
+        "--renderer",
+        metavar="NAME[,NAME]",
+        help="mesh files: renderers whose compatibility counts toward the verdict (exit 1 when "
+        "one would shade an island visibly off): mitsuba, tbn, threejs, gltf-sample-viewer, "
+        "blender, unreal, unity-urp, unity-builtin, mikktspace",
+    )
+    p.add_argument(
+        "--renderer-tolerance",
+        type=float,
+        metavar="DEG",
+        help="mesh files: an island is visibly off when its p99 angle exceeds this (default 2)",
+    )
 
 
 def add_library_arguments(parser) -> None:
@@ -90,6 +105,11 @@ def run(args: argparse.Namespace) -> int:
     args.config = args.config[0]
     if is_asset(args.config):  # a mesh file: its materials, views all around (asset.py)
         return validate_asset(args)
+    if args.renderer is not None or args.renderer_tolerance is not None:
+        raise UserError(
+            f"--renderer applies to mesh files (their renderer compatibility), and "
+            f"{args.config} is a scene file; drop the flag, or validate the mesh file."
+        )
     return validate_scene(args)
 
 
@@ -144,34 +164,139 @@ def validate_scene(args: argparse.Namespace) -> int:
 
 
 def validate_asset(args: argparse.Namespace) -> int:
-    """`nmcompare validate model.glb`: one table of islands, the verdict, exit 1 if any
-    island disagrees."""
-    from nmcompare.assets.asset import MIN_ISLAND_PIXELS, validate_and_write  # deferred: as in run
-    from nmcompare.present.validation import short_cause  # deferred: as above
+    """`nmcompare validate model.glb`: the asset checks, the renderer compatibility table, the
+    verdict and the fix of every failed check; exit 1 when the asset is wrong."""
+    from nmcompare.assets.asset import WRONG, validate_and_write  # deferred: as in run
 
     row, detail, written = validate_and_write(args.config, args.out, options_from(args), args)
     if args.json:
         print(json.dumps({**row, **detail}, indent=1))
-        return int(row["verdict"] == "disagrees")
-    islands = detail["islands"]
-    modes = detail["modes"]
+        return int(row["verdict"] == WRONG)
+    out_console.print(checks_table(row, detail, args.verbose))
+    out_console.print(compat_table(row, detail))
+    if detail["views"] and args.verbose:
+        out_console.print(views_table(row, detail["views"]))
+    for line in verdict_lines(row):
+        out_console.print(line, markup=False, soft_wrap=True)
+    for path in written:
+        out_console.print(f"wrote {path}")
+    return int(row["verdict"] == WRONG)
 
-    def worst(r):
-        return max((s["p99"] for s in r["modes"].values()), default=0.0)
 
-    shown = sorted(islands, key=worst, reverse=True)
-    left_out = 0
-    if not args.verbose:
-        wanted = [r for r in shown if r["status"] != "agrees"]
-        left_out = max(0, len(wanted) - 20)
-        shown = wanted[:20] or shown[:5]
-    table = Table(title=f"{row['asset']}: {len(detail['views'])} views, per UV island")
+MAX_LISTED = 5
+"""Islands named per failed check on the terminal (the JSON has all)."""
+
+
+def island_list(islands: list) -> str:
+    """'islands 3, 7, 9 (12 more islands)': the first few failing islands (a seam's pair as
+    '3/7'), then how many more fail."""
+    names = ["/".join(map(str, i)) if isinstance(i, list) else str(i) for i in islands]
+    text = ("island " if len(names) == 1 else "islands ") + ", ".join(names[:MAX_LISTED])
+    if len(names) > MAX_LISTED:
+        text += f" ({len(names) - MAX_LISTED} more islands)"
+    return text
+
+
+def verdict_lines(row: dict) -> list[str]:
+    """The verdict, then one sentence per failed check: where, the figure, the fix."""
+    cov = row["coverage"]
+    lines = [
+        f"{row['asset']}: {row['verdict']}: {len(row['failed'])} check(s) failed; "
+        f"{row['primitives']} part(s), {row['islands']} UV island(s), "
+        f"{100 * cov['triangles_checked']:.0f}% of triangles checked"
+        + (
+            f", {100 * cov['triangles_seen']:.1f}% seen in the views"
+            if cov["triangles_seen"] is not None
+            else ""
+        )
+        + (f"; no normal map: {', '.join(row['not_checked'])}" if row["not_checked"] else "")
+        + f"; {row['seconds']:.1f} s"
+    ]
+    for f in row["failed"]:
+        where = f"{f['part']}, {island_list(f['islands'])}" if f["islands"] else f["part"]
+        lines.append(f"  {f['check']} on {where}: {f['fix'] or f['message']}")
+    for name in row["renderers_off"]:
+        r = row["renderers"][name]
+        lines.append(
+            f"  renderer {name}: {r['islands_visibly_off']} of {r['islands']} islands would "
+            f"shade visibly off (worst p99 {r['worst_p99_deg']:.1f}°): {r['fix']}"
+        )
+    return lines
+
+
+def checks_table(row: dict, detail: dict, verbose: bool) -> Table:
+    """One row per check (per check and part with --verbose): status, figure, tolerance."""
+    colours = {"fail": "red", "pass": "green", "undecided": "yellow"}
+    table = Table(title=f"{row['asset']}: asset checks (every triangle, no views)")
+    for column in ("check", "part", "status", "figure", "tolerance", "failing islands"):
+        right = column in ("figure", "tolerance", "failing islands")
+        table.add_column(column, justify="right" if right else "left")
+    table.add_column("what it found", overflow="fold")
+    results = detail["checks"]
+    if not verbose:  # the worst part per check, failures first
+        order = {"fail": 0, "undecided": 1, "pass": 2, "info": 3, "not applicable": 4}
+        best: dict[str, dict] = {}
+        for r in results:
+            old = best.get(r["name"])
+            key = (order[r["status"]], -(r["figure"] or 0.0))
+            if old is None or key < (order[old["status"]], -(old["figure"] or 0.0)):
+                best[r["name"]] = r
+        results = list(best.values())
+    for r in results:
+        colour = colours.get(r["status"], "white")
+        failing = sum(row_["status"] == "fail" for row_ in r["rows"])
+        figure = "-" if r["figure"] is None else f"{r['figure']:.3g} {r['unit']}"
+        table.add_row(
+            r["name"],
+            r["part"],
+            f"[{colour}]{r['status']}[/{colour}]",
+            figure,
+            "-" if r["tolerance"] is None else f"{r['tolerance']:g}",
+            str(failing),
+            r["message"],
+        )
+    return table
+
+
+def compat_table(row: dict, detail: dict) -> Table:
+    """Renderer compatibility: per renderer, the islands it would shade visibly off."""
+    compat = detail["compatibility"]
+    table = Table(
+        title=f"renderer compatibility (texture space; visibly off: island p99 over "
+        f"{compat['threshold_deg']:g}°; counts toward the verdict only with --renderer)"
+    )
+    for column in ("renderer", "islands visibly off", "worst island p99", "worst island"):
+        table.add_column(column, justify="left" if column == "renderer" else "right")
+    for name, r in row["renderers"].items():
+        worst = r["worst"]
+        where = (
+            f"{worst['part']}/{worst['island']}{' (mirrored)' if worst['mirrored'] else ''}"
+            if worst
+            else "-"
+        )
+        off = f"{r['islands_visibly_off']} of {r['islands']}"
+        label = f"{name} (counts)" if r["counts"] else name
+        table.add_row(
+            label,
+            f"[red]{off}[/red]" if r["islands_visibly_off"] else off,
+            "-" if r["worst_p99_deg"] is None else f"{r['worst_p99_deg']:.2f}°",
+            where,
+        )
+    return table
+
+
+def views_table(row: dict, views: dict) -> Table:
+    """--verbose: the screen-space comparison per UV island, merged over the views."""
+    from nmcompare.present.validation import short_cause  # deferred: as in run
+
+    modes = views["modes"]
+    table = Table(title=f"{row['asset']}: {len(views['views'])} views, per UV island")
     for column in ("part", "material", "island", "px", "area seen", "status"):
         table.add_column(column, justify="right" if column in ("px", "area seen") else "left")
     for mode in modes:
         table.add_column(f"{mode} p99", justify="right")
     table.add_column("likely cause")
-    for r in shown:
+    for r in views["islands"]:
         causes = {s["cause"] for s in r["modes"].values() if s["cause"]}
         table.add_row(
             r["part"],
@@ -183,26 +308,7 @@ def validate_asset(args: argparse.Namespace) -> int:
             *(f"{r['modes'][m]['p99']:.3f}" for m in modes),
             "; ".join(sorted(short_cause(c) for c in causes)),
         )
-    out_console.print(table)
-    if left_out:
-        out_console.print(f"({left_out} more islands that do not agree; --verbose lists every one)")
-    cov = row["coverage"]
-    out_console.print(
-        f"{row['asset']}: {row['verdict']}; {row['primitives']} primitive(s), "
-        f"{row['islands']} island(s), {cov['islands_unchecked']} unchecked (fewer than "
-        f"{MIN_ISLAND_PIXELS} px over all views); triangles seen {100 * cov['triangles']:.1f}%"
-        + (
-            f"; not checked (no normal map): {', '.join(row['not_checked'])}"
-            if row["not_checked"]
-            else ""
-        )
-        + f"; {row['seconds']:.1f} s",
-        markup=False,
-        soft_wrap=True,
-    )
-    for path in written:
-        out_console.print(f"wrote {path}")
-    return int(row["verdict"] == "disagrees")
+    return table
 
 
 def validate_library(args: argparse.Namespace) -> int:
@@ -251,9 +357,9 @@ def validate_library(args: argparse.Namespace) -> int:
     shown.print(f"wrote {Path(args.out) / library.JSONL_NAME} and one folder per asset")
     code = library.exit_code(rows)
     if code:
-        bad = [row["asset"] for row in rows if row["verdict"] in ("disagrees", "error")]
+        bad = [row["asset"] for row in rows if row["verdict"] in ("wrong", "error")]
         console.print(
-            f"nmcompare: {len(bad)} of {len(rows)} assets disagree or failed: "
+            f"nmcompare: {len(bad)} of {len(rows)} assets are wrong or failed: "
             f"{cut(', '.join(bad), 300)}.",
             markup=False,
             soft_wrap=True,
@@ -358,14 +464,13 @@ def terminal_report(report: ValidationReport, verbose: bool = False) -> list[Tab
 
 
 def library_table(rows: list[dict], title: str) -> Table:
-    """The summary: one line per asset, its worst island and that island's likely cause."""
-    from nmcompare.present.validation import short_cause  # deferred: as in run
-
-    colours = {"agrees": "green", "disagrees": "red", "unchecked": "yellow", "error": "red"}
+    """The summary: one line per asset, its verdict, the checks that failed and the named
+    renderers that would shade it visibly off."""
+    colours = {"right": "green", "wrong": "red", "error": "red"}
     summary = Table(title=title)
-    for column in ("asset", "primitives", "islands", "verdict", "worst island p99",
-                   "likely cause", "coverage", "seconds"):  # fmt: skip
-        right = column in ("primitives", "islands", "coverage", "seconds")
+    for column in ("asset", "parts", "islands", "verdict", "failed checks", "renderers off",
+                   "checked", "seconds"):  # fmt: skip
+        right = column in ("parts", "islands", "checked", "seconds")
         summary.add_column(
             column,
             justify="right" if right else "left",
@@ -374,14 +479,14 @@ def library_table(rows: list[dict], title: str) -> Table:
         )
     for row in rows:
         colour = colours.get(row["verdict"], "white")
-        worst = row.get("worst")
+        failed = sorted({f"{f['check']} ({f['part']})" for f in row.get("failed") or []})
         summary.add_row(
             row["asset"],
             _count(row["primitives"]),
             _count(row["islands"]),
             f"[{colour}]{row['verdict']}[/{colour}]",
-            _worst(worst) if worst else "-",
-            _cause(row, short_cause),
+            "(see below)" if row["error"] else ", ".join(failed) or "-",
+            ", ".join(row.get("renderers_off") or []) or "-",
             _coverage(row["coverage"]),
             f"{row['seconds']:.1f}",
         )
@@ -392,30 +497,13 @@ def _count(value) -> str:
     return "-" if value is None else str(value)
 
 
-def _worst(worst: dict) -> str:
-    """primitive/island, its p99 angle, the mode it is worst in (the material: in the JSON)."""
-    mode = f" {worst['mode']}" if worst.get("mode") else ""
-    return f"{worst['primitive']}/{worst['island']} {worst['p99_deg']:.1f}°{mode}"
-
-
-def _cause(row: dict, short_cause) -> str:
-    if row["error"]:
-        return "(see below)"
-    if row.get("worst"):
-        return short_cause(row["worst"]["cause"])
-    missing = len(row.get("not_checked") or [])
-    return f"no normal map on {missing}" if missing else "-"
-
-
 def errors(rows: list[dict]) -> list[str]:
     """The error rows' sentences, for beneath the table."""
     return [f"{row['asset']}: {row['error']}" for row in rows if row["error"]]
 
 
 def _coverage(coverage) -> str:
+    """Triangles checked, the same percentage as a single asset's verdict line."""
     if not coverage:
         return "-"
-    text = f"{100 * coverage['triangles']:.0f}%"
-    if coverage.get("islands_unchecked"):
-        text += f", {coverage['islands_unchecked']} unseen"
-    return text
+    return f"{100 * coverage['triangles_checked']:.0f}%"

@@ -475,12 +475,12 @@ def assets_section(path: Path) -> dict:
         src = f"{path.name}#{n}"
         try:
             row = json.loads(line)
-            worst = row.get("worst") or {}
             coverage = row.get("coverage") or {}
             folder = path.parent / asset_id(str(row["asset"]))
             link = None
             if folder.is_dir():
                 link = folder.name + ("/index.html" if (folder / PAGE_NAME).is_file() else "/")
+            failed = row.get("failed") or []
             rows.append(
                 {
                     "asset": str(row["asset"]),
@@ -488,20 +488,12 @@ def assets_section(path: Path) -> dict:
                     "verdict": str(row["verdict"]),
                     "primitives": num(row.get("primitives"), src, pointer("primitives")),
                     "islands": num(row.get("islands"), src, pointer("islands")),
-                    "worst": (
-                        f"primitive {worst.get('primitive')} ({worst.get('material')}), "
-                        f"island {worst.get('island')}: {worst.get('cause')}"
-                        if worst
-                        else ""
-                    ),
-                    "worst_p99": num(worst.get("p99_deg"), src, pointer("worst", "p99_deg")),
+                    "failed": ", ".join(sorted({f"{f['check']} ({f['part']})" for f in failed})),
+                    "renderers_off": ", ".join(map(str, row.get("renderers_off") or [])),
                     "coverage": num(
-                        coverage.get("triangles"), src, pointer("coverage", "triangles")
-                    ),
-                    "unchecked": num(
-                        coverage.get("islands_unchecked"),
+                        coverage.get("triangles_checked"),
                         src,
-                        pointer("coverage", "islands_unchecked"),
+                        pointer("coverage", "triangles_checked"),
                     ),
                     "not_checked": ", ".join(map(str, row.get("not_checked") or [])),
                     "seconds": num(row.get("seconds"), src, pointer("seconds")),
