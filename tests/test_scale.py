@@ -110,14 +110,24 @@ CONCAVE = {
 }
 
 
+@pytest.fixture(params=["hull", "direct"])
+def convexity_path(request, monkeypatch):
+    """Each test below on both paths of `is_convex`: Qhull's climb, and the direct test that
+    small meshes take (`BRUTE_FORCE_ENTRIES`)."""
+    from nmcompare.core import meshes
+
+    monkeypatch.setattr(meshes, "BRUTE_FORCE_ENTRIES", 0 if request.param == "hull" else 1 << 40)
+    return request.param
+
+
 @pytest.mark.parametrize("name", CONVEX)
-def test_convex_meshes_are_convex(name):
+def test_convex_meshes_are_convex(name, convexity_path):
     mesh = CONVEX[name]()
     assert is_convex(mesh) and brute_force_is_convex(mesh)
 
 
 @pytest.mark.parametrize("name", CONCAVE)
-def test_concave_meshes_are_not_convex(name):
+def test_concave_meshes_are_not_convex(name, convexity_path):
     mesh = CONCAVE[name]()
     assert not is_convex(mesh) and not brute_force_is_convex(mesh)
 

@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import argparse
 import time
-
-from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-from rich.progress import Progress as Bar
-from rich.table import Table
+from typing import TYPE_CHECKING
 
 from nmcompare.cli.common import add_command, add_modes_argument, console, out_console, parse_modes
 from nmcompare.core.errors import UserError
+
+if TYPE_CHECKING:
+    from rich.table import Table
 
 
 def add_parser(sub) -> None:
@@ -89,6 +89,8 @@ def _fmt(value, digits=3) -> str:
 
 def terminal_tables(result) -> list:
     """rich Tables: equal time, equal error (and against the truth), references, tangents."""
+    from rich.table import Table  # rich is imported when a table is drawn
+
     from nmcompare.checks.bench import REF_RATIO  # deferred: loaded when the command runs
 
     out = []
@@ -148,6 +150,9 @@ class RichProgress:
     `nmcompare.checks.bench.Progress`)."""
 
     def __init__(self, console):
+        from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+        from rich.progress import Progress as Bar
+
         self.console = console
         self.bar = Bar(
             TextColumn("{task.description:<28}"),
@@ -195,6 +200,8 @@ def parse_plans(text: str) -> tuple[str, ...]:
 
 def truth_lights_table(data) -> Table:
     """Each mode against the relief, one light per visible face (`checks.truth_lights`)."""
+    from rich.table import Table  # rich is imported when a table is drawn
+
     from nmcompare.checks.truth_lights import cells  # deferred: loaded when the command runs
 
     w, h = data["size"]

@@ -12,13 +12,31 @@ import math
 import shutil
 from pathlib import Path
 
-from rich.console import Console
-
 from nmcompare.core.errors import UserError, cut
 
-console = Console(stderr=True, highlight=False)
+
+class LazyConsole:
+    """A rich Console made on first use: importing rich costs more than `nmcompare --help`
+    needs, and a command that fails on its arguments prints one line."""
+
+    def __init__(self, **options):
+        self.options = options
+        self.made = None
+
+    def __getattr__(self, name):
+        if self.made is None:
+            from rich.console import Console
+
+            options = dict(self.options)
+            if options.pop("wide", False):
+                options["width"] = max(120, shutil.get_terminal_size().columns)
+            self.made = Console(**options)
+        return getattr(self.made, name)
+
+
+console = LazyConsole(stderr=True, highlight=False)
 # Tables are read in logs too: never narrower than they need, even when not on a terminal.
-out_console = Console(highlight=False, width=max(120, shutil.get_terminal_size().columns))
+out_console = LazyConsole(highlight=False, wide=True)
 
 PLAN_OPTION = {
     "choices": ("auto", "full"),

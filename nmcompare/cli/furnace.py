@@ -4,10 +4,12 @@ derived value."""
 from __future__ import annotations
 
 import argparse
-
-from rich.table import Table
+from typing import TYPE_CHECKING
 
 from nmcompare.cli.common import console, out_console
+
+if TYPE_CHECKING:
+    from rich.table import Table
 
 
 def add_parser(sub) -> None:
@@ -53,6 +55,8 @@ def run(args: argparse.Namespace) -> int:
 
 def table(report) -> Table:
     """One row per map and mode: the mean, its standard error and the expected value."""
+    from rich.table import Table  # rich is imported when a table is drawn
+
     out = Table(
         title=f"nmcompare furnace{' --quick' if report.quick else ''}: {report.seconds:.0f} s"
     )

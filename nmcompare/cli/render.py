@@ -4,9 +4,9 @@ one PNG, committed together."""
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
 import numpy as np
-from rich.table import Table
 
 from nmcompare.cli.common import (
     PLAN_OPTION,
@@ -21,6 +21,9 @@ from nmcompare.cli.common import (
     print_notes,
     start_backend,
 )
+
+if TYPE_CHECKING:
+    from rich.table import Table
 
 
 def add_parser(sub) -> None:
@@ -96,6 +99,8 @@ def run(args: argparse.Namespace) -> None:
 
 def table(result) -> Table:
     """Per mode: seconds, mean radiance and non-finite pixels (and the geometry rendered)."""
+    from rich.table import Table  # rich is imported when a table is drawn
+
     name = result.config.scene.name
     out = Table(
         title=f"{name}: {result.spp} spp, plan {result.plan.name} "

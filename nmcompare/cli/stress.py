@@ -4,10 +4,12 @@ negative value."""
 from __future__ import annotations
 
 import argparse
-
-from rich.table import Table
+from typing import TYPE_CHECKING
 
 from nmcompare.cli.common import add_modes_argument, console, out_console
+
+if TYPE_CHECKING:
+    from rich.table import Table
 
 
 def add_parser(sub) -> None:
@@ -49,6 +51,8 @@ def run(args: argparse.Namespace) -> int:
 
 def table(report) -> Table:
     """One row per case and mode: non-finite, negative and fringe figures, seconds."""
+    from rich.table import Table  # rich is imported when a table is drawn
+
     out = Table(
         title=f"nmcompare stress{' --quick' if report.quick else ''}: {report.seconds:.0f} s"
     )

@@ -11,8 +11,6 @@ import types
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from rich.table import Table
-
 from nmcompare.cli.common import (
     add_asset_arguments,
     add_command,
@@ -26,6 +24,8 @@ from nmcompare.cli.common import (
 from nmcompare.core.errors import UserError, cut
 
 if TYPE_CHECKING:
+    from rich.table import Table
+
     from nmcompare.checks.validate import ValidationReport
 
 DEFAULT_TOLERANCE = 0.5  # degrees on the 99th percentile (`nmcompare.checks.validate`)
@@ -226,6 +226,8 @@ def verdict_lines(row: dict) -> list[str]:
 
 def checks_table(row: dict, detail: dict, verbose: bool) -> Table:
     """One row per check (per check and part with --verbose): status, figure, tolerance."""
+    from rich.table import Table  # rich is imported when a table is drawn
+
     colours = {"fail": "red", "pass": "green", "undecided": "yellow"}
     table = Table(title=f"{row['asset']}: asset checks (every triangle, no views)")
     for column in ("check", "part", "status", "figure", "tolerance", "failing islands"):
@@ -260,6 +262,8 @@ def checks_table(row: dict, detail: dict, verbose: bool) -> Table:
 
 def compat_table(row: dict, detail: dict) -> Table:
     """Renderer compatibility: per renderer, the islands it would shade visibly off."""
+    from rich.table import Table  # rich is imported when a table is drawn
+
     compat = detail["compatibility"]
     table = Table(
         title=f"renderer compatibility (texture space; visibly off: island p99 over "
@@ -287,6 +291,8 @@ def compat_table(row: dict, detail: dict) -> Table:
 
 def views_table(row: dict, views: dict) -> Table:
     """--verbose: the screen-space comparison per UV island, merged over the views."""
+    from rich.table import Table  # rich is imported when a table is drawn
+
     from nmcompare.present.validation import short_cause  # deferred: as in run
 
     modes = views["modes"]
@@ -384,6 +390,8 @@ def stats_row(name, s, tolerance) -> list[str]:
 
 def summary_table(report: ValidationReport) -> Table:
     """One row per mode: overall statistics and the verdict."""
+    from rich.table import Table  # rich is imported when a table is drawn
+
     head = ["", *STATS_HEAD, f"> {report.tolerance}°"]
     summary = Table(
         title=f"{report.scene}: shading normal vs raster reference "
@@ -406,6 +414,8 @@ def summary_table(report: ValidationReport) -> Table:
 
 def island_tables(report: ValidationReport) -> list[Table]:
     """Per mode, every object and UV island (`--verbose`)."""
+    from rich.table import Table  # rich is imported when a table is drawn
+
     tables = []
     for mode, r in report.modes.items():
         detail = Table(title=f"{mode}: per object and UV island")
@@ -423,6 +433,8 @@ def validation_tables(report: ValidationReport) -> list[Table]:
 
 
 def worst_table(report: ValidationReport, mode: str) -> Table:
+    from rich.table import Table  # rich is imported when a table is drawn
+
     from nmcompare.present.validation import short_cause, worst_islands  # deferred: as in run
 
     r = report.modes[mode]
@@ -466,6 +478,8 @@ def terminal_report(report: ValidationReport, verbose: bool = False) -> list[Tab
 def library_table(rows: list[dict], title: str) -> Table:
     """The summary: one line per asset, its verdict, the checks that failed and the named
     renderers that would shade it visibly off."""
+    from rich.table import Table  # rich is imported when a table is drawn
+
     colours = {"right": "green", "wrong": "red", "error": "red"}
     summary = Table(title=title)
     for column in ("asset", "parts", "islands", "verdict", "failed checks", "renderers off",

@@ -134,6 +134,12 @@ NEEDLE_AREA = 2e-12
 """Twice the area, relative to the squared extent, below which a face has no usable plane."""
 
 
+BRUTE_FORCE_ENTRIES = 1 << 16
+"""Vertices x face planes up to which `is_convex` tests every pair directly: a bounded
+amount of work (the lab's cube is 24 x 12), and no Qhull (importing scipy.spatial alone took
+0.4 s of a cube render's 3 s)."""
+
+
 def is_convex(mesh: Mesh, rel_tol: float = 1e-6) -> bool:
     """True when every vertex lies on or behind every face's plane (a convex shell, open or
     closed; a flat panel counts), within `rel_tol` times the mesh's largest extent.
@@ -142,6 +148,7 @@ def is_convex(mesh: Mesh, rel_tol: float = 1e-6) -> bool:
     reached at a vertex of the convex hull (scipy's Qhull). It is found by climbing the hull's
     vertex graph from the face's own corners (or the hull facet whose normal is nearest), so
     the cost is O(n log n) rather than vertices x faces, and the answer is the brute-force one.
+    Meshes of at most `BRUTE_FORCE_ENTRIES` vertex-plane pairs take the brute force itself.
     """
     positions = np.asarray(mesh.positions, dtype=np.float64)
     p = positions[mesh.faces]
@@ -159,6 +166,8 @@ def is_convex(mesh: Mesh, rel_tol: float = 1e-6) -> bool:
     if len(n) == 0:
         return True
     tol = rel_tol * extent
+    if len(positions) * len(n) <= BRUTE_FORCE_ENTRIES:  # small: every vertex, every plane
+        return _brute_heights_ok(positions, n, offsets, tol)
     if _quick_refutation(positions, mesh.faces[keep], n, offsets, tol):
         return False  # most concave meshes end here, before the hull is built
     hull = _hull(positions)  # over every vertex, used by a face or not, as the rule says
