@@ -28,9 +28,10 @@ import numpy as np
 
 from nmcompare.conventions import uv_area_sign
 
-__all__ = ["METHODS", "compute_tangents", "orthonormalize", "split_by_corner_tangents"]
+__all__ = ["BACKENDS", "METHODS", "compute_tangents", "orthonormalize", "split_by_corner_tangents"]
 
 METHODS = ("face", "vertex", "mikktspace")
+BACKENDS = ("compiled", "numpy")
 
 # Relative threshold below which a length, area or sum counts as zero. Rounding noise in
 # float64 is ~1e-16 relative, so 1e-9 keeps anything real and drops directions that
@@ -98,7 +99,12 @@ def _pow2_rescale(a: np.ndarray) -> np.ndarray:
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.einsum("ij,ij->i", a, b)
+    """Row dot products summed column by column, left to right: the order the compiled
+    kernels use (einsum's order depends on numpy's build and the CPU)."""
+    out = a[:, 0] * b[:, 0]
+    for k in range(1, a.shape[1]):
+        out += a[:, k] * b[:, k]
+    return out
 
 
 def _norm(a: np.ndarray) -> np.ndarray:
@@ -282,6 +288,11 @@ def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 _ADOPT_LAYERS = 32
+
+# The corner-angle function of the numpy reference. The compiled kernel calls libm's acos;
+# numpy's arccos may come from another library (SVML on AVX-512 machines) and differ in
+# the last bit, so the tests put libm's here to compare the two bit for bit.
+_arccos = np.arccos
 
 
 def _adopt_orientation(orient: np.ndarray, fa: np.ndarray, fb: np.ndarray) -> None:
@@ -548,7 +559,7 @@ def _tangents_mikktspace(p_orig, n_orig, uv_orig, p, n, uv, faces):
     cur = pc.reshape(-1, 3)
     v1, _ = _project_unit(prev - cur, nc)
     v2, _ = _project_unit(nxt - cur, nc)
-    angle = np.arccos(np.clip(_dot(v1, v2), -1.0, 1.0))
+    angle = _arccos(np.clip(_dot(v1, v2), -1.0, 1.0))
     wgt = np.where(good_c, angle, 0.0)
     lg = label[good_c]
     sums = np.stack(
@@ -590,10 +601,65 @@ def _tangents_mikktspace(p_orig, n_orig, uv_orig, p, n, uv, faces):
     return frames.reshape(nf, 3, 4)
 
 
+# ------------------------------------------------------------- the compiled kernels
+
+_KERNELS: list = []  # the imported extension module (or None), once looked for
+
+
+def _kernels():
+    """nmcompare's compiled kernels (nmcompare/_tangent_kernels.c), imported on first use
+    so that importing nmcompare or its CLI stays cheap; None, with a warning, where the
+    extension was not built (a source tree used without `pip install`)."""
+    if not _KERNELS:
+        import importlib
+
+        try:
+            _tangent_kernels = importlib.import_module("nmcompare._tangent_kernels")
+        except ImportError as exc:
+            import warnings
+
+            warnings.warn(
+                f"nmcompare's compiled tangent kernels are not built ({exc}); using the "
+                "numpy implementation, several times slower: reinstall nmcompare "
+                "(`pip install -e .` in a source checkout) to build them",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+            _tangent_kernels = None
+        _KERNELS.append(_tangent_kernels)
+    return _KERNELS[0]
+
+
+def _tangents_mikktspace_compiled(p_orig, n_orig, uv_orig, faces):
+    """`_tangents_mikktspace` in C (nmcompare/_tangent_kernels.c), power-of-two rescale and
+    unit normals included: the same steps, in the same IEEE float32 and float64
+    operations and the same order, with hashing and bucketing where numpy sorts, so that
+    it costs about what mikktspace.c costs and grows linearly.
+
+    Why a C extension: it builds with the C compiler and Python headers a stock machine
+    has (`pip install`, or a platform wheel from `pip wheel .` where no compiler is
+    wanted), needs no JIT and so has no first-call compile cost to cache, loads no second
+    LLVM beside Dr.Jit's, and its import costs microseconds. It reads and writes the
+    arrays through the buffer protocol only (no numpy C API, so no numpy build pin).
+
+    Equal to the numpy reference up to the corner angle, its one libm call (acos; numpy's
+    arccos may use another library, such as SVML on AVX-512 machines): bit for bit when
+    the reference is given libm's acos, and otherwise to float32 rounding with equal
+    signs (tests/test_mikktspace_compiled.py).
+    """
+    out = np.empty((len(faces), 3, 4), dtype=np.float32)
+    arrays = [np.ascontiguousarray(a, dtype=np.float64) for a in (p_orig, n_orig, uv_orig)]
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    _kernels().mikktspace(len(arrays[0]), len(faces), *arrays, faces, out)
+    return out
+
+
 # ------------------------------------------------------------------------------- public
 
 
-def compute_tangents(positions, normals, uvs, faces, method: str = "mikktspace") -> np.ndarray:
+def compute_tangents(
+    positions, normals, uvs, faces, method: str = "mikktspace", backend: str = "compiled"
+) -> np.ndarray:
     """Per-corner tangents (F, 3, 4) float32 of a triangle mesh: (T.xyz, w), B = w N x T.
 
     positions (V, 3), normals (V, 3), uvs (V, 2) in the OpenGL convention (origin
@@ -653,34 +719,50 @@ def compute_tangents(positions, normals, uvs, faces, method: str = "mikktspace")
         slivers or cancelling tangents, exactly opposite ones included.
         Non-manifold edges are paired like MikkTSpace (k-th with k-th in face order), so
         there, as in MikkTSpace, face order matters.
+
+    `backend` picks the implementation of `mikktspace` (`face` and `vertex` are numpy
+    only): "compiled" (the default) runs nmcompare's C kernel (`nmcompare._tangent_kernels`,
+    see `_tangents_mikktspace_compiled`), "numpy" the vectorised numpy reference it is
+    tested against. Where the extension was not built, "compiled" warns and uses numpy.
     """
     if method not in METHODS:
         raise ValueError(f"unknown tangent method {method!r}, expected one of {METHODS}")
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown tangent backend {backend!r}, expected one of {BACKENDS}")
     p0, n0, uv0, f = _validate(positions, normals, uvs, faces)
     if len(f) == 0:
         return np.zeros((0, 3, 4), dtype=np.float32)
-    p, uv, n = _pow2_rescale(p0), _pow2_rescale(uv0), _unit_rows(n0)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        if method == "face":
-            out = _tangents_face(p, n, uv, f)
-        elif method == "vertex":
-            out = _tangents_vertex(p, n, uv, f)
-        else:
-            out = _tangents_mikktspace(p0, n0, uv0, p, n, uv, f)
+    if method == "mikktspace" and backend == "compiled" and _kernels() is not None:
+        out = _tangents_mikktspace_compiled(p0, n0, uv0, f)
+    else:
+        p, uv, n = _pow2_rescale(p0), _pow2_rescale(uv0), _unit_rows(n0)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            if method == "face":
+                out = _tangents_face(p, n, uv, f)
+            elif method == "vertex":
+                out = _tangents_vertex(p, n, uv, f)
+            else:
+                out = _tangents_mikktspace(p0, n0, uv0, p, n, uv, f)
     if not np.isfinite(out).all():  # cannot happen by construction; refuse to hand it out
         raise AssertionError("compute_tangents produced a non-finite tangent")
     return out
 
 
-def split_by_corner_tangents(positions, normals, uvs, faces, corner_tangents):
+def split_by_corner_tangents(
+    positions, normals, uvs, faces, corner_tangents, backend: str = "compiled"
+):
     """Per-vertex arrays that reproduce per-corner frames exactly.
 
     Renderers interpolate per-vertex attributes, so a vertex whose corners carry different
     tangents (xyz or w, compared bit for bit with -0.0 == 0.0) is duplicated, once per
     distinct tangent; a vertex whose corners agree stays shared. Returns (positions,
     normals, uvs, tangents (V', 4) float32, faces (F, 3) uint32); new vertices are ordered
-    by original vertex index, vertices no face uses are dropped.
+    by original vertex index, then by the tangents' bits, vertices no face uses are
+    dropped. `backend` as in `compute_tangents`: "compiled" buckets corners by vertex in
+    C, "numpy" sorts them (the reference; both give the same arrays).
     """
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown tangent backend {backend!r}, expected one of {BACKENDS}")
     _, _, _, f = _validate(positions, normals, uvs, faces)
     ct = np.asarray(corner_tangents, dtype=np.float32)
     if ct.shape != (len(f), 3, 4):
@@ -691,21 +773,27 @@ def split_by_corner_tangents(positions, normals, uvs, faces, corner_tangents):
         raise ValueError(f"corner_tangents[{bad // 3}, {bad % 3}] is not finite")
     vid = f.ravel()
     bits = np.ascontiguousarray(flat).view(np.uint32)
-    order = np.lexsort((bits[:, 3], bits[:, 2], bits[:, 1], bits[:, 0], vid))
-    sv, sb = vid[order], bits[order]
-    new = np.ones(len(order), dtype=bool)
-    new[1:] = (sv[1:] != sv[:-1]) | (sb[1:] != sb[:-1]).any(axis=1)
-    ids = np.cumsum(new) - 1
-    new_index = np.empty(len(order), dtype=np.int64)
-    new_index[order] = ids
-    src = sv[new]
-    pos_in = np.asarray(positions)
-    nrm_in = np.asarray(normals)
-    uv_in = np.asarray(uvs)
+    kernels = _kernels() if backend == "compiled" else None
+    if kernels is not None:
+        new_index = np.empty(len(vid), dtype=np.uint32)
+        src = np.empty(len(vid), dtype=np.int64)
+        tan = np.empty((len(vid), 4), dtype=np.uint32)
+        count = kernels.split(len(np.asarray(positions)), len(vid), vid, bits, new_index, src, tan)
+        src, tan = src[:count], tan[:count].view(np.float32)
+    else:
+        order = np.lexsort((bits[:, 3], bits[:, 2], bits[:, 1], bits[:, 0], vid))
+        sv, sb = vid[order], bits[order]
+        new = np.ones(len(order), dtype=bool)
+        new[1:] = (sv[1:] != sv[:-1]) | (sb[1:] != sb[:-1]).any(axis=1)
+        ids = np.cumsum(new) - 1
+        new_index = np.empty(len(order), dtype=np.int64)
+        new_index[order] = ids
+        new_index = new_index.astype(np.uint32)
+        src, tan = sv[new], flat[order][new]
     return (
-        pos_in[src].copy(),
-        nrm_in[src].copy(),
-        uv_in[src].copy(),
-        flat[order][new].copy(),
-        new_index.reshape(-1, 3).astype(np.uint32),
+        np.asarray(positions)[src],
+        np.asarray(normals)[src],
+        np.asarray(uvs)[src],
+        np.ascontiguousarray(tan),
+        new_index.reshape(-1, 3),
     )
