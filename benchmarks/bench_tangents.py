@@ -152,13 +152,16 @@ def c_tangents(dll: ctypes.CDLL, pos, nrm, uv, faces):
     return run
 
 
-def median_time(fn, repeat: int) -> float:
-    times = []
+def median_time(fn, repeat: int) -> tuple[float, float]:
+    """Median wall and median CPU seconds of this thread (the CPU time is less disturbed
+    by other processes on a shared machine; every implementation here is one thread)."""
+    wall, cpu = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.thread_time() - c0)
+    return statistics.median(wall), statistics.median(cpu)
 
 
 def angles_to(ref: np.ndarray, ours: np.ndarray) -> dict:
@@ -177,25 +180,26 @@ def angles_to(ref: np.ndarray, ours: np.ndarray) -> dict:
 
 COLD = """
 import sys, time
-import numpy as np
 sys.path.insert(0, {bench!r})
 from bench_tangents import mirrored_uv_sphere
 from nmcompare.tangents import compute_tangents
 mesh = mirrored_uv_sphere({rings}, {segments})
-t = time.perf_counter()
-compute_tangents(*mesh, {method!r}, backend={backend!r})
-print(time.perf_counter() - t)
+t, c = time.perf_counter(), time.thread_time()
+compute_tangents(*mesh, "mikktspace", backend={backend!r})
+print(time.perf_counter() - t, time.thread_time() - c)
 """
 
 
-def cold_time(rings, segments, method, backend) -> float:
-    """First call in a fresh process (the mesh is made before the clock starts)."""
+def cold_time(rings, segments, backend) -> tuple[float, float]:
+    """Wall and CPU seconds of the first call in a fresh process: the compiled kernels
+    are imported inside the timed call (nothing is compiled at run time; there is no JIT
+    cache to warm); the mesh is made before the clock starts."""
     code = COLD.format(
-        bench=str(Path(__file__).parent), rings=rings, segments=segments, method=method,
-        backend=backend,
-    )  # fmt: skip
+        bench=str(Path(__file__).parent), rings=rings, segments=segments, backend=backend
+    )
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True)
-    return float(out.stdout.strip().splitlines()[-1])
+    wall, cpu = out.stdout.strip().splitlines()[-1].split()
+    return float(wall), float(cpu)
 
 
 def main() -> None:
@@ -206,8 +210,10 @@ def main() -> None:
     parser.add_argument("--cold", action="store_true", help="also time first calls")
     args = parser.parse_args()
     sizes = [tuple(int(x) for x in s.split("x")) for s in args.sizes.split(",")]
-    print(f"load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f}; "
-          f"median of {args.repeat} runs after one warm-up; seconds")  # fmt: skip
+    print(
+        f"load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f}; median of "
+        f"{args.repeat} runs after one warm-up; wall seconds (CPU seconds of the thread)"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         dll = build_c(args.c_source, Path(tmp)) if args.c_source else None
         rows = []
@@ -222,37 +228,43 @@ def main() -> None:
             }
             if dll is not None:
                 runs["mikktspace.c"] = c_tangents(dll, *mesh)
-            row = {"triangles": nf}
+            row = {"triangles": nf, "wall": {}, "cpu": {}}
+            if args.cold:
+                for name, be in (("mikktspace", "compiled"), ("mikktspace numpy", "numpy")):
+                    row["wall"][name + " cold"], row["cpu"][name + " cold"] = cold_time(
+                        rings, segments, be
+                    )
             for name, fn in runs.items():
                 fn()  # warm-up
-                row[name] = median_time(fn, args.repeat)
-                if args.cold and name in ("mikktspace", "mikktspace numpy"):
-                    be = "numpy" if "numpy" in name else "compiled"
-                    row[name + " cold"] = cold_time(rings, segments, "mikktspace", be)
-            if dll is not None:
-                ref = runs["mikktspace.c"]().copy()
-                row["vs C"] = angles_to(ref, compute_tangents(*mesh))
+                row["wall"][name], row["cpu"][name] = median_time(fn, args.repeat)
             rows.append(row)
-            cells = ", ".join(f"{k} {v:.3f}" for k, v in row.items() if isinstance(v, float))
+            cells = ", ".join(
+                f"{k} {row['wall'][k]:.3f} ({row['cpu'][k]:.3f})" for k in row["wall"]
+            )
             print(f"{nf} triangles: {cells}")
-            if "vs C" in row:
-                d = row["vs C"]
+            if dll is not None:
+                d = angles_to(runs["mikktspace.c"]().copy(), compute_tangents(*mesh))
                 print(
                     f"  compiled vs mikktspace.c: max angle {d['max']:.3g} rad, 99.9% under "
                     f"{d['p999']:.3g} rad, {100 * d['over_1e-3']:.4f}% of corners over 1e-3 "
                     f"rad, signs differ at {100 * d['sign']:.4f}%"
                 )
-        if dll is not None:
-            for row in rows:
+        for clock in ("wall", "cpu"):
+            if dll is not None:
+                for row in rows:
+                    t = row[clock]
+                    print(
+                        f"{clock}: {row['triangles']} triangles: compiled / C = "
+                        f"{t['mikktspace'] / t['mikktspace.c']:.2f}, numpy / C = "
+                        f"{t['mikktspace numpy'] / t['mikktspace.c']:.2f}"
+                    )
+            if len(rows) >= 2:
+                a, b = rows[0][clock], rows[-1][clock]
+                growth = ", ".join(f"{k} {b[k] / a[k]:.2f}x" for k in a)
                 print(
-                    f"{row['triangles']} triangles: compiled / C = "
-                    f"{row['mikktspace'] / row['mikktspace.c']:.2f}, numpy / C = "
-                    f"{row['mikktspace numpy'] / row['mikktspace.c']:.2f}"
+                    f"{clock}: growth {rows[0]['triangles']} -> {rows[-1]['triangles']} "
+                    f"triangles: {growth}"
                 )
-        if len(rows) >= 2:
-            a, b = rows[0], rows[-1]
-            growth = ", ".join(f"{k} {b[k] / a[k]:.2f}x" for k in a if isinstance(a[k], float))
-            print(f"growth {a['triangles']} -> {b['triangles']} triangles: {growth}")
     print(f"load average after: {os.getloadavg()[0]:.2f}")
 
 

@@ -27,6 +27,9 @@
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
+#ifdef __linux__
+#include <sys/mman.h>
+#endif
 
 #if !defined(FLT_EVAL_METHOD) || FLT_EVAL_METHOD != 0
 #error "float arithmetic must be evaluated in its own precision (FLT_EVAL_METHOD 0)"
@@ -37,9 +40,25 @@
 
 typedef int32_t ix; /* vertex, face, corner and group indices */
 
+/* Large arrays ask Linux for transparent huge pages: a 1M-triangle mesh allocates some
+ * 200 MB, and faulting that in 4 KiB pages costs more than the hash table. */
+static void *big_alloc(size_t bytes)
+{
+#ifdef MADV_HUGEPAGE
+    if (bytes >= ((size_t)4 << 20)) {
+        void *ptr = NULL;
+        if (posix_memalign(&ptr, (size_t)2 << 20, bytes) != 0)
+            return NULL;
+        madvise(ptr, bytes, MADV_HUGEPAGE);
+        return ptr;
+    }
+#endif
+    return malloc(bytes);
+}
+
 #define ALLOC(ptr, count)                                                                  \
     do {                                                                                   \
-        (ptr) = malloc((size_t)((count) > 0 ? (count) : 1) * sizeof(*(ptr)));              \
+        (ptr) = big_alloc((size_t)((count) > 0 ? (count) : 1) * sizeof(*(ptr)));           \
         if (!(ptr))                                                                        \
             goto oom;                                                                      \
     } while (0)
@@ -175,10 +194,14 @@ static ix weld(ix nv, const double *p, const double *n, const double *uv, ix *wv
     while (size < 2 * (size_t)nv)
         size <<= 1;
     size_t mask = size - 1;
-    uint64_t *slot = calloc(size, sizeof(uint64_t)); /* (tag << 32) | (vertex + 1); 0 empty */
-    if (!slot)
+    uint64_t *slot = big_alloc(size * sizeof(uint64_t)); /* (tag << 32) | (vertex + 1) */
+    uint64_t *hash = big_alloc((size_t)(nv > 0 ? nv : 1) * sizeof(uint64_t));
+    if (!slot || !hash) {
+        free(slot);
+        free(hash);
         return -1;
-    ix count = 0;
+    }
+    memset(slot, 0, size * sizeof(uint64_t)); /* 0: empty */
     for (ix v = 0; v < nv; v++) {
         double vals[8] = {p[3 * v] + 0.0,  p[3 * v + 1] + 0.0,  p[3 * v + 2] + 0.0,
                           n[3 * v] + 0.0,  n[3 * v + 1] + 0.0,  n[3 * v + 2] + 0.0,
@@ -188,7 +211,15 @@ static ix weld(ix nv, const double *p, const double *n, const double *uv, ix *wv
             memcpy(&word, &vals[k], sizeof(word));
             h = mix64(h ^ word);
         }
-        uint64_t tag = h >> 32;
+        hash[v] = h;
+    }
+    ix count = 0;
+    for (ix v = 0; v < nv; v++) {
+#if defined(__GNUC__)
+        if (v + 16 < nv) /* the table is random access: fetch ahead */
+            __builtin_prefetch(&slot[(size_t)hash[v + 16] & mask]);
+#endif
+        uint64_t h = hash[v], tag = h >> 32;
         size_t s = (size_t)h & mask;
         for (;;) {
             uint64_t e = slot[s];
@@ -206,6 +237,7 @@ static ix weld(ix nv, const double *p, const double *n, const double *uv, ix *wv
         }
     }
     free(slot);
+    free(hash);
     return count;
 }
 
@@ -444,15 +476,91 @@ static int subgroup_corrections(gcorner_t *g, ix m, const double *nunit, double 
 
 /* Per-mesh arrays the corner terms read. */
 typedef struct {
-    const double *p, *n; /* rescaled positions, unit normals */
-    const ix *fc;        /* faces */
-    const double *tdir;  /* per face: vOs with the sign of the UV area folded in */
-    const float *dirs32; /* per face: float32 unit vOs, vOt (mikktspace.c's InitTriInfo) */
-    const float *n32;    /* per vertex: float32 normal as mikktspace.c sees it */
+    const double *p, *uv, *n; /* rescaled positions and UVs, unit normals */
+    const ix *fc;             /* faces */
+    const float *n32;         /* per vertex: float32 normal as mikktspace.c sees it */
 } mesh_t;
 
+/* A face's float64 UV derivative terms (tangents._face_terms): e1, e2, d1, d2, the
+ * doubled signed UV area, vos and vot. */
+typedef struct {
+    double e1[3], e2[3], d1[2], d2[2], area, vos[3], vot[3];
+} face_t;
+
+static inline void face_terms(const mesh_t *M, ix f, face_t *F)
+{
+    const ix *fv = M->fc + 3 * (size_t)f;
+    const double *a0 = M->p + 3 * (size_t)fv[0], *a1 = M->p + 3 * (size_t)fv[1],
+                 *a2 = M->p + 3 * (size_t)fv[2];
+    const double *t0 = M->uv + 2 * (size_t)fv[0], *t1 = M->uv + 2 * (size_t)fv[1],
+                 *t2 = M->uv + 2 * (size_t)fv[2];
+    for (int k = 0; k < 3; k++) {
+        F->e1[k] = a1[k] - a0[k];
+        F->e2[k] = a2[k] - a0[k];
+    }
+    for (int k = 0; k < 2; k++) {
+        F->d1[k] = t1[k] - t0[k];
+        F->d2[k] = t2[k] - t0[k];
+    }
+    F->area = F->d1[0] * F->d2[1] - F->d2[0] * F->d1[1];
+    for (int k = 0; k < 3; k++) {
+        F->vos[k] = F->d2[1] * F->e1[k] - F->d1[1] * F->e2[k];
+        F->vot[k] = F->d1[0] * F->e2[k] - F->d2[0] * F->e1[k];
+    }
+}
+
+/* Per good face what its corners need: tdir (vos with the sign of the UV area folded in)
+ * and the float32 unit vOs, vOt of mikktspace.c's InitTriInfo (tangents._f32_face_dirs). */
+typedef struct {
+    double tdir[3];
+    float dirs[6];
+} facedir_t;
+
+static inline void face_dirs(const mesh_t *M, ix f, facedir_t *D)
+{
+    face_t F;
+    face_terms(M, f, &F);
+    double sign = F.area > 0 ? 1.0 : -1.0;
+    for (int k = 0; k < 3; k++)
+        D->tdir[k] = F.vos[k] * sign;
+
+    const ix *fv = M->fc + 3 * (size_t)f;
+    float v1[3], v2[3], v3[3], w1[2], w2[2], w3[2];
+    for (int k = 0; k < 3; k++) {
+        v1[k] = (float)M->p[3 * (size_t)fv[0] + k];
+        v2[k] = (float)M->p[3 * (size_t)fv[1] + k];
+        v3[k] = (float)M->p[3 * (size_t)fv[2] + k];
+    }
+    for (int k = 0; k < 2; k++) {
+        w1[k] = (float)M->uv[2 * (size_t)fv[0] + k];
+        w2[k] = (float)M->uv[2 * (size_t)fv[1] + k];
+        w3[k] = (float)M->uv[2 * (size_t)fv[2] + k];
+    }
+    float t21x = w2[0] - w1[0], t21y = w2[1] - w1[1];
+    float t31x = w3[0] - w1[0], t31y = w3[1] - w1[1];
+    float fd1[3], fd2[3], fos[3], fot[3];
+    for (int k = 0; k < 3; k++) {
+        fd1[k] = v2[k] - v1[k];
+        fd2[k] = v3[k] - v1[k];
+    }
+    float farea = t21x * t31y - t21y * t31x;
+    float fs = farea > 0 ? 1.0f : -1.0f;
+    for (int k = 0; k < 3; k++) {
+        fos[k] = t31y * fd1[k] - t21y * fd2[k];
+        fot[k] = (-t31x) * fd1[k] + t21x * fd2[k];
+    }
+    for (int which = 0; which < 2; which++) {
+        const float *v = which ? fot : fos;
+        float length = sqrtf(fdot3(v, v));
+        int nz = length > FLT_MIN;
+        float scale = fs / (nz ? length : 1.0f);
+        for (int k = 0; k < 3; k++)
+            D->dirs[3 * which + k] = nz ? scale * v[k] : 0.0f;
+    }
+}
+
 /* What a good corner adds to its group: projected tangent, corner angle, float32 dirs. */
-static inline void corner_terms(const mesh_t *M, ix c, gcorner_t *e)
+static inline void corner_terms(const mesh_t *M, ix c, const facedir_t *D, gcorner_t *e)
 {
     ix f = c / 3, j = c % 3, v = M->fc[c];
     const double *nc = M->n + 3 * (size_t)v;
@@ -464,27 +572,38 @@ static inline void corner_terms(const mesh_t *M, ix c, gcorner_t *e)
         dp[k] = prev[k] - cur[k];
         dn[k] = nxt[k] - cur[k];
     }
-    project_unit(M->tdir + 3 * (size_t)f, nc, e->contrib);
+    project_unit(D->tdir, nc, e->contrib);
     project_unit(dp, nc, u1);
     project_unit(dn, nc, u2);
     double cosine = dot3(u1, u2);
     cosine = cosine < -1.0 ? -1.0 : (cosine > 1.0 ? 1.0 : cosine);
     e->wgt = acos(cosine);
-    const float *d = M->dirs32 + 6 * (size_t)f;
     const float *nn = M->n32 + 3 * (size_t)v;
-    f32_project(d, nn, e->a);
-    f32_project(d + 3, nn, e->b);
+    f32_project(D->dirs, nn, e->a);
+    f32_project(D->dirs + 3, nn, e->b);
     memcpy(e->bits, e->a, 3 * sizeof(float));
     memcpy(e->bits + 3, e->b, 3 * sizeof(float));
     e->corner = c;
 }
 
-/* No two of m float32 unit vectors summing to s can be opposite (float32 dot <= -1, so
- * that pair sums to at most 1.1e-3 in length) when |s| exceeds what m - 2 of them and
- * such a pair could reach: the cheap test that spares almost every group the search. */
-static inline int none_opposite(const double *s, ix m)
+/* A group's running sums (one cache line): angle-weighted projected tangents (xyz,
+ * weight), the float32 directions a and b summed in float32, its number of good corners. */
+typedef struct {
+    double s[4];
+    float ab[6];
+    ix count;
+} group_t;
+
+/* No two of m float32 unit vectors whose float32 sum is s can be opposite (float32 dot
+ * <= -1, so that pair sums to at most 1.1e-3 in length) when |s| exceeds what m - 2 of
+ * them and such a pair could reach, plus the rounding of the float32 sum (at most
+ * m * m * 2^-24 per coordinate): the cheap test that spares almost every group the
+ * search. */
+static inline int none_opposite(const float *s, ix m)
 {
-    return norm3(s) > (m - 2) * (1.0 + 1e-6) + 2e-3;
+    double v[3] = {s[0], s[1], s[2]};
+    double mm = (double)m * (double)m;
+    return norm3(v) > (m - 2) * (1.0 + 1e-6) + 2e-3 + 1.1e-7 * mm;
 }
 
 /* tangents._tangents_mikktspace. Returns 0, or -1 when out of memory. */
@@ -494,12 +613,12 @@ static int mikktspace(ix nv, ix nf, const double *p0, const double *n0, const do
     const ix nc3 = 3 * nf;
     int status = -1;
 
-    double *p = NULL, *uv = NULL, *n = NULL, *tdir = NULL, *gs = NULL, *gab = NULL;
-    double *left = NULL, *corr = NULL;
-    float *dirs32 = NULL, *n32 = NULL;
+    double *p = NULL, *uv = NULL, *n = NULL, *left = NULL, *corr = NULL;
+    float *n32 = NULL;
+    group_t *grp = NULL;
     ix *fc = NULL, *wv = NULL, *wid = NULL, *offs = NULL, *cnt = NULL, *h1 = NULL, *h2 = NULL;
-    ix *foffs = NULL, *fadj = NULL, *frontier = NULL, *cand = NULL, *parent = NULL;
-    ix *gid = NULL, *gcnt = NULL, *fgoffs = NULL, *fgmem = NULL, *fgof = NULL;
+    ix *foffs = NULL, *fadj = NULL, *cand = NULL, *parent = NULL;
+    ix *gid = NULL, *fgoffs = NULL, *fgmem = NULL, *fgof = NULL;
     ix *corr_slot = NULL, *first_live = NULL, *fill = NULL;
     int64_t *rsum = NULL;
     edge_t *he = NULL;
@@ -531,13 +650,12 @@ static int mikktspace(ix nv, ix nf, const double *p0, const double *n0, const do
     free(wv);
     wv = NULL;
 
-    /* Per face: degeneracy, the float64 terms (tangents._face_terms), orientation, and
-     * the float32 directions (tangents._f32_face_dirs). */
+    /* Per face: degeneracy and, from the float64 terms (tangents._face_terms), whether
+     * it is good and its orientation. */
+    mesh_t M = {p, uv, n, fc, NULL};
     ALLOC(degen, nf);
     ALLOC(good, nf);
     ALLOC(orient, nf);
-    ALLOC(tdir, 3 * (size_t)nf);
-    ALLOC(dirs32, 6 * (size_t)nf);
     for (ix f = 0; f < nf; f++) {
         const ix *fv = fc + 3 * (size_t)f;
         const double *q0 = p0 + 3 * (size_t)fv[0], *q1 = p0 + 3 * (size_t)fv[1],
@@ -546,65 +664,14 @@ static int mikktspace(ix nv, ix nf, const double *p0, const double *n0, const do
         int d02 = q0[0] == q2[0] && q0[1] == q2[1] && q0[2] == q2[2];
         int d12 = q1[0] == q2[0] && q1[1] == q2[1] && q1[2] == q2[2];
         degen[f] = d01 || d02 || d12;
-
-        const double *a0 = p + 3 * (size_t)fv[0], *a1 = p + 3 * (size_t)fv[1],
-                     *a2 = p + 3 * (size_t)fv[2];
-        const double *t0 = uv + 2 * (size_t)fv[0], *t1 = uv + 2 * (size_t)fv[1],
-                     *t2 = uv + 2 * (size_t)fv[2];
-        double e1[3] = {a1[0] - a0[0], a1[1] - a0[1], a1[2] - a0[2]};
-        double e2[3] = {a2[0] - a0[0], a2[1] - a0[1], a2[2] - a0[2]};
-        double d1[2] = {t1[0] - t0[0], t1[1] - t0[1]};
-        double d2[2] = {t2[0] - t0[0], t2[1] - t0[1]};
-        double area = d1[0] * d2[1] - d2[0] * d1[1];
-        int area_ok = fabs(area) > REL_EPS * norm2(d1) * norm2(d2);
-        double *s = tdir + 3 * (size_t)f;
-        double t[3];
-        for (int k = 0; k < 3; k++) {
-            s[k] = d2[1] * e1[k] - d1[1] * e2[k];
-            t[k] = d1[0] * e2[k] - d2[0] * e1[k];
-        }
-        double le1 = norm3(e1), le2 = norm3(e2);
-        int vos_ok = norm3(s) > REL_EPS * (fabs(d2[1]) * le1 + fabs(d1[1]) * le2);
-        int vot_ok = norm3(t) > REL_EPS * (fabs(d1[0]) * le2 + fabs(d2[0]) * le1);
+        face_t F;
+        face_terms(&M, f, &F);
+        int area_ok = fabs(F.area) > REL_EPS * norm2(F.d1) * norm2(F.d2);
+        double le1 = norm3(F.e1), le2 = norm3(F.e2);
+        int vos_ok = norm3(F.vos) > REL_EPS * (fabs(F.d2[1]) * le1 + fabs(F.d1[1]) * le2);
+        int vot_ok = norm3(F.vot) > REL_EPS * (fabs(F.d1[0]) * le2 + fabs(F.d2[0]) * le1);
         good[f] = area_ok && vos_ok && vot_ok && !degen[f];
-        orient[f] = good[f] ? (area > 0 ? 1 : -1) : 0;
-        double sign = area > 0 ? 1.0 : -1.0;
-        for (int k = 0; k < 3; k++)
-            s[k] = s[k] * sign;
-
-        float v1[3], v2[3], v3[3], w1[2], w2[2], w3[2];
-        for (int k = 0; k < 3; k++) {
-            v1[k] = (float)a0[k];
-            v2[k] = (float)a1[k];
-            v3[k] = (float)a2[k];
-        }
-        for (int k = 0; k < 2; k++) {
-            w1[k] = (float)t0[k];
-            w2[k] = (float)t1[k];
-            w3[k] = (float)t2[k];
-        }
-        float t21x = w2[0] - w1[0], t21y = w2[1] - w1[1];
-        float t31x = w3[0] - w1[0], t31y = w3[1] - w1[1];
-        float fd1[3], fd2[3], fos[3], fot[3];
-        for (int k = 0; k < 3; k++) {
-            fd1[k] = v2[k] - v1[k];
-            fd2[k] = v3[k] - v1[k];
-        }
-        float farea = t21x * t31y - t21y * t31x;
-        float fs = farea > 0 ? 1.0f : -1.0f;
-        for (int k = 0; k < 3; k++) {
-            fos[k] = t31y * fd1[k] - t21y * fd2[k];
-            fot[k] = (-t31x) * fd1[k] + t21x * fd2[k];
-        }
-        float *dst = dirs32 + 6 * (size_t)f;
-        for (int which = 0; which < 2; which++) {
-            const float *v = which ? fot : fos;
-            float length = sqrtf(fdot3(v, v));
-            int nz = length > FLT_MIN;
-            float scale = fs / (nz ? length : 1.0f);
-            for (int k = 0; k < 3; k++)
-                dst[3 * which + k] = nz ? scale * v[k] : 0.0f;
-        }
+        orient[f] = good[f] ? (F.area > 0 ? 1 : -1) : 0;
     }
 
     /* Float32 normals as mikktspace.c sees them (tangents._f32_inputs). */
@@ -615,6 +682,7 @@ static int mikktspace(ix nv, ix nf, const double *p0, const double *n0, const do
         for (int k = 0; k < 3; k++)
             n32[3 * (size_t)v + k] = (float)src[k];
     }
+    M.n32 = n32;
 
     /* Pair half-edges a->b with b->a across welded edges, non-degenerate faces only
      * (tangents._pair_half_edges): bucket by the smaller welded end, sort each bucket by
@@ -675,107 +743,106 @@ static int mikktspace(ix nv, ix nf, const double *p0, const double *n0, const do
     free(offs);
     offs = NULL;
 
-    /* Face adjacency (one entry per pair, both ways) for orientation adoption. */
-    ALLOC(foffs, (size_t)nf + 1);
-    memset(foffs, 0, ((size_t)nf + 1) * sizeof(ix));
-    for (ix k = 0; k < npairs; k++) {
-        foffs[h1[k] / 3 + 1]++;
-        foffs[h2[k] / 3 + 1]++;
-    }
-    for (ix f = 0; f < nf; f++)
-        foffs[f + 1] += foffs[f];
-    ALLOC(fadj, 2 * (size_t)npairs);
-    ALLOC(fill, nf);
-    memcpy(fill, foffs, (size_t)nf * sizeof(ix));
-    for (ix k = 0; k < npairs; k++) {
-        ix fa = h1[k] / 3, fb = h2[k] / 3;
-        fadj[fill[fa]++] = fb;
-        fadj[fill[fb]++] = fa;
-    }
-    free(fill);
-    fill = NULL;
-
     /* tangents._adopt_orientation: breadth first from the oriented faces, each reached
-     * face takes the majority of its oriented neighbours (+1 on ties), layer by layer. */
-    ALLOC(frontier, nf);
-    ALLOC(cand, nf);
-    ALLOC(newo, nf);
-    ALLOC(mark, nf);
-    memset(mark, 0, (size_t)nf);
-    ix nfront = 0;
+     * face takes the majority of its oriented neighbours (+1 on ties), layer by layer;
+     * only the unoriented (non-degenerate) faces and their neighbours take part. */
+    ix nun = 0;
     for (ix f = 0; f < nf; f++)
-        if (orient[f] != 0)
-            frontier[nfront++] = f;
-    int exhausted = 0;
-    for (int layer = 0; layer < ADOPT_LAYERS; layer++) {
+        nun += orient[f] == 0 && !degen[f];
+    if (nun > 0) {
+        ALLOC(foffs, (size_t)nf + 1);
+        memset(foffs, 0, ((size_t)nf + 1) * sizeof(ix));
+        for (ix k = 0; k < npairs; k++) {
+            ix fa = h1[k] / 3, fb = h2[k] / 3;
+            foffs[fa + 1] += orient[fa] == 0;
+            foffs[fb + 1] += orient[fb] == 0;
+        }
+        for (ix f = 0; f < nf; f++)
+            foffs[f + 1] += foffs[f];
+        ALLOC(fadj, foffs[nf]);
+        ALLOC(fill, nf);
+        memcpy(fill, foffs, (size_t)nf * sizeof(ix));
+        for (ix k = 0; k < npairs; k++) {
+            ix fa = h1[k] / 3, fb = h2[k] / 3;
+            if (orient[fa] == 0)
+                fadj[fill[fa]++] = fb;
+            if (orient[fb] == 0)
+                fadj[fill[fb]++] = fa;
+        }
+        free(fill);
+        fill = NULL;
+        ALLOC(cand, nun); /* the faces still unoriented */
+        ALLOC(newo, nun);
         ix ncand = 0;
-        for (ix i = 0; i < nfront; i++) {
-            ix f = frontier[i];
-            for (ix e = foffs[f]; e < foffs[f + 1]; e++) {
-                ix g = fadj[e];
-                if (orient[g] == 0 && !mark[g]) {
-                    mark[g] = 1;
-                    cand[ncand++] = g;
+        for (ix f = 0; f < nf; f++)
+            if (orient[f] == 0 && !degen[f])
+                cand[ncand++] = f;
+        int exhausted = 0;
+        for (int layer = 0; layer < ADOPT_LAYERS && !exhausted; layer++) {
+            int reached_any = 0;
+            for (ix i = 0; i < ncand; i++) {
+                ix g = cand[i];
+                int64_t s = 0;
+                int reached = 0;
+                for (ix e = foffs[g]; e < foffs[g + 1]; e++) {
+                    s += orient[fadj[e]];
+                    reached |= orient[fadj[e]] != 0;
                 }
+                newo[i] = reached ? (s >= 0 ? 1 : -1) : 0;
+                reached_any |= reached;
             }
+            if (!reached_any) {
+                exhausted = 1;
+                break;
+            }
+            ix kept = 0;
+            for (ix i = 0; i < ncand; i++) {
+                orient[cand[i]] = newo[i];
+                if (newo[i] == 0)
+                    cand[kept++] = cand[i];
+            }
+            ncand = kept;
         }
-        if (ncand == 0) {
-            exhausted = 1;
-            break;
-        }
-        for (ix i = 0; i < ncand; i++) {
-            int64_t s = 0;
-            for (ix e = foffs[cand[i]]; e < foffs[cand[i] + 1]; e++)
-                s += orient[fadj[e]];
-            newo[i] = s >= 0 ? 1 : -1;
-        }
-        for (ix i = 0; i < ncand; i++) {
-            orient[cand[i]] = newo[i];
-            mark[cand[i]] = 0;
-        }
-        memcpy(frontier, cand, (size_t)ncand * sizeof(ix));
-        nfront = ncand;
-    }
-    if (!exhausted) {
-        /* Past the layers, each remaining connected region of unoriented faces takes the
-         * majority of the oriented faces around it, in one step. */
-        ALLOC(parent, nf);
-        ALLOC(rsum, nf);
-        for (ix f = 0; f < nf; f++) {
-            parent[f] = f;
-            rsum[f] = 0;
-        }
-        for (ix f = 0; f < nf; f++)
-            if (orient[f] == 0)
-                for (ix e = foffs[f]; e < foffs[f + 1]; e++)
+        if (!exhausted && ncand > 0) {
+            /* Past the layers, each remaining connected region of unoriented faces takes
+             * the majority of the oriented faces around it, in one step. */
+            ALLOC(parent, nf);
+            ALLOC(rsum, nf);
+            ALLOC(mark, nf);
+            for (ix i = 0; i < ncand; i++) {
+                parent[cand[i]] = cand[i];
+                rsum[cand[i]] = 0;
+                mark[cand[i]] = 0;
+            }
+            for (ix i = 0; i < ncand; i++)
+                for (ix e = foffs[cand[i]]; e < foffs[cand[i] + 1]; e++)
                     if (orient[fadj[e]] == 0)
-                        uf_union(parent, f, fadj[e]);
-        for (ix f = 0; f < nf; f++)
-            if (orient[f] == 0)
-                for (ix e = foffs[f]; e < foffs[f + 1]; e++)
+                        uf_union(parent, cand[i], fadj[e]);
+            for (ix i = 0; i < ncand; i++)
+                for (ix e = foffs[cand[i]]; e < foffs[cand[i] + 1]; e++)
                     if (orient[fadj[e]] != 0) {
-                        ix r = uf_find(parent, f);
+                        ix r = uf_find(parent, cand[i]);
                         rsum[r] += orient[fadj[e]];
                         mark[r] = 1;
                     }
-        for (ix f = 0; f < nf; f++)
-            newo[f] = orient[f] == 0 && mark[uf_find(parent, f)]
-                          ? (rsum[uf_find(parent, f)] >= 0 ? 1 : -1)
-                          : orient[f];
-        memcpy(orient, newo, (size_t)nf);
-        free(rsum);
-        rsum = NULL;
-        free(parent);
-        parent = NULL;
+            for (ix i = 0; i < ncand; i++) {
+                ix r = uf_find(parent, cand[i]);
+                newo[i] = mark[r] ? (rsum[r] >= 0 ? 1 : -1) : 0;
+            }
+            for (ix i = 0; i < ncand; i++)
+                orient[cand[i]] = newo[i];
+            free(rsum);
+            rsum = NULL;
+            free(parent);
+            parent = NULL;
+        }
+        free(cand);
+        cand = NULL;
+        free(fadj);
+        fadj = NULL;
+        free(foffs);
+        foffs = NULL;
     }
-    free(frontier);
-    frontier = NULL;
-    free(cand);
-    cand = NULL;
-    free(fadj);
-    fadj = NULL;
-    free(foffs);
-    foffs = NULL;
 
     /* Corners round one welded vertex whose faces share an edge there and have the same
      * orientation form one group (connected components); dense group ids. */
@@ -793,39 +860,41 @@ static int mikktspace(ix nv, ix nf, const double *p0, const double *n0, const do
     h1 = NULL;
     free(h2);
     h2 = NULL;
-    ALLOC(gid, nc3);
-    for (ix c = 0; c < nc3; c++) {
-        ix r = uf_find(parent, c);
-        gid[c] = r == c ? ng++ : gid[r]; /* the root is a group's smallest corner */
-    }
-    free(parent);
+    /* Dense group ids in place: union-find links a larger root under a smaller one, so
+     * each corner's parent is itself (a new group) or an earlier corner of its group,
+     * whose id is already known; ids are stored as -(id + 1) until decoded. */
+    gid = parent;
     parent = NULL;
+    for (ix c = 0; c < nc3; c++) {
+        ix y = gid[c];
+        gid[c] = y == c ? -(ng++) - 1 : gid[y];
+    }
+    for (ix c = 0; c < nc3; c++)
+        gid[c] = -gid[c] - 1;
 
     /* Pass over good corners in order: each group's angle-weighted sum of projected
      * tangents (as numpy's bincount sums: corner order) and the sums of its float32
      * directions for the cheap test. */
-    mesh_t M = {p, n, fc, tdir, dirs32, n32};
-    ALLOC(gs, 4 * (size_t)ng);
-    ALLOC(gab, 6 * (size_t)ng);
-    ALLOC(gcnt, ng);
-    memset(gs, 0, 4 * (size_t)ng * sizeof(double));
-    memset(gab, 0, 6 * (size_t)ng * sizeof(double));
-    memset(gcnt, 0, (size_t)ng * sizeof(ix));
-    for (ix c = 0; c < nc3; c++) {
-        if (!good[c / 3])
+    ALLOC(grp, ng);
+    memset(grp, 0, (size_t)ng * sizeof(group_t));
+    for (ix f = 0; f < nf; f++) {
+        if (!good[f])
             continue;
-        gcorner_t e;
-        corner_terms(&M, c, &e);
-        ix g = gid[c];
-        double *S = gs + 4 * (size_t)g, *T = gab + 6 * (size_t)g;
-        for (int k = 0; k < 3; k++)
-            S[k] += e.contrib[k] * e.wgt;
-        S[3] += e.wgt;
-        for (int k = 0; k < 3; k++) {
-            T[k] += e.a[k];
-            T[3 + k] += e.b[k];
+        facedir_t D;
+        face_dirs(&M, f, &D);
+        for (ix c = 3 * f; c < 3 * f + 3; c++) {
+            gcorner_t e;
+            corner_terms(&M, c, &D, &e);
+            group_t *G = grp + gid[c];
+            for (int k = 0; k < 3; k++)
+                G->s[k] += e.contrib[k] * e.wgt;
+            G->s[3] += e.wgt;
+            for (int k = 0; k < 3; k++) {
+                G->ab[k] += e.a[k];
+                G->ab[3 + k] += e.b[k];
+            }
+            G->count++;
         }
-        gcnt[g]++;
     }
 
     /* Groups where two directions could be opposite: their good corners, group by
@@ -834,17 +903,14 @@ static int mikktspace(ix nv, ix nf, const double *p0, const double *n0, const do
     ALLOC(fgof, ng); /* flagged group number, or -1 */
     for (ix g = 0; g < ng; g++) {
         fgof[g] = -1;
-        ix m = gcnt[g];
-        if (m >= 2 && !(none_opposite(gab + 6 * (size_t)g, m) &&
-                        none_opposite(gab + 6 * (size_t)g + 3, m))) {
+        ix m = grp[g].count;
+        if (m >= 2 && !(none_opposite(grp[g].ab, m) && none_opposite(grp[g].ab + 3, m))) {
             fgof[g] = nflag++;
             nfc += m;
             if (m > maxm)
                 maxm = m;
         }
     }
-    free(gab);
-    gab = NULL;
     if (nflag > 0) {
         ALLOC(fgoffs, (size_t)nflag + 1);
         ALLOC(fgmem, nfc);
@@ -855,7 +921,7 @@ static int mikktspace(ix nv, ix nf, const double *p0, const double *n0, const do
         fgoffs[0] = 0;
         for (ix g = 0, k = 0; g < ng; g++)
             if (fgof[g] >= 0) {
-                fgoffs[k + 1] = fgoffs[k] + gcnt[g];
+                fgoffs[k + 1] = fgoffs[k] + grp[g].count;
                 k++;
             }
         ALLOC(fill, nflag);
@@ -870,8 +936,11 @@ static int mikktspace(ix nv, ix nf, const double *p0, const double *n0, const do
         for (ix k = 0; k < nflag; k++) {
             ix m = fgoffs[k + 1] - fgoffs[k];
             const ix *members = fgmem + fgoffs[k];
-            for (ix i = 0; i < m; i++)
-                corner_terms(&M, members[i], &gbuf[i]);
+            for (ix i = 0; i < m; i++) {
+                facedir_t D;
+                face_dirs(&M, members[i] / 3, &D);
+                corner_terms(&M, members[i], &D, &gbuf[i]);
+            }
             if (subgroup_corrections(gbuf, m, n + 3 * (size_t)fc[members[0]], left) < 0)
                 goto oom;
             for (ix i = 0; i < m; i++) {
@@ -888,12 +957,11 @@ static int mikktspace(ix nv, ix nf, const double *p0, const double *n0, const do
     for (ix c = 0; c < nc3; c++) {
         if (degen[c / 3])
             continue;
-        ix g = gid[c];
-        const double *S = gs + 4 * (size_t)g;
+        const group_t *G = grp + gid[c];
         const double *L = corr_slot && corr_slot[c] >= 0 ? corr + 4 * (size_t)corr_slot[c] : none;
-        double t[3] = {S[0] - L[0], S[1] - L[1], S[2] - L[2]};
-        double weight = S[3] - L[3];
-        int valid = gcnt[g] > 0 && norm3(t) > REL_EPS * weight;
+        double t[3] = {G->s[0] - L[0], G->s[1] - L[1], G->s[2] - L[2]};
+        double weight = G->s[3] - L[3];
+        int valid = G->count > 0 && norm3(t) > REL_EPS * weight;
         finalize(t, n + 3 * (size_t)fc[c], (double)orient[c / 3], valid, out + 4 * (size_t)c);
     }
 
@@ -921,13 +989,10 @@ oom:
     free(p);
     free(uv);
     free(n);
-    free(tdir);
-    free(gs);
-    free(gab);
     free(left);
     free(corr);
-    free(dirs32);
     free(n32);
+    free(grp);
     free(fc);
     free(wv);
     free(wid);
@@ -937,11 +1002,9 @@ oom:
     free(h2);
     free(foffs);
     free(fadj);
-    free(frontier);
     free(cand);
     free(parent);
     free(gid);
-    free(gcnt);
     free(fgoffs);
     free(fgmem);
     free(fgof);

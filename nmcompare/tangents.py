@@ -2,10 +2,20 @@
 
 The comparison needs the frame the lab's shader implies (`face`), the classic per-vertex
 average (`vertex`, Lengyel 2001) and the frame baking tools and glTF viewers use
-(`mikktspace`, the results of mmikk/MikkTSpace, vectorised here; its C code is not copied).
+(`mikktspace`, the results of mmikk/MikkTSpace; its C code is not copied).
 All three return per-corner tangents (F, 3, 4) float32 following `nmcompare.conventions`:
 xyz is unit length and orthogonal to the corner's normal, w is exactly +1 or -1 and the
 bitangent is `w * cross(N, T)`.
+
+`mikktspace` and `split_by_corner_tangents` run as nmcompare's own C code by default
+(nmcompare/_tangent_kernels.c, imported on first use); vectorised numpy versions of both
+stay here as the reference the C code is tested against (`backend="numpy"`). Why C and not
+numba: the extension builds with what a stock machine has (a C compiler and Python's
+headers; `pip wheel .` gives a platform wheel for machines without one), it has no JIT
+compile to pay on first use or to cache, it loads no second LLVM beside Dr.Jit's, and it
+imports in microseconds. On a 1M-triangle mesh the numpy version spends its time in sorts
+(argsort, unique, lexsort) and float64 temporaries; the C code hashes and buckets instead
+and walks corners in order, about mikktspace.c's cost or less (benchmarks/bench_tangents.py).
 
 Robustness rules shared by every method:
 
@@ -43,6 +53,8 @@ _REL_EPS = 1e-9
 
 
 def _check_finite(name: str, a: np.ndarray) -> None:
+    if np.isfinite(a).all():  # the common case, without a per-row pass
+        return
     bad = ~np.isfinite(a).all(axis=1)
     if bad.any():
         raise ValueError(f"{name}[{int(np.flatnonzero(bad)[0])}] is not finite")
