@@ -643,16 +643,11 @@ def _kernels():
 
 
 def _tangents_mikktspace_compiled(p_orig, n_orig, uv_orig, faces):
-    """`_tangents_mikktspace` in C (nmcompare/_tangent_kernels.c), power-of-two rescale and
-    unit normals included: the same steps, in the same IEEE float32 and float64
-    operations and the same order, with hashing and bucketing where numpy sorts, so that
-    it costs about what mikktspace.c costs and grows linearly.
-
-    Why a C extension: it builds with the C compiler and Python headers a stock machine
-    has (`pip install`, or a platform wheel from `pip wheel .` where no compiler is
-    wanted), needs no JIT and so has no first-call compile cost to cache, loads no second
-    LLVM beside Dr.Jit's, and its import costs microseconds. It reads and writes the
-    arrays through the buffer protocol only (no numpy C API, so no numpy build pin).
+    """`_tangents_mikktspace` in C (nmcompare/_tangent_kernels.c, why C: see the module
+    docstring), power-of-two rescale and unit normals included: the same steps in the
+    same IEEE float32 and float64 operations and order, with hashing and bucketing where
+    numpy sorts, so that its cost grows linearly. The arrays go through the buffer
+    protocol only (no numpy C API, so no numpy build pin).
 
     Equal to the numpy reference up to the corner angle, its one libm call (acos; numpy's
     arccos may use another library, such as SVML on AVX-512 machines): bit for bit when
@@ -791,7 +786,7 @@ def split_by_corner_tangents(
         src = np.empty(len(vid), dtype=np.int64)
         tan = np.empty((len(vid), 4), dtype=np.uint32)
         count = kernels.split(len(np.asarray(positions)), len(vid), vid, bits, new_index, src, tan)
-        src, tan = src[:count], tan[:count].view(np.float32)
+        src, tan = src[:count], tan[:count].view(np.float32).copy()  # not the 3F buffer
     else:
         order = np.lexsort((bits[:, 3], bits[:, 2], bits[:, 1], bits[:, 0], vid))
         sv, sb = vid[order], bits[order]
