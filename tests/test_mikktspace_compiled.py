@@ -133,6 +133,20 @@ def cylinder_seam(segments=8):
     return p, n, uv, np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
 
 
+def non_manifold_book():
+    """Six triangles on one welded edge (0, 1), three running 0 -> 1 (one of them twice)
+    and three 1 -> 0, all of one UV orientation: MikkTSpace pairs the k-th 0 -> 1
+    half-edge with the k-th 1 -> 0 in face order, and the pairs decide the groups."""
+    p = np.array(
+        [[0, 0, 0], [0, 1, 0], [1, 0.5, 0], [-1, 0.5, 0.2], [0.2, 0.5, 1], [0.3, 0.5, -1],
+         [-0.4, 0.7, 0.6]]
+    )  # fmt: skip
+    n = np.tile([0.0, 0.0, 1.0], (7, 1))
+    uv = np.array([[0, 0], [0, 1], [1, 0.5], [-0.8, 0.4], [0.5, 0.9], [-0.2, 0.6], [-0.5, 0.3]])
+    f = np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4], [1, 0, 5], [0, 1, 2], [1, 0, 6]])
+    return p, n, uv, f
+
+
 def zero_uv_face_rounded():
     """Face 2's UVs collinear up to rounding (area 1.4e-17, not 0): zero to the relative
     test, not to an absolute one."""
@@ -197,6 +211,7 @@ CASES = {
     "polar_fan": polar_fan,
     "polar_fan_long_normals": lambda: polar_fan(normal_length=1.0009),
     "cylinder_seam": cylinder_seam,
+    "non_manifold_book": non_manifold_book,
     "zero_uv_face_rounded": zero_uv_face_rounded,
     "parallel_to_normal": parallel_quad,
     "zero_normal": lambda: with_zero_normal(quad()),
