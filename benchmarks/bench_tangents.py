@@ -1,12 +1,14 @@
 """Time the tangent methods on mirrored UV spheres, and MikkTSpace against its C original.
 
-Run: `.venv/bin/python benchmarks/bench_tangents.py [--sizes 200x250,632x791] [--repeat 5]
+Run: `.venv/bin/python benchmarks/bench_tangents.py [--sizes 200x250,632x792] [--repeat 5]
 [--c-source PATH/mikktspace.c] [--cold]`.
 
 For each sphere (rings x segments, 2 * rings * segments triangles; the defaults are 100k
-and 1M triangles) prints the median wall time of `face`, `vertex`, `mikktspace` on the
-compiled backend and `mikktspace` on the numpy backend, each called from float64 arrays
-as nmcompare calls them (input checks included).
+and 1M triangles; keep segments even, or the mirror line at longitude pi falls inside a
+column of faces and folds their UVs) prints the median wall time (and CPU time of the
+thread) of `face`, `vertex`, `mikktspace` on the compiled backend and `mikktspace` on the
+numpy backend, each called from float64 arrays as nmcompare calls them (input checks
+included).
 
 `--c-source` compiles the given mikktspace.c (mmikk/MikkTSpace; not shipped with
 nmcompare, bring your own copy) with a small driver of this script's own (DRIVER) by
@@ -16,8 +18,9 @@ the type of its interface) and MikkTSpace welds them itself. Only the C call is 
 (the float32 copies are made beforehand). It also prints how far nmcompare's tangents are
 from C's: the angle between them per corner and the share of corners whose sign differs.
 
-`--cold` also times each implementation's first call in a fresh Python process (import
-of nmcompare and of the compiled kernels included in the process, not in the time).
+`--cold` also times each backend's first call in a fresh Python process: nmcompare is
+imported before the clock starts, the compiled kernels are imported inside the timed call
+(they load on first use); nothing is compiled at run time, so there is no cache to warm.
 """
 
 from __future__ import annotations
@@ -204,7 +207,7 @@ def cold_time(rings, segments, backend) -> tuple[float, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", default="200x250,632x791", help="RINGSxSEGMENTS,...")
+    parser.add_argument("--sizes", default="200x250,632x792", help="RINGSxSEGMENTS,...")
     parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--c-source", type=Path, help="mikktspace.c to build and compare")
     parser.add_argument("--cold", action="store_true", help="also time first calls")
