@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: render test lint bench textures clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml setup.py nmcompare/core/_tangent_kernels.c
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[dev]'
