@@ -95,6 +95,20 @@ def check_tolerance(tolerance: float) -> None:
         )
 
 
+def load_scene(args):
+    """The command's scene: a YAML file or a packaged scene's name, or a mesh file (then
+    with the asset flags); the asset modules load only for a mesh file."""
+    from nmcompare.io.materials import ASSET_SUFFIXES  # deferred: as the module says
+
+    if Path(args.config).suffix.lower() in ASSET_SUFFIXES:
+        from nmcompare.assets.asset import config_for_asset  # deferred: mesh files only
+
+        return config_for_asset(Path(args.config), options_from(args))
+    from nmcompare.scene.config import load_config  # deferred: the schema imports pydantic
+
+    return load_config(args.config)
+
+
 def check_spp(spp) -> None:
     """`--spp`: a whole number of samples per pixel in 1..MAX_SPP."""
     from nmcompare.scene.config import MAX_SPP  # deferred: the schema imports pydantic

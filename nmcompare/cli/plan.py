@@ -8,7 +8,7 @@ from pathlib import Path
 from nmcompare.cli.common import (
     PLAN_OPTION,
     add_modes_argument,
-    options_from,
+    load_scene,
     out_console,
     parse_modes,
 )
@@ -29,11 +29,10 @@ def add_parser(sub) -> None:
 
 def run(args: argparse.Namespace) -> None:
     """Print the effect plan's decisions for a scene, each with its reason."""
-    from nmcompare.assets.asset import load_scene  # deferred: loaded when the command runs
-    from nmcompare.rendering.plan import make_plan  # deferred: as above
+    from nmcompare.rendering.plan import make_plan  # deferred: loaded when the command runs
     from nmcompare.scene.prepare import prepare_objects  # deferred: as above
 
-    cfg = load_scene(args.config, options_from(args))  # a scene file or a mesh file
+    cfg = load_scene(args)  # a scene file or a mesh file
     mode_list = parse_modes(args.modes, args.config)
     plan = make_plan(cfg, prepare_objects(cfg), mode_list, args.plan)
     for line in plan.lines():

@@ -15,7 +15,7 @@ from nmcompare.cli.common import (
     add_modes_argument,
     check_spp,
     console,
-    options_from,
+    load_scene,
     out_console,
     parse_modes,
     print_notes,
@@ -43,14 +43,13 @@ def add_parser(sub) -> None:
 
 def run(args: argparse.Namespace) -> None:
     """Render every shading mode; write OUT/<name>.exr (all layers) and OUT/<name>.png."""
-    from nmcompare.assets.asset import load_scene  # deferred: loaded when the command runs
-    from nmcompare.io import outputs  # deferred: as above
+    from nmcompare.io import outputs  # deferred: loaded when the command runs
     from nmcompare.present.render_files import stage_outputs  # deferred: as above
     from nmcompare.rendering.renderer import render as render_modes  # deferred: as above
     from nmcompare.scene.prepare import prepare_objects  # deferred: as above
 
     config, spp = args.config, args.spp
-    cfg = load_scene(config, options_from(args))  # a scene file or a mesh file
+    cfg = load_scene(args)  # a scene file or a mesh file
     print_notes(cfg)
     mode_list = parse_modes(args.modes, config)
     check_spp(spp)
