@@ -191,6 +191,17 @@ def test_sampler_decision(write_scene):
     assert make_plan(panel, prepare_objects(panel)).sampler == "independent"
 
 
+@pytest.mark.parametrize("spp", [1, 2, 3, 4, 5, 8, 16, 32, 64, 100])
+def test_the_planned_sampler_renders_the_spp_asked_for(write_scene, spp):
+    """Whatever sampler the plan picks, Mitsuba takes `spp` samples per pixel from it
+    (Mitsuba's ldsampler rounds 1 and 2 up to 4, and 8 up to 16): the spp recorded in the
+    EXR is the spp rendered."""
+    config = load_config(write_scene(scene_dict()))
+    plan = make_plan(config, prepare_objects(config), spp=spp)
+    sampler = mi.load_dict(plan.sampler_dict(spp))
+    assert sampler.sample_count() == spp, plan.sampler
+
+
 def test_lune_formula():
     """(1 / pi) * integral over H(n_g) of max(0, n_s . w) dw = (1 + n_s . n_g) / 2, n_s
     below the geometric horizon included: the quadrature to 1e-10 and, independently, a

@@ -63,17 +63,19 @@ def sampler_decision(analytic: bool, spp: int, pixels: int, command: str) -> tup
     left is the pixel footprint (texture and edges), where a scrambled low-discrepancy
     sampler lowers the error at equal spp (a different seed is a different scramble, so
     seeds stay independent). Mitsuba 3.9's `ldsampler` rounds a sample count up to a
-    power of 4, so it is taken only where every render pass (`budget.plan_passes`) has
-    one; `nmcompare bench` keeps `independent`, whose error its model (RMSE ~ 1 /
-    sqrt(spp), the reference sized from the 1-spp variance) describes."""
+    power of 4 of at least 4 (1 spp renders 4), so it is taken only where every render
+    pass (`budget.plan_passes`) has one, and the spp recorded is the spp rendered;
+    `nmcompare bench` keeps `independent`, whose error its model (RMSE ~ 1 / sqrt(spp), the
+    reference sized from the 1-spp variance) describes."""
 
     if not analytic:
         return "independent", "Mitsuba's path: bounces of many dimensions"
     if command == "bench":
         return "independent", "bench's error model assumes independent samples"
     passes = plan_passes(pixels, spp)
-    if passes.extra or not _power_of_4(passes.base):
-        return "independent", f"{spp} spp is not a power of 4 per pass (ldsampler rounds up)"
+    if passes.extra or not _power_of_4(passes.base) or passes.base < 4:
+        return "independent", f"{spp} spp is not a power of 4 of 4 or more per pass (ldsampler "
+        "would round it up)"
     return LOW_DISCREPANCY, f"the pixel footprint is all that is left; {MEASURED}"
 
 
