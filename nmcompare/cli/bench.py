@@ -161,7 +161,7 @@ class RichProgress:
             TimeElapsedColumn(),
             TextColumn("left"),
             TimeRemainingColumn(),
-            console=console,
+            console=console.real() if hasattr(console, "real") else console,
             transient=True,
         )
         self.task = self.bar.add_task("bench", total=0)

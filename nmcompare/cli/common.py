@@ -23,7 +23,8 @@ class LazyConsole:
         self.options = options
         self.made = None
 
-    def __getattr__(self, name):
+    def real(self):
+        """The rich Console itself (what rich's own classes need)."""
         if self.made is None:
             from rich.console import Console
 
@@ -31,7 +32,10 @@ class LazyConsole:
             if options.pop("wide", False):
                 options["width"] = max(120, shutil.get_terminal_size().columns)
             self.made = Console(**options)
-        return getattr(self.made, name)
+        return self.made
+
+    def __getattr__(self, name):
+        return getattr(self.real(), name)
 
 
 console = LazyConsole(stderr=True, highlight=False)
