@@ -208,12 +208,14 @@ def validate_asset(path: Path, out_dir: Path, options: AssetOptions = AssetOptio
     out_dir : str or Path
         The output folder.
     options : AssetOptions
-        Views, tangents, normal convention, tolerance, size and modes.
+        Views, tangents, normal convention, tolerances, size, modes and the renderers
+        whose compatibility counts toward the verdict.
 
     Returns
     -------
     dict
-        The asset's summary row (plain JSON types): its verdict, worst island and coverage.
+        The asset's summary row (plain JSON types): its verdict ("right" or "wrong"), the
+        failed checks with their fix, each renderer's islands visibly off, coverage, seconds.
     """
     return validate_and_write(Path(path), Path(out_dir), options)[0]
 

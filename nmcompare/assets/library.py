@@ -473,8 +473,8 @@ def validate_library(
     Returns
     -------
     list of dict
-        One row per asset, sorted by asset: its verdict, worst island, coverage, seconds,
-        or its error sentence.
+        One row per asset, sorted by asset: its verdict, failed checks, renderers off,
+        coverage, seconds, or its error sentence.
     """
     check_limits(jobs, timeout_s, memory_gib)
     assets = discover(paths)
