@@ -363,7 +363,7 @@ def test_gltf_negative_indices_do_not_wrap_around(tmp_path):
 
 
 def test_gltf_accessor_without_data_cannot_ask_for_gigabytes(tmp_path):
-    doc = gltf_doc(count=1 << 28)
+    doc = gltf_doc(count=1 << 20)
     del doc["accessors"][0]["bufferView"]
     mesh_error(write_gltf(tmp_path, doc), "no bufferView")
 
@@ -371,7 +371,9 @@ def test_gltf_accessor_without_data_cannot_ask_for_gigabytes(tmp_path):
 def test_gltf_node_tree_cannot_multiply_exponentially(tmp_path):
     doc = gltf_doc()
     doc["nodes"] = [{"children": [i + 1, i + 1]} for i in range(20)] + [{"mesh": 0}]
-    mesh_error(write_gltf(tmp_path, doc), "more than 65536 times")
+    mesh_error(write_gltf(tmp_path, doc), "nodes[0].children lists nodes[1] twice")
+    doc["nodes"] = [{"children": list(range(1, 65538))}] + [{"mesh": 0}] * 65537
+    mesh_error(write_gltf(tmp_path, doc), "places meshes more than 65536 times")
 
 
 def test_glb_with_infinite_count_is_a_sentence(tmp_path):

@@ -499,14 +499,6 @@ def test_utf8_bom_does_not_hide_the_first_obj_line(tmp_path):
     np.testing.assert_array_equal(mesh.positions[0], [5, 5, 5])
 
 
-def test_khr_texture_transform_is_refused(tmp_path):
-    path = _panel_gltf(tmp_path, lambda d: d.setdefault("extensionsUsed", []).append(
-        "KHR_texture_transform"
-    ))  # fmt: skip
-    with pytest.raises(UserError, match="KHR_texture_transform"):
-        load_mesh_file(path, "x")
-
-
 def test_attribute_count_mismatch_is_a_user_error(tmp_path):
     def shorten(doc):
         uv = doc["meshes"][0]["primitives"][0]["attributes"]["TEXCOORD_0"]

@@ -1,250 +1,430 @@
 """glTF 2.0 (.gltf and .glb): meshes, node transforms, supplied tangents and materials,
 read into `RawMesh` and `PartMaterial` records; see `nmcompare.io.mesh_files` (vertices,
 UVs, the V flip, tangents) and `nmcompare.io.materials` (what a material gives) for the
-rules written down once."""
+rules written down once.
+
+The file comes from a stranger, so the reader is bounded before it works:
+- the JSON's nesting depth is scanned before it is parsed (`gltf_json`);
+- every value is type-checked where it is read, and a refusal names its JSON path;
+- the node graph must be what glTF says it is, trees (one parent per node, scenes list
+  roots), so a walk visits each node once, with caps on visits, depth and mesh instances;
+- buffers are read lazily, only the ranges accessors and images use (`gltf_buffers`), after
+  the memory the mesh will take is estimated from the accessors' counts.
+
+Extensions read: KHR_mesh_quantization (integer attributes, normalised or not),
+KHR_texture_transform (`nmcompare.io.texture_transform`: the mesh's UVs are the normal
+map's transformed UVs, so tangents computed from them follow the transform) and
+KHR_draco_mesh_compression (`nmcompare.io.draco`, with the optional DracoPy).
+"""
 
 from __future__ import annotations
 
-import json
-import struct
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from nmcompare.core.errors import cut, quote
+from nmcompare.core import budget
+from nmcompare.core.errors import quote
 from nmcompare.core.meshes import transformed_tangents
-from nmcompare.io import inputs
-from nmcompare.io.parsed import BadFile, BadMaterial, PartMaterial, RawMesh, cached
+from nmcompare.io import draco, inputs
+from nmcompare.io import gltf_json as J
+from nmcompare.io import texture_transform as tt
+from nmcompare.io.gltf_buffers import Buffer, buffers, read_document
+from nmcompare.io.parsed import BadFile, BadMaterial, PartMaterial, RawMesh, Unsupported, cached
 
 GLTF_DEFAULT_ALBEDO = (1.0, 1.0, 1.0)
 _MIME_SUFFIX = {"image/png": ".png", "image/jpeg": ".jpg"}
 
-_GLTF_COMPONENTS = {5120: "i1", 5121: "u1", 5122: "i2", 5123: "u2", 5125: "u4", 5126: "f4"}
-_GLTF_WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
-_SUPPORTED_REQUIRED = {"KHR_mesh_quantization"}
-
+_COMPONENTS = {5120: "i1", 5121: "u1", 5122: "i2", 5123: "u2", 5125: "u4", 5126: "f4"}
+_WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
+_READ_EXTENSIONS = {"KHR_mesh_quantization", tt.EXTENSION, draco.EXTENSION}
 
 _MAX_ACCESSOR_COUNT = 1 << 28  # a quarter billion elements: beyond any mesh we can render
 _MAX_VERTICES = 1 << 28  # over all primitives and instances together
 _MAX_NODE_DEPTH = 1000  # node hierarchies (skeletons included) are far shallower
-_MAX_INSTANCES = 1 << 16  # a node tree sharing children can otherwise multiply exponentially
-_MAX_BYTES = 1 << 62  # byte offsets and lengths
-
-
-def _int(value, what: str, hi: int = _MAX_BYTES, lo: int = 0) -> int:
-    """A JSON integer in lo..hi: JSON gives floats (1.5, 1e400 = Infinity, NaN), bools and
-    strings as well, which `int()` would round, overflow on, or take as 0/1."""
-    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise BadFile(f"{what} is {quote(value)}, not an integer in {lo}..{hi}")
-    return value
-
-
-def _item(seq, index, what: str):
-    """seq[index] for a JSON index: a whole number in range (no negative indexing)."""
-    if not isinstance(seq, list):
-        raise BadFile(f"{what} refers to a missing or malformed list")
-    if not seq:
-        raise BadFile(f"{what} is {quote(index)}, but the list it indexes is empty")
-    return seq[_int(index, what, len(seq) - 1)]
-
+_MAX_NODE_VISITS = 1 << 20  # nodes walked in the scene's trees
+_MAX_INSTANCES = 1 << 16  # meshes placed by nodes
 
 _ATTRIBUTE_WIDTH = {"POSITION": 3, "NORMAL": 3, "TANGENT": 4, "TEXCOORD": 2}
 
 
-def _glb_chunks(data: bytes) -> tuple[dict, bytes | None]:
-    if data[:4] != b"glTF":
-        raise BadFile("no 'glTF' magic at the start")
-    if len(data) < 20:
-        raise BadFile("the file is too short")
-    version, length = struct.unpack_from("<II", data, 4)
-    if version != 2:
-        raise BadFile(f"GLB version {version}, only version 2 is supported")
-    pos, js, binary = 12, None, None
-    while pos + 8 <= min(length, len(data)):
-        clen, ctype = struct.unpack_from("<II", data, pos)
-        chunk = data[pos + 8 : pos + 8 + clen]
-        if len(chunk) != clen:
-            raise BadFile("a chunk is cut short")
-        if ctype == 0x4E4F534A and js is None:
-            js = chunk
-        elif ctype == 0x004E4942 and binary is None:
-            binary = chunk
-        pos += 8 + clen
-    if js is None:
-        raise BadFile("no JSON chunk")
-    return _json(js), binary
+# ------------------------------------------------------------------------------ document
 
 
-def _json(raw: bytes) -> dict:
-    try:
-        doc = json.loads(raw.rstrip(b"\0 ").decode("utf-8"))  # some writers pad with NUL
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise BadFile(f"bad JSON: {exc}") from None
-    if not isinstance(doc, dict):
-        raise BadFile("the JSON is not an object")
-    return doc
+def _check_document(doc: dict) -> set[str]:
+    """The version and the extensions a reader must know; returns extensionsRequired."""
+    asset = J.field(doc, "asset", "", J.obj, {})
+    version = asset.get("version")
+    if not isinstance(version, str) or not version.startswith("2"):
+        raise BadFile(f"asset.version is {quote(version)}; only glTF 2.0 is read")
+    used = J.field(doc, "extensionsUsed", "", J.arr, [])
+    required = J.field(doc, "extensionsRequired", "", J.arr, [])
+    for key, names in (("extensionsUsed", used), ("extensionsRequired", required)):
+        for i, name in enumerate(names):
+            J.string(name, f"{key}[{i}]")
+    unknown = sorted(set(required) - _READ_EXTENSIONS)
+    if unknown:
+        raise Unsupported(
+            f"requires the glTF extension(s) {', '.join(unknown)}, which nmcompare does not read",
+            "re-export the file without them",
+        )
+    if draco.EXTENSION in required and draco.decoder() is None:
+        raise draco.missing(required=True)
+    return set(required)
 
 
-def _buffers(doc: dict, path: Path, glb_bin: bytes | None) -> list[bytes]:
-    out = []
-    buffers = doc.get("buffers", [])
-    if not isinstance(buffers, list):
-        raise BadFile("'buffers' is not a list")
-    for i, buf in enumerate(buffers):
-        if not isinstance(buf, dict):
-            raise BadFile(f"buffers[{i}] is not an object")
-        uri = buf.get("uri")
-        length = _int(buf.get("byteLength", 0), f"buffers[{i}].byteLength")
-        if uri is not None and not isinstance(uri, str):
-            raise BadFile(f"buffers[{i}].uri is {quote(uri)}, not a string")
-        if uri is None:
-            if i != 0 or glb_bin is None:
-                raise BadFile(f"buffers[{i}] has no uri and there is no GLB BIN chunk")
-            blob = glb_bin
-        elif uri.startswith("data:"):
-            try:
-                _, blob = inputs.data_uri(uri)
-            except ValueError as exc:
-                raise BadFile(f"buffers[{i}] has {exc}") from None
-        else:
-            try:
-                target = inputs.confined(path.parent, uri)
-            except ValueError as exc:
-                raise BadFile(f"buffers[{i}].uri {quote(uri)} is refused: {exc}") from None
-            try:  # only the bytes the buffer declares; a FIFO is refused, not waited on
-                blob = inputs.read_regular(target, length=length)
-            except OSError as exc:
-                raise BadFile(
-                    f"cannot read buffers[{i}] {quote(str(target))} ({exc.strerror or exc})"
-                ) from None
-        if len(blob) < length:
-            raise BadFile(f"buffers[{i}] is shorter than its byteLength")
-        out.append(blob)
-    return out
+# ------------------------------------------------------------------------------- nodes
 
 
-def _accessor(doc: dict, buffers: list[bytes], index: int) -> np.ndarray:
-    """Accessor `index` as a (count, width) float64 array (normalised ints scaled)."""
-    acc = _item(doc.get("accessors"), index, "an accessor index")
-    try:
-        ctype = _GLTF_COMPONENTS[acc["componentType"]]
-        width = _GLTF_WIDTH[acc["type"]]
-        count = _int(acc["count"], "count", _MAX_ACCESSOR_COUNT)
-        if "bufferView" in acc:
-            out = _view_elements(doc, buffers, acc["bufferView"], acc, ctype, width, count)
-            out = out.astype(np.float64)
-        else:  # zeros (sparse values aside): no larger than the data the file carries
-            available = sum(len(b) for b in buffers)
-            if count > max(available, 1 << 16):
-                raise BadFile(
-                    f"count {count} has no bufferView and exceeds the {available} bytes of "
-                    "the file's buffers"
-                )
-            out = np.zeros((count, width), dtype=np.float64)
-        if "sparse" in acc:
-            sp = acc["sparse"]
-            n = _int(sp["count"], "sparse.count", count)
-            idt = _GLTF_COMPONENTS[sp["indices"]["componentType"]]
-            ids = _view_elements(
-                doc, buffers, sp["indices"]["bufferView"], sp["indices"], idt, 1, n
-            )
-            vals = _view_elements(
-                doc, buffers, sp["values"]["bufferView"], sp["values"], ctype, width, n
-            )
-            ids = ids[:, 0].astype(np.int64)
-            if n and (ids.min() < 0 or ids.max() >= count):
-                raise BadFile(f"sparse indices reach outside the {count} elements")
-            out[ids] = vals
-        if acc.get("normalized") and ctype != "f4":
-            info = np.iinfo(np.dtype(ctype))
-            out = np.maximum(out / info.max, -1.0)
-        return out
-    except BadFile as exc:
-        raise BadFile(f"accessors[{index}] cannot be read ({exc})") from None
-    except (KeyError, IndexError, TypeError, ValueError) as exc:
-        raise BadFile(
-            f"accessors[{index}] cannot be read ({exc.__class__.__name__}: {cut(exc)})"
-        ) from None
-
-
-def _view_elements(doc, buffers, view_index, holder, ctype, width, count) -> np.ndarray:
-    view = _item(doc.get("bufferViews"), view_index, "bufferView")
-    blob = _item(buffers, view["buffer"], "bufferView.buffer")
-    view_offset = _int(view.get("byteOffset", 0), "bufferView.byteOffset")
-    base = view_offset + _int(holder.get("byteOffset", 0), "byteOffset")
-    item = np.dtype("<" + ctype).itemsize
-    elem = item * width
-    stride = _int(view.get("byteStride", elem), "byteStride") or elem
-    if "byteStride" in view and not (elem <= stride <= 252 and stride % 4 == 0):
-        raise ValueError(f"byteStride {stride} is not a multiple of 4 in {elem}..252")
-    end = view_offset + _int(view["byteLength"], "bufferView.byteLength")
-    if count and base + stride * (count - 1) + elem > min(end, len(blob)):
-        raise ValueError("the data runs past its bufferView")
-    if count == 0:
-        return np.zeros((0, width))
-    # Column padding of matrices (MAT2/MAT3 of 1- and 2-byte types) is not handled.
-    rows = np.lib.stride_tricks.as_strided(
-        np.frombuffer(blob, dtype=np.uint8, count=stride * (count - 1) + elem, offset=base),
-        shape=(count, elem),
-        strides=(stride, 1),
-    )
-    return np.ascontiguousarray(rows).view("<" + ctype).reshape(count, width)
-
-
-def _node_matrix(node: dict) -> np.ndarray:
-    if not isinstance(node, dict):
-        raise BadFile("a node is not an object")
+def _local_matrix(node: dict, where: str) -> np.ndarray:
     if "matrix" in node:
-        return np.array(node["matrix"], dtype=np.float64).reshape(4, 4).T  # column-major
-    t = np.eye(4)
-    t[:3, 3] = node.get("translation", (0.0, 0.0, 0.0))
-    x, y, z, w = node.get("rotation", (0.0, 0.0, 0.0, 1.0))
-    r = np.eye(4)
-    r[:3, :3] = [
+        m = np.array(J.numbers(node["matrix"], f"{where}.matrix", 16)).reshape(4, 4).T
+        return m  # column-major in the file
+    tx, ty, tz = J.field(node, "translation", where, lambda v, p: J.numbers(v, p, 3), [0, 0, 0])
+    x, y, z, w = J.field(node, "rotation", where, lambda v, p: J.numbers(v, p, 4), [0, 0, 0, 1])
+    sx, sy, sz = J.field(node, "scale", where, lambda v, p: J.numbers(v, p, 3), [1, 1, 1])
+    m = np.eye(4)
+    m[:3, :3] = [
         [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
     ]
-    s = np.diag([*node.get("scale", (1.0, 1.0, 1.0)), 1.0])
-    return t @ r @ s
+    m[:3, :3] *= [sx, sy, sz]  # R @ diag(s)
+    m[:3, 3] = tx, ty, tz
+    return m
 
 
-def _mesh_instances(doc: dict) -> list[tuple[int, np.ndarray]]:
-    """(mesh index, world matrix) in pre-order over the default scene's node tree."""
-    nodes = doc.get("nodes", [])
-    scenes = doc.get("scenes")
-    if not scenes:  # no scene: every mesh once, untransformed
-        return [(i, np.eye(4)) for i in range(len(doc.get("meshes", [])))]
-    roots = _item(scenes, doc.get("scene", 0), "scene").get("nodes", [])
-    out: list[tuple[int, np.ndarray]] = []
-    stack = [(_int(r, "a scene's node", len(nodes) - 1), np.eye(4), ()) for r in reversed(roots)]
+def _mesh_instances(doc: dict) -> list[tuple[int | None, int, np.ndarray]]:
+    """(node, mesh, world matrix) in pre-order over the default scene's trees; without
+    scenes every mesh once, untransformed.
+
+    glTF 2.0 (section 3.5.3) requires the node hierarchy to be disjoint strict trees: no
+    cycles, at most one parent per node, and a scene lists root nodes. A node reached a
+    second time breaks that and is refused, so each node is visited at most once; without
+    the rule a DAG of 40 levels with two edges to each child would place 2^40 instances.
+    """
+    J.field(doc, "nodes", "", J.arr, [])  # a list, if present
+    scenes = J.field(doc, "scenes", "", J.arr, [])
+    if not scenes:
+        meshes = J.field(doc, "meshes", "", J.arr, [])
+        return [(None, i, np.eye(4)) for i in range(len(meshes))]
+    si = J.index(doc.get("scene", 0), "scene", doc, "scenes")
+    scene = J.item(doc, "scenes", si)
+    roots = J.field(scene, "nodes", f"scenes[{si}]", J.arr, [])
+    reached: dict[int, str] = {}
+    stack: list[tuple[int, np.ndarray, int]] = []
+    for k in range(len(roots) - 1, -1, -1):
+        r = J.index(roots[k], f"scenes[{si}].nodes[{k}]", doc, "nodes")
+        if r in reached:
+            raise BadFile(f"scenes[{si}].nodes lists nodes[{r}] twice")
+        reached[r] = f"scenes[{si}].nodes"
+        stack.append((r, np.eye(4), 1))
+    out: list[tuple[int | None, int, np.ndarray]] = []
+    visits = 0
     while stack:
-        ni, parent, seen = stack.pop()
-        if ni in seen:
-            raise BadFile(f"nodes[{ni}] is its own ancestor")
-        if len(seen) >= _MAX_NODE_DEPTH:
-            raise BadFile(f"the node tree is more than {_MAX_NODE_DEPTH} levels deep")
-        node = nodes[ni]
-        world = parent @ _node_matrix(node)
+        ni, parent, depth = stack.pop()
+        visits += 1
+        if visits > _MAX_NODE_VISITS:
+            raise Unsupported(
+                f"has more than {_MAX_NODE_VISITS} nodes in its scene",
+                "merge nodes or split the scene",
+            )
+        if depth > _MAX_NODE_DEPTH:
+            raise Unsupported(
+                f"nests its nodes more than {_MAX_NODE_DEPTH} levels deep (at nodes[{ni}])",
+                "flatten the node hierarchy",
+            )
+        where = f"nodes[{ni}]"
+        node = J.item(doc, "nodes", ni)
+        with np.errstate(all="ignore"):  # an overflow is found and named where it is used
+            world = parent @ _local_matrix(node, where)
         if "mesh" in node:
-            out.append((_int(node["mesh"], f"nodes[{ni}].mesh"), world))
+            out.append((ni, J.index(node["mesh"], f"{where}.mesh", doc, "meshes"), world))
             if len(out) > _MAX_INSTANCES:
-                raise BadFile(f"the node tree places meshes more than {_MAX_INSTANCES} times")
-        for c in reversed(node.get("children", [])):
-            stack.append((_int(c, f"nodes[{ni}].children", len(nodes) - 1), world, (*seen, ni)))
+                raise Unsupported(
+                    f"places meshes more than {_MAX_INSTANCES} times", "merge the instances"
+                )
+        children = J.field(node, "children", where, J.arr, [])
+        for k in range(len(children) - 1, -1, -1):
+            c = J.index(children[k], f"{where}.children[{k}]", doc, "nodes")
+            if c in reached and reached[c] == f"{where}.children":
+                raise BadFile(f"{where}.children lists nodes[{c}] twice")
+            if c in reached:
+                raise BadFile(
+                    f"nodes[{c}] is reached twice, from {where}.children and from "
+                    f"{reached[c]}; glTF's nodes must form trees (one parent per node, no "
+                    "cycles, scenes list only roots)"
+                )
+            reached[c] = f"{where}.children"
+            stack.append((c, world, depth + 1))
     return out
 
 
-def _prim_faces(prim: dict, doc, buffers, nverts: int, label: str) -> np.ndarray | None:
-    mode = prim.get("mode", 4)
-    if mode not in (4, 5, 6):
-        return None  # points and lines carry no surface
-    if "indices" in prim:
-        idx = _accessor(doc, buffers, prim["indices"])[:, 0].astype(np.int64)
-    else:
-        idx = np.arange(nverts, dtype=np.int64)
-    if len(idx) and (idx.min() < 0 or idx.max() >= nverts):
-        raise BadFile(f"{label} has indices outside its {nverts} vertices")
+# ---------------------------------------------------------------------------- parts
+
+
+@dataclass(frozen=True)
+class TextureRef:
+    """One textureInfo of a material: its texture, UV set and KHR_texture_transform."""
+
+    where: str  # "materials[0].normalTexture"
+    info: dict
+    texture: int
+    tex_coord: int
+    transform: np.ndarray | None  # 3x3, glTF UV space (None: identity)
+
+
+@dataclass(frozen=True)
+class Part:
+    """A triangle primitive placed by a node (or once, without scenes)."""
+
+    mesh: int
+    prim: int
+    node: int | None
+    world: np.ndarray
+    data: dict
+    label: str
+    material: int | None
+    normal: TextureRef | None
+    base: TextureRef | None
+
+    @property
+    def uv_ref(self) -> TextureRef | None:
+        """The texture whose UVs the mesh carries: the normal map's, else the base colour's
+        (`materials` refuses a material whose two use different sets)."""
+        return self.normal or self.base
+
+
+def _texture_ref(doc: dict, holder: dict, key: str, where: str) -> TextureRef | None:
+    info = J.field(holder, key, where, J.obj)
+    if info is None:
+        return None
+    path = f"{where}.{key}"
+    texture = J.integer(info.get("index"), f"{path}.index")  # checked against textures when read
+    tex_coord = J.integer(info.get("texCoord", 0), f"{path}.texCoord", 1 << 16)
+    override, transform = tt.of_texture_info(info, path)
+    if override is not None:
+        tex_coord = J.integer(override, f"{path}.extensions.{tt.EXTENSION}.texCoord", 1 << 16)
+    return TextureRef(path, info, texture, tex_coord, transform)
+
+
+def triangle_parts(doc: dict) -> list[Part]:
+    """Every triangle primitive instance, in the order parts are numbered everywhere
+    (`LoadedMesh.parts`): a pre-order walk of the scene's nodes, primitives in order;
+    points and lines are skipped. Types are checked on the way."""
+    out = []
+    for node, mi, world in _mesh_instances(doc):
+        mesh = J.item(doc, "meshes", mi)
+        prims = J.field(mesh, "primitives", f"meshes[{mi}]", J.arr)
+        if not prims:
+            raise BadFile(f"meshes[{mi}] has no primitives (glTF requires at least one)")
+        for pi, prim in enumerate(prims):
+            label = f"meshes[{mi}].primitives[{pi}]"
+            prim = J.obj(prim, label)
+            if J.integer(prim.get("mode", 4), f"{label}.mode", 6) not in (4, 5, 6):
+                continue  # points and lines carry no surface
+            attrs = J.field(prim, "attributes", label, J.obj)
+            if attrs is None:
+                raise BadFile(f"{label} has no attributes")
+            m = prim.get("material")
+            normal = base = None
+            if m is not None:
+                m = J.index(m, f"{label}.material", doc, "materials")
+                where = f"materials[{m}]"
+                material = J.item(doc, "materials", m)
+                normal = _texture_ref(doc, material, "normalTexture", where)
+                pbr = J.field(material, "pbrMetallicRoughness", where, J.obj, {})
+                base = _texture_ref(doc, pbr, "baseColorTexture", f"{where}.pbrMetallicRoughness")
+            out.append(Part(mi, pi, node, world, prim, label, m, normal, base))
+    return out
+
+
+def _supplies_tangents(part: Part) -> bool:
+    """TANGENT is there and still describes the UVs the mesh is read with."""
+    ref = part.uv_ref
+    return "TANGENT" in part.data["attributes"] and tt.keeps_tangents(
+        None if ref is None else ref.transform
+    )
+
+
+# --------------------------------------------------------------------------- accessors
+
+
+def _accessor(doc: dict, bufs: list[Buffer], index: int) -> np.ndarray:
+    """Accessor `index` as a (count, width) float64 array (normalised ints scaled)."""
+    where = f"accessors[{index}]"
+    acc = J.item(doc, "accessors", index)
+    ctype = _component(acc, where)
+    width = _width(acc, where)
+    count = J.integer(acc.get("count"), f"{where}.count", _MAX_ACCESSOR_COUNT)
+    if "bufferView" in acc:
+        out = _view_elements(doc, bufs, acc, where, ctype, width, count).astype(np.float64)
+    else:  # zeros (sparse values aside): no larger than the data the file carries
+        available = sum(b.length for b in bufs)
+        if count > max(available, 1 << 16):
+            raise BadFile(
+                f"{where}.count is {count} with no bufferView, more than the {available} "
+                "bytes of the file's buffers"
+            )
+        out = np.zeros((count, width), dtype=np.float64)
+    if "sparse" in acc:
+        sp = J.obj(acc["sparse"], f"{where}.sparse")
+        n = J.integer(sp.get("count"), f"{where}.sparse.count", count)
+        ind = J.field(sp, "indices", f"{where}.sparse", J.obj)
+        val = J.field(sp, "values", f"{where}.sparse", J.obj)
+        if ind is None or val is None:
+            raise BadFile(f"{where}.sparse lacks indices or values")
+        iw = f"{where}.sparse.indices"
+        itype = _component(ind, iw)
+        ids = _view_elements(doc, bufs, ind, iw, itype, 1, n)[:, 0].astype(np.int64)
+        vals = _view_elements(doc, bufs, val, f"{where}.sparse.values", ctype, width, n)
+        if n and (ids.min() < 0 or ids.max() >= count):
+            raise BadFile(f"{iw} reach outside the {count} elements of {where}")
+        out[ids] = vals
+    if J.field(acc, "normalized", where, _boolean, False) and ctype != "f4":
+        out = _normalized(out, ctype)
+    return out
+
+
+def _normalized(values: np.ndarray, ctype: str) -> np.ndarray:
+    """glTF's normalised integers: c / max, at least -1 (spec, section 3.11)."""
+    return np.maximum(values / np.iinfo(np.dtype(ctype)).max, -1.0)
+
+
+def _boolean(value, where: str) -> bool:
+    if not isinstance(value, bool):
+        raise BadFile(f"{where} is {quote(value)}, not true or false")
+    return value
+
+
+def _component(holder: dict, where: str) -> str:
+    value = holder.get("componentType")
+    if isinstance(value, bool) or value not in _COMPONENTS:
+        raise BadFile(
+            f"{where}.componentType is {quote(value)}, not one of "
+            f"{', '.join(str(k) for k in _COMPONENTS)}"
+        )
+    return _COMPONENTS[value]
+
+
+def _width(acc: dict, where: str) -> int:
+    value = acc.get("type")
+    if not isinstance(value, str) or value not in _WIDTH:
+        raise BadFile(f"{where}.type is {quote(value)}, not one of {', '.join(_WIDTH)}")
+    return _WIDTH[value]
+
+
+def _view_elements(doc, bufs, holder: dict, where: str, ctype, width, count) -> np.ndarray:
+    """`count` elements of `width` components through holder's bufferView, reading only
+    the bytes they span."""
+    vi = J.index(holder.get("bufferView"), f"{where}.bufferView", doc, "bufferViews")
+    vw = f"bufferViews[{vi}]"
+    view = J.item(doc, "bufferViews", vi)
+    bi = J.index(view.get("buffer"), f"{vw}.buffer", doc, "buffers")
+    if bi >= len(bufs):
+        raise BadFile(f"{vw}.buffer is {bi}, but the file has {len(bufs)} buffers")
+    view_offset = J.integer(view.get("byteOffset", 0), f"{vw}.byteOffset")
+    view_length = J.integer(view.get("byteLength"), f"{vw}.byteLength")
+    if view_offset + view_length > bufs[bi].length:
+        raise BadFile(f"{vw} runs past the end of buffers[{bi}] ({bufs[bi].length} bytes)")
+    offset = J.integer(holder.get("byteOffset", 0), f"{where}.byteOffset")
+    elem = np.dtype("<" + ctype).itemsize * width
+    stride = elem
+    if "byteStride" in view:
+        stride = J.integer(view["byteStride"], f"{vw}.byteStride", 252, 4)
+        if stride % 4 or stride < elem:
+            raise BadFile(f"{vw}.byteStride is {stride}, not a multiple of 4 in {elem}..252")
+    if count == 0:
+        return np.zeros((0, width))
+    span = stride * (count - 1) + elem
+    if offset + span > view_length:
+        raise BadFile(
+            f"{where} needs {span} bytes from byte {offset} of {vw}, which holds {view_length}"
+        )
+    raw = bufs[bi].read(view_offset + offset, span)
+    # Column padding of matrices (MAT2/MAT3 of 1- and 2-byte types) is not handled.
+    rows = np.lib.stride_tricks.as_strided(
+        np.frombuffer(raw, dtype=np.uint8), shape=(count, elem), strides=(stride, 1)
+    )
+    return np.ascontiguousarray(rows).view("<" + ctype).reshape(count, width)
+
+
+# ------------------------------------------------------------------------ a primitive
+
+
+class _Attributes:
+    """A primitive's vertex data, from its accessors or its Draco-compressed bufferView."""
+
+    def __init__(self, doc, bufs, part: Part, decoded: dict):
+        self.doc, self.bufs, self.part = doc, bufs, part
+        self.attrs = part.data["attributes"]
+        self.mesh = None
+        exts = J.field(part.data, "extensions", part.label, J.obj, {})
+        ext = J.field(exts, draco.EXTENSION, f"{part.label}.extensions", J.obj)
+        self.ids: dict = {}
+        if ext is not None:
+            where = f"{part.label}.extensions.{draco.EXTENSION}"
+            self.ids = J.field(ext, "attributes", where, J.obj, {})
+            if draco.decoder() is None:
+                if any("bufferView" not in self._acc(a) for a in self.ids if a in self.attrs):
+                    raise draco.missing(required=False)
+                self.ids = {}  # read the uncompressed copy the file also carries
+            else:
+                key = (part.mesh, part.prim)
+                if key not in decoded:
+                    data = _view_bytes(doc, bufs, ext.get("bufferView"), where)
+                    decoded[key] = draco.decode(data, where)
+                self.mesh = decoded[key]
+
+    def _acc(self, name: str) -> dict:
+        i = J.index(self.attrs[name], f"{self.part.label}.attributes.{name}", self.doc, "accessors")
+        return J.item(self.doc, "accessors", i)
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.attrs
+
+    def get(self, name: str) -> np.ndarray:
+        where = f"{self.part.label}.attributes.{name}"
+        i = J.index(self.attrs[name], where, self.doc, "accessors")
+        if self.mesh is None or name not in self.ids:
+            return _accessor(self.doc, self.bufs, i)
+        uid = J.integer(self.ids[name], f"{self.part.label}.extensions.{draco.EXTENSION}.{name}")
+        data = draco.attribute(self.mesh, uid, where)
+        acc = J.item(self.doc, "accessors", i)
+        count = J.integer(acc.get("count"), f"accessors[{i}].count", _MAX_ACCESSOR_COUNT)
+        if len(data) != count:
+            raise BadFile(f"{where} decodes to {len(data)} values, but accessors[{i}] has {count}")
+        ctype = _component(acc, f"accessors[{i}]")
+        out = data.astype(np.float64)
+        if acc.get("normalized") is True and data.dtype.kind in "iu":
+            out = _normalized(out, ctype)
+        return out
+
+    def indices(self, nverts: int) -> np.ndarray:
+        if self.mesh is not None:
+            return draco.faces(self.mesh)
+        if "indices" in self.part.data:
+            i = J.index(
+                self.part.data["indices"], f"{self.part.label}.indices", self.doc, "accessors"
+            )
+            return _accessor(self.doc, self.bufs, i)[:, 0].astype(np.int64)
+        return np.arange(nverts, dtype=np.int64)
+
+    @property
+    def mode(self) -> int:
+        return 4 if self.mesh is not None else self.part.data.get("mode", 4)
+
+
+def _view_bytes(doc: dict, bufs: list[Buffer], value, where: str) -> bytes:
+    """The whole bufferView `value` (an image, a Draco mesh) that `where` names."""
+    vi = J.index(value, f"{where}.bufferView", doc, "bufferViews")
+    length = J.integer(J.item(doc, "bufferViews", vi).get("byteLength"), f"bufferViews[{vi}]")
+    view = {"bufferView": vi}
+    return _view_elements(doc, bufs, view, where, "u1", 1, length).tobytes()
+
+
+def _triangles(idx: np.ndarray, mode: int) -> np.ndarray:
     if mode == 4:
         return idx[: len(idx) // 3 * 3].reshape(-1, 3)
     n = max(len(idx) - 2, 0)
@@ -254,107 +434,162 @@ def _prim_faces(prim: dict, doc, buffers, nverts: int, label: str) -> np.ndarray
     return np.stack([idx[i + 1], idx[i + 2], np.full(n, idx[0])], axis=1)  # fan
 
 
-def read_gltf(data: bytes, path: Path, binary: bool) -> RawMesh:
-    doc, glb_bin = _glb_chunks(data) if binary else (_json(data), None)
-    if not str(doc.get("asset", {}).get("version", "")).startswith("2"):
-        raise BadFile("asset.version is not 2.x; only glTF 2.0 is supported")
-    required = doc.get("extensionsRequired", [])
-    if not isinstance(required, list):
-        raise BadFile("extensionsRequired is not a list")
-    unsupported = sorted(set(required) - _SUPPORTED_REQUIRED)
-    if unsupported:
-        raise BadFile(f"it requires the unsupported extension(s) {', '.join(unsupported)}")
-    if "KHR_texture_transform" in doc.get("extensionsUsed", []):
-        raise BadFile(
-            "it uses KHR_texture_transform, which nmcompare does not apply (its UVs would be "
-            "wrong); bake the transform into the UVs"
+def _check_memory(doc: dict, parts: list[Part]) -> None:
+    """Refuse, before any buffer is read, a mesh whose vertices and triangles (from the
+    accessors' counts, instances included) would not fit in memory once read and rendered
+    (`budget`'s per-vertex and per-face bytes)."""
+    vertices = faces = 0
+    for part in parts:
+        attrs = part.data["attributes"]
+        if "POSITION" not in attrs:
+            raise BadFile(f"{part.label} has no POSITION")
+        for name, key in (("POSITION", attrs["POSITION"]), ("indices", part.data.get("indices"))):
+            if key is None:
+                continue
+            where = f"{part.label}.{'attributes.' if name == 'POSITION' else ''}{name}"
+            acc = J.item(doc, "accessors", J.index(key, where, doc, "accessors"))
+            count = J.integer(acc.get("count"), f"accessors[{key}].count", _MAX_ACCESSOR_COUNT)
+            vertices += count if name == "POSITION" else 0
+            if name == "indices" or part.data.get("indices") is None:
+                faces += count // 3 if part.data.get("mode", 4) == 4 else max(count - 2, 0)
+    if vertices > _MAX_VERTICES:
+        raise Unsupported(
+            f"holds {vertices:,} vertices in its mesh instances, more than nmcompare's "
+            f"{_MAX_VERTICES:,}",
+            "decimate the mesh or place fewer instances",
         )
-    buffers = _buffers(doc, path, glb_bin)
-    try:
-        instances = _mesh_instances(doc)
-        meshes = doc.get("meshes", [])
-        parts = []
-        for mi, world in instances:
-            for pi, prim in enumerate(_item(meshes, mi, "a node's mesh")["primitives"]):
-                parts.append((mi, pi, prim, world))
-    except (KeyError, IndexError, TypeError, ValueError) as exc:
-        raise BadFile(f"bad scene, node or mesh ({exc.__class__.__name__}: {exc})") from None
+    job = budget.Estimate(
+        budget.BASE_BYTES, 0, 0, vertices * budget.VERTEX_BYTES + faces * budget.FACE_BYTES
+    )
+    room = budget.room_for(job)
+    if room is not None and job.total > room:
+        raise Unsupported(
+            f"holds {vertices:,} vertices and {faces:,} triangles in its mesh instances, about "
+            f"{job.total / 2**30:.1f} GiB of memory to read and render, but only "
+            f"{room / 2**30:.1f} GiB is available",
+            "decimate the mesh, place fewer instances, or free memory",
+        )
 
+
+# ------------------------------------------------------------------------------- read
+
+
+def read_gltf(path: Path, binary: bool) -> RawMesh:
+    """The meshes of a .gltf or .glb file (see the module docstring). `OSError` for the
+    file itself, `BadFile` for a broken one, `Unsupported` for a valid one it cannot read."""
+    doc, glb_bin = read_document(path, binary)
+    _check_document(doc)
+    parts = triangle_parts(doc)
+    _check_memory(doc, parts)
+    bufs = buffers(doc, path, glb_bin)
+    try:
+        with np.errstate(all="ignore"):  # every overflow and NaN is checked and named
+            return _read_parts(doc, bufs, parts)
+    except MemoryError:
+        raise Unsupported(
+            "needs more memory than is available to read its meshes",
+            "free memory or decimate the mesh",
+        ) from None
+
+
+def _world_linear(part: Part) -> tuple[np.ndarray, float]:
+    world = part.world
+    where = "the scene's transform" if part.node is None else f"nodes[{part.node}]"
+    if not np.isfinite(world).all():
+        raise BadFile(
+            f"{where} places {part.label} with a non-finite matrix (its own and its "
+            "ancestors' transforms multiplied overflow)"
+        )
+    lin = world[:3, :3]
+    det = float(np.linalg.det(lin))
+    if not np.isfinite(det):
+        raise BadFile(f"{where} places {part.label} with a non-finite matrix (it overflows)")
+    if det == 0:
+        raise Unsupported(
+            f"places {part.label} at {where} with a singular matrix (a zero scale), which "
+            "flattens it and leaves no normals to shade",
+            "remove that node or give it a non-zero scale",
+        )
+    return lin, det
+
+
+def _read_parts(doc: dict, bufs: list[Buffer], parts: list[Part]) -> RawMesh:
     pos, nrm, hasn, uvs, hasuv, tan, faces, origin = [], [], [], [], [], [], [], []
-    part, part_info, seen_labels = [], [], set()
+    part_index, part_info, seen_labels = [], [], set()
     gap = None
     offset = 0
-    for mi, pi, prim, world in parts:
-        label = f"meshes[{mi}].primitives[{pi}]"
-        attrs = prim.get("attributes", {})
-        if "POSITION" not in attrs:
-            raise BadFile(f"{label} has no POSITION")
-        p = _accessor(doc, buffers, attrs["POSITION"])
-        for key in attrs:
+    decoded: dict = {}
+    for part in parts:
+        label = part.label
+        attrs = _Attributes(doc, bufs, part, decoded)
+        p = attrs.get("POSITION")
+        for key in attrs.attrs:
             want = _ATTRIBUTE_WIDTH.get(key.split("_")[0] if key.startswith("TEXCOORD") else key)
             if want is None:
                 continue
-            acc = _item(doc.get("accessors"), attrs[key], f"{label} attribute {key}")
-            if _GLTF_WIDTH.get(acc.get("type")) != want or acc.get("count") != len(p):
+            where = f"{label}.attributes.{key}"
+            ai = J.index(attrs.attrs[key], where, doc, "accessors")
+            acc = J.item(doc, "accessors", ai)
+            if _width(acc, f"accessors[{ai}]") != want or acc.get("count") != len(p):
                 raise BadFile(
-                    f"{label} attribute {key} is {acc.get('count')} x {acc.get('type')}, but "
+                    f"{where} is {quote(acc.get('count'))} x {quote(acc.get('type'))}, but "
                     f"POSITION has {len(p)} vertices and {key} must be VEC{want}"
                 )
         p = p[:, :3]
         if offset + len(p) > _MAX_VERTICES:
-            raise BadFile(f"the primitives hold more than {_MAX_VERTICES} vertices in all")
-        f = _prim_faces(prim, doc, buffers, len(p), label)
-        if f is None:
-            continue
+            raise Unsupported(
+                f"holds more than {_MAX_VERTICES} vertices in all", "decimate the mesh"
+            )
+        idx = attrs.indices(len(p))
+        if len(idx) and (idx.min() < 0 or idx.max() >= len(p)):
+            raise BadFile(f"{label} has indices outside its {len(p)} vertices")
+        f = _triangles(idx, attrs.mode)
         nv = len(p)
-        lin = world[:3, :3]
-        det = np.linalg.det(lin)
-        if not abs(det) > 0:
-            raise BadFile(f"the node transform of {label} is singular (a zero scale)")
-        pos.append(p @ lin.T + world[:3, 3])
+        lin, det = _world_linear(part)
+        pos.append(p @ lin.T + part.world[:3, 3])
         if "NORMAL" in attrs:
-            nrm.append(_accessor(doc, buffers, attrs["NORMAL"])[:, :3] @ np.linalg.inv(lin))
+            nrm.append(attrs.get("NORMAL")[:, :3] @ np.linalg.inv(lin))
             hasn.append(np.ones(nv, bool))
         else:
             nrm.append(np.zeros((nv, 3)))
             hasn.append(np.zeros(nv, bool))
-        tex_set = 0
-        mat = prim.get("material")
-        if mat is not None:
-            try:
-                material = _item(doc.get("materials"), mat, f"{label}.material")
-                # The UV set of the normal map, else of the base colour (materials.py
-                # refuses a material whose two textures name different sets).
-                texture = material.get("normalTexture") or material.get(
-                    "pbrMetallicRoughness", {}
-                ).get("baseColorTexture", {})
-                tex_set = _int(texture.get("texCoord", 0), "texCoord")
-            except (BadFile, AttributeError):
-                raise BadFile(
-                    f"{label} names a missing or malformed material {quote(mat)}"
-                ) from None
+        ref = part.uv_ref
+        tex_set = 0 if ref is None else ref.tex_coord
         key = f"TEXCOORD_{tex_set}"
         if key in attrs:
-            uv = _accessor(doc, buffers, attrs[key])[:, :2].copy()
-            uv[:, 1] = 1.0 - uv[:, 1]  # glTF top-left origin -> OpenGL bottom-left
+            uv = attrs.get(key)[:, :2]
+            if ref is not None and ref.transform is not None:
+                if not tt.invertible(ref.transform):
+                    raise Unsupported(
+                        f"has a {tt.EXTENSION} on {ref.where} whose scale has a 0, which "
+                        f"collapses the UVs of {label} onto a line (no tangent frame)",
+                        "give it a non-zero scale",
+                    )
+                uv = tt.apply(ref.transform, uv)
+            uv = np.stack([uv[:, 0], 1.0 - uv[:, 1]], axis=1)  # glTF top-left -> bottom-left
             uvs.append(uv)
             hasuv.append(np.ones(nv, bool))
         else:
             uvs.append(np.zeros((nv, 2)))
             hasuv.append(np.zeros(nv, bool))
-        if "TANGENT" in attrs:
-            t = _accessor(doc, buffers, attrs["TANGENT"])
+        if "TANGENT" in attrs and _supplies_tangents(part):
+            t = attrs.get("TANGENT")
             if t.shape[1] != 4:
-                raise BadFile(f"{label} has a TANGENT that is not VEC4")
-            tan.append(transformed_tangents(t, world))
+                raise BadFile(f"{label}.attributes.TANGENT is not VEC4")
+            tan.append(transformed_tangents(t, part.world))
         else:
             tan.append(None)
+            if "TANGENT" in attrs:
+                gap = gap or (
+                    f"a TANGENT on {label} that does not follow its UVs ({ref.where} has a "
+                    f"{tt.EXTENSION} that rotates or mirrors them)"
+                )
             gap = gap or f"no TANGENT attribute on {label}"
         faces.append((f[:, ::-1] if det < 0 else f) + offset)
-        part.append(np.full(len(f), len(part_info), np.int64))
+        part_index.append(np.full(len(f), len(part_info), np.int64))
         name = label if label not in seen_labels else f"{label} (instance {len(part_info)})"
         seen_labels.add(label)
-        part_info.append((name, mat))
+        part_info.append((name, part.material))
         origin.append((offset, nv, label))
         offset += nv
 
@@ -372,8 +607,6 @@ def read_gltf(data: bytes, path: Path, binary: bool) -> RawMesh:
         )  # fmt: skip
     has_uv = np.concatenate(hasuv)
     tangents = None if gap else np.concatenate(tan)
-    if gap is None and not tan:
-        gap = "no TANGENT attribute"
     return RawMesh(
         positions=np.concatenate(pos),
         normals=np.concatenate(nrm),
@@ -385,7 +618,7 @@ def read_gltf(data: bytes, path: Path, binary: bool) -> RawMesh:
         tangent_gap=gap,
         group=np.arange(offset),
         describe=describe,
-        part=np.concatenate(part),
+        part=np.concatenate(part_index),
         part_info=tuple(part_info),
     )
 
@@ -393,119 +626,101 @@ def read_gltf(data: bytes, path: Path, binary: bool) -> RawMesh:
 # ------------------------------------------------------------------------------ materials
 
 
-def gltf_doc(path: Path):
-    try:
-        data = inputs.read_regular(path)
-    except OSError as exc:
-        raise BadMaterial(f"cannot read the file ({exc.strerror or exc})") from None
-    try:
-        if path.suffix.lower() == ".glb":
-            return _glb_chunks(data)
-        return _json(data.removeprefix(b"\xef\xbb\xbf")), None
-    except BadFile as exc:
-        raise BadMaterial(f"not a valid glTF file ({exc})") from None
+def gltf_doc(path: Path) -> tuple[dict, Buffer | None]:
+    """(document, GLB BIN chunk) of a .gltf or .glb; only the JSON is read. `OSError` for
+    the file, `BadFile` / `Unsupported` for its content."""
+    doc, glb_bin = read_document(path, path.suffix.lower() == ".glb")
+    _check_document(doc)
+    return doc, glb_bin
 
 
 def gltf_parts(doc: dict) -> list[PartMaterial]:
-    try:
-        instances = _mesh_instances(doc)
-    except BadFile as exc:
-        raise BadMaterial(f"bad scene or node ({exc})") from None
-    out, seen = [], set()
-    for mi, _ in instances:
-        for pi, prim in enumerate(doc["meshes"][mi]["primitives"]):
-            if prim.get("mode", 4) not in (4, 5, 6):
-                continue  # points and lines: skipped by the mesh reader too
-            label = f"meshes[{mi}].primitives[{pi}]"
-            shown = label if label not in seen else f"{label} (instance {len(out)})"
-            seen.add(label)
-            has_tangents = "TANGENT" in prim.get("attributes", {})
-            m = prim.get("material")
-            if m is None:
-                fields = (len(out), shown, "(none)", GLTF_DEFAULT_ALBEDO, False, False, 1.0)
-                out.append(PartMaterial(*fields, "opengl", has_tangents))
-                continue
-            material = doc["materials"][m]
-            pbr = material.get("pbrMetallicRoughness", {})
-            factor = tuple(float(c) for c in pbr.get("baseColorFactor", (1, 1, 1, 1))[:3])
-            base, normal = pbr.get("baseColorTexture"), material.get("normalTexture")
-            if base is not None and normal is not None:
-                if base.get("texCoord", 0) != normal.get("texCoord", 0):
-                    raise BadMaterial(
-                        f"materials[{m}] uses TEXCOORD_{base.get('texCoord', 0)} for its base "
-                        f"colour and TEXCOORD_{normal.get('texCoord', 0)} for its normal map, "
-                        "and nmcompare reads one UV set"
-                    )
-            scale = float(normal.get("scale", 1.0)) if normal is not None else 1.0
-            if not 0 <= scale <= 1e6:
-                raise BadMaterial(f"materials[{m}].normalTexture.scale is {scale}, not in 0..1e6")
-            if not all(0 <= c <= 1 for c in factor):
-                raise BadMaterial(f"materials[{m}] has a baseColorFactor outside [0, 1]")
-            name = str(material.get("name", f"materials[{m}]"))
-            fields = (len(out), shown, name, factor, base is not None, normal is not None, scale)
+    out = []
+    for k, part in enumerate(triangle_parts(doc)):
+        shown = part.label
+        if any(p.label == part.label for p in out):
+            shown = f"{part.label} (instance {k})"
+        has_tangents = _supplies_tangents(part)
+        if part.material is None:
+            fields = (k, shown, "(none)", GLTF_DEFAULT_ALBEDO, False, False, 1.0)
             out.append(PartMaterial(*fields, "opengl", has_tangents))
+            continue
+        m = part.material
+        where = f"materials[{m}]"
+        material = J.item(doc, "materials", m)
+        pbr = J.field(material, "pbrMetallicRoughness", where, J.obj, {})
+        factor4 = J.field(
+            pbr, "baseColorFactor", f"{where}.pbrMetallicRoughness",
+            lambda v, p: J.numbers(v, p, 4), [1.0, 1.0, 1.0, 1.0],
+        )  # fmt: skip
+        factor = tuple(factor4[:3])
+        base, normal = part.base, part.normal
+        if base is not None and normal is not None and base.tex_coord != normal.tex_coord:
+            raise BadMaterial(
+                f"{where} uses TEXCOORD_{base.tex_coord} for its base colour and "
+                f"TEXCOORD_{normal.tex_coord} for its normal map, and nmcompare reads one UV "
+                "set per part"
+            )
+        scale = 1.0
+        if normal is not None:
+            scale = J.field(normal.info, "scale", normal.where, J.number, 1.0)
+        if not 0 <= scale <= 1e6:
+            raise BadMaterial(f"{where}.normalTexture.scale is {scale:g}, not in 0..1e6")
+        if not all(0 <= c <= 1 for c in factor):
+            raise BadMaterial(
+                f"{where}.pbrMetallicRoughness.baseColorFactor is {factor4}, outside [0, 1]"
+            )
+        name = material.get("name", where)
+        name = name if isinstance(name, str) else where
+        fields = (k, shown, name, factor, base is not None, normal is not None, scale)
+        out.append(PartMaterial(*fields, "opengl", has_tangents))
     return out
 
 
 def gltf_texture(path: Path, part: int, which: str, cache: dict):
+    """(file, label, blob, suffix, uv_map) of a part's `albedo` or `normal` image
+    (`TextureEntry`'s fields); `uv_map` is the texture's KHR_texture_transform relative
+    to the one the mesh's UVs were read with (None when they agree)."""
     doc, glb_bin = cached(cache, ("gltf", str(path)), lambda: gltf_doc(path))
-    parts = cached(cache, ("parts", str(path)), lambda: gltf_parts(doc))
+    parts = cached(cache, ("parts", str(path)), lambda: triangle_parts(doc))
     if not 0 <= part < len(parts):
         raise BadMaterial(f"there is no part {part} (the file has {len(parts)})")
-    # Walk to the primitive again: the material index is what we need.
-    prims = cached(
-        cache,
-        ("primitives", str(path)),
-        lambda: [
-            prim
-            for mi, _ in _mesh_instances(doc)
-            for prim in doc["meshes"][mi]["primitives"]
-            if prim.get("mode", 4) in (4, 5, 6)
-        ],
-    )
-    m = prims[part].get("material")
-    material = doc["materials"][m] if m is not None else {}
-    ref = (
-        material.get("pbrMetallicRoughness", {}).get("baseColorTexture")
-        if which == "albedo"
-        else material.get("normalTexture")
-    )
+    found = parts[part]
+    ref = found.base if which == "albedo" else found.normal
     key = "baseColorTexture" if which == "albedo" else "normalTexture"
     if ref is None:
-        raise BadMaterial(f"part {part} ({parts[part].label}) has no {key}")
-    try:
-        texture = _item(doc.get("textures"), ref.get("index"), f"materials[{m}].{key}.index")
-        if "source" not in texture:
-            raise BadMaterial(
-                f"textures[{ref.get('index')}] has no PNG or JPEG source (only an extension's "
-                "image, such as KTX2 or WebP, which nmcompare does not decode)"
-            )
-        s = texture["source"]
-        image = _item(doc.get("images"), s, f"textures[{ref.get('index')}].source")
-    except BadFile as exc:
-        raise BadMaterial(str(exc)) from None
+        raise BadMaterial(f"part {part} ({found.label}) has no {key}")
+    if which != "albedo":  # the textureInfo is checked whole, as `gltf_parts` reads it
+        J.field(ref.info, "scale", ref.where, J.number, 1.0)
+    uv_ref = found.uv_ref
+    uv_map = tt.relative(ref.transform, uv_ref.transform)
+    t = J.index(ref.texture, f"{ref.where}.index", doc, "textures")
+    texture = J.item(doc, "textures", t)
+    if "source" not in texture:
+        raise BadMaterial(
+            f"textures[{t}] has no PNG or JPEG source (only an extension's image, such as "
+            "KTX2 or WebP, which nmcompare does not decode)"
+        )
+    s = J.index(texture["source"], f"textures[{t}].source", doc, "images")
+    image = J.item(doc, "images", s)
     label = f"{path.name} images[{s}]"
-    suffix = _MIME_SUFFIX.get(image.get("mimeType"), ".png")
-    uri = image.get("uri")
+    mime = J.field(image, "mimeType", f"images[{s}]", J.string)
+    suffix = _MIME_SUFFIX.get(mime, ".png")
+    uri = J.field(image, "uri", f"images[{s}]", J.string)
     if uri is not None:
         if uri.startswith("data:"):
             try:
                 mime, blob = inputs.data_uri(uri)
             except ValueError as exc:
                 raise BadMaterial(f"images[{s}] has {exc}") from None
-            return None, label, blob, _MIME_SUFFIX.get(mime, suffix)
+            return None, label, blob, _MIME_SUFFIX.get(mime, suffix), uv_map
         try:
-            return inputs.confined(path.parent, uri), f"{label} ({uri})", None, None
-        except ValueError as exc:
+            file = inputs.confined(path.parent, uri)
+        except (ValueError, RuntimeError) as exc:
             raise BadMaterial(f"images[{s}].uri {quote(uri)} is refused: {exc}") from None
+        return file, f"{label} ({uri})", None, None, uv_map
     if "bufferView" not in image:
         raise BadMaterial(f"images[{s}] has neither a uri nor a bufferView")
-    try:
-        buffers = cached(cache, ("buffers", str(path)), lambda: _buffers(doc, path, glb_bin))
-        view = _item(doc.get("bufferViews"), image["bufferView"], f"images[{s}].bufferView")
-        blob = _item(buffers, view.get("buffer", 0), "bufferView.buffer")
-        start = int(view.get("byteOffset", 0))
-        data = blob[start : start + int(view["byteLength"])]
-    except (BadFile, KeyError, ValueError, TypeError) as exc:
-        raise BadMaterial(f"images[{s}] cannot be read ({exc})") from None
-    return None, label, data, suffix
+    bufs = cached(cache, ("buffers", str(path)), lambda: buffers(doc, path, glb_bin))
+    data = _view_bytes(doc, bufs, image["bufferView"], f"images[{s}]")
+    return None, label, data, suffix, uv_map

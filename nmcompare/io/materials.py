@@ -11,7 +11,10 @@ glTF (2.0 spec, section 3.9)
     shader renormalises (`Object.normal_scale`). Images are files (relative URIs, confined
     to the asset's folder like buffers), `data:` URIs or bufferViews (GLB). Samplers are
     not read: nmcompare always wraps (repeat) and filters bilinearly. The base colour must
-    use the normal texture's texCoord set (the mesh reader reads one set).
+    use the normal texture's texCoord set (the mesh reader reads one set). The mesh's UVs
+    are the normal texture's, KHR_texture_transform applied (`nmcompare.io.mesh_files`);
+    another texture of the material with a different transform has that difference as its
+    `TextureEntry.uv_map`, an affine map of the mesh's UVs to apply at lookup.
 OBJ (.mtl, Wavefront's spec)
     albedo = map_Kd (sRGB) x Kd, as the spec multiplies them; no map_Kd: Kd; no material:
     grey 0.5. Normal map: `norm`, else `map_Bump` / `bump` read as a tangent-space normal map
@@ -30,7 +33,7 @@ from pathlib import Path
 from nmcompare.core.errors import UserError, cut
 from nmcompare.io.gltf import gltf_doc, gltf_parts, gltf_texture
 from nmcompare.io.obj import obj_parts, obj_texture
-from nmcompare.io.parsed import BadMaterial, PartMaterial, TextureEntry
+from nmcompare.io.parsed import BadFile, BadMaterial, PartMaterial, TextureEntry, Unsupported
 
 ASSET_SUFFIXES = (".gltf", ".glb", ".obj")
 """Mesh files that name their own materials: what `validate` takes as an asset."""
@@ -41,38 +44,94 @@ def _naming(where: str, path: Path) -> str:
     return where if str(path) in where else f"{where}: {path}"
 
 
+def _not_a_material_file(path: Path, where: str, key: str) -> UserError:
+    kind = {".ply": "a PLY file, which carries no materials"}.get(
+        path.suffix.lower(), f"a '{path.suffix}' file, from which nmcompare reads no materials"
+    )
+    return UserError(
+        f"{where}: `{key}: material` takes the image the mesh file's material names, but "
+        f"{path.name} is {kind}; give {key} an image file or a colour instead."
+    )
+
+
+def _sentence(where: str, path: Path, exc: Exception) -> UserError:
+    """One sentence for what a glTF or OBJ reader raised."""
+    naming = _naming(where, path)
+    if isinstance(exc, Unsupported):
+        return UserError(f"{naming}: the file {cut(exc.what, 300)}; {exc.fix}.")
+    if isinstance(exc, BadFile):
+        return UserError(
+            f"{naming}: not a valid glTF file ({cut(exc, 300)}); fix it or re-export the asset."
+        )
+    if isinstance(exc, OSError):
+        return UserError(
+            f"{naming}: cannot read the file ({exc.strerror or exc}); check the path and its "
+            "permissions."
+        )
+    return UserError(f"{naming}: {cut(exc, 300)}; fix or re-export the asset.")
+
+
 def read_parts(path: Path, where: str) -> list[PartMaterial]:
     """Every part of a .gltf, .glb or .obj file with its material (one UserError sentence
-    for a file or material that cannot be read)."""
+    for a file or material that cannot be read). Of a glTF only the JSON is read."""
     path = Path(path)
     try:
         if path.suffix.lower() == ".obj":
             return obj_parts(path)
+        if path.suffix.lower() not in (".gltf", ".glb"):
+            raise _not_a_material_file(path, where, "material")
         doc, _ = gltf_doc(path)
         return gltf_parts(doc)
-    except BadMaterial as exc:
-        raise UserError(f"{_naming(where, path)}: {exc}; fix or re-export the asset.") from None
+    except (BadMaterial, BadFile, Unsupported, OSError) as exc:
+        raise _sentence(where, path, exc) from None
+    except MemoryError:
+        raise UserError(
+            f"{_naming(where, path)}: the file needs more memory than is available to read; "
+            "free memory or re-export it smaller."
+        ) from None
     except (AttributeError, KeyError, IndexError, TypeError, ValueError) as exc:
         raise UserError(
-            f"{_naming(where, path)}: a malformed material ({type(exc).__name__}: {cut(exc)}); "
-            "fix or re-export the asset."
+            f"{_naming(where, path)}: not a valid glTF or OBJ file ({type(exc).__name__}: "
+            f"{cut(exc)}); fix it or re-export the asset."
         ) from None
 
 
 def texture_entry(
-    path: Path, part: int, which: str, where: str, cache: dict | None = None
+    path: Path,
+    part: int,
+    which: str,
+    where: str,
+    cache: dict | None = None,
+    *,
+    maps_uvs: bool = False,
 ) -> TextureEntry:
     """A part's `albedo` or `normal` image. `cache` (a dict the caller keeps while it reads
     one scene) holds each file's parsed document, so k parts read the file once, not k
-    times (a GLB is read whole, its binary chunk included)."""
+    times (of a GLB only the JSON and the image's own bytes are read).
+
+    A glTF texture whose KHR_texture_transform differs from the one the mesh's UVs follow
+    has a `uv_map`; a caller that looks it up at the mesh's UVs as they are (`maps_uvs`
+    False) gets a refusal that says the file is valid, never a texture in the wrong place."""
     path = Path(path)
     cache = {} if cache is None else cache
+    key = where.rsplit(".", 1)[-1] if "." in where else which
     try:
         if path.suffix.lower() == ".obj":
             return TextureEntry(*obj_texture(path, part, which, cache))
-        return TextureEntry(*gltf_texture(path, part, which, cache))
-    except BadMaterial as exc:
-        raise UserError(f"{_naming(where, path)}: {exc}; fix or re-export the asset.") from None
+        if path.suffix.lower() not in (".gltf", ".glb"):
+            raise _not_a_material_file(path, where, key)
+        entry = TextureEntry(*gltf_texture(path, part, which, cache))
+    except (BadMaterial, BadFile, Unsupported, OSError) as exc:
+        raise _sentence(where, path, exc) from None
+    if entry.uv_map is not None and not maps_uvs:
+        what = "base colour" if which == "albedo" else "normal map"
+        raise UserError(
+            f"{_naming(where, path)}: the file is valid, but the {what} of part {part} has its "
+            "own KHR_texture_transform, different from the one its mesh UVs are read with "
+            "(the normal map's), and nmcompare looks this texture up at the mesh's UVs; give "
+            "the material's textures one transform, or bake this one into its image."
+        )
+    return entry
 
 
 @contextlib.contextmanager

@@ -28,8 +28,12 @@ UVs
     already use it and are kept as they are; glTF's top-left UVs become (u, 1 - v). PLY
     UV properties are found under `u`/`v`, `s`/`t`, `texture_u`/`texture_v` or
     `texture_s`/`texture_t` (first pair present), or per-corner `texcoord` face lists.
-    glTF uses the TEXCOORD set the material's normalTexture names (`texCoord`, default 0);
-    KHR_texture_transform is not applied.
+    glTF uses the TEXCOORD set the material's normalTexture names (`texCoord`, default 0;
+    else its baseColorTexture's), mapped by that texture's KHR_texture_transform (glTF UV
+    space, before the flip): the mesh's UVs are the ones the normal map is looked up at, so
+    tangents computed from them follow the transform. A supplied TANGENT is kept under an
+    offset or a positive scale, which leave dP/du's direction and the handedness as they
+    are, and dropped (MikkTSpace then) under a rotation or a mirroring scale.
 Normals
     The file's vertex normals where it has them, normalised. A vertex without one gets the
     angle-weighted sum (corner angle times unit face normal, Thürmer and Wüthrich 1998) of
@@ -69,7 +73,7 @@ from nmcompare.core.meshes import Mesh
 from nmcompare.io import inputs
 from nmcompare.io.gltf import read_gltf
 from nmcompare.io.obj import read_obj
-from nmcompare.io.parsed import BadFile, RawMesh
+from nmcompare.io.parsed import BadFile, RawMesh, Unsupported
 from nmcompare.io.ply import read_ply
 
 __all__ = ["FORMATS", "LoadedMesh", "load_mesh_file"]
@@ -108,8 +112,15 @@ def load_mesh_file(
             f"{where}: {name} has an unsupported extension '{path.suffix}'; "
             f"use one of {', '.join(FORMATS)}."
         )
+    kind = {".obj": "OBJ", ".ply": "PLY", ".gltf": "glTF", ".glb": "GLB"}[ext]
     try:
-        data = inputs.read_regular(path)  # a FIFO is refused, not waited on
+        if ext in (".gltf", ".glb"):  # reads its JSON, then only the bytes accessors use
+            raw = read_gltf(path, binary=ext == ".glb")
+        else:
+            data = inputs.read_regular(path)  # a FIFO is refused, not waited on
+            if data.startswith(b"\xef\xbb\xbf"):
+                data = data[3:]  # a UTF-8 byte-order mark would hide the first line
+            raw = read_obj(data) if ext == ".obj" else read_ply(data)
     except inputs.NotRegular as exc:
         raise UserError(
             f"{where}: {name} is {exc.kind}, not a regular file; point the key at a mesh file."
@@ -119,22 +130,19 @@ def load_mesh_file(
             f"{where}: cannot read {name} ({exc.strerror or exc}); check the path and "
             f"its permissions."
         ) from None
-    kind = {".obj": "OBJ", ".ply": "PLY", ".gltf": "glTF", ".glb": "GLB"}[ext]
-    if ext != ".glb" and data.startswith(b"\xef\xbb\xbf"):
-        data = data[3:]  # a UTF-8 byte-order mark would hide the first line or key
-    try:
-        if ext == ".obj":
-            raw = read_obj(data)
-        elif ext == ".ply":
-            raw = read_ply(data)
-        else:
-            raw = read_gltf(data, path, binary=ext == ".glb")
+    except Unsupported as exc:
+        raise UserError(f"{where}: {name} {cut(exc.what, 300)}; {exc.fix}.") from None
     except BadFile as exc:
         raise UserError(
             f"{where}: {name} is not a valid {kind} file ({cut(exc, 300)}); re-export it."
         ) from None
+    except MemoryError:
+        raise UserError(
+            f"{where}: {name} needs more memory than is available to read; free memory or "
+            "decimate the mesh."
+        ) from None
     except (
-        AttributeError, KeyError, IndexError, TypeError, ValueError, ArithmeticError, MemoryError,
+        AttributeError, KeyError, IndexError, TypeError, ValueError, ArithmeticError,
         RecursionError,
     ) as exc:  # fmt: skip
         # Structure the readers did not expect (a number where a list belongs, say).
@@ -142,7 +150,8 @@ def load_mesh_file(
             f"{where}: {name} is not a valid {kind} file ({type(exc).__name__}: {cut(exc)}); "
             "re-export it."
         ) from None
-    return _finish(raw, where, name, need_uvs, need_tangents)
+    with np.errstate(all="ignore"):  # non-finite values are found and named, not warned of
+        return _finish(raw, where, name, need_uvs, need_tangents)
 
 
 # ------------------------------------------------------------------------ shared finish

@@ -2,9 +2,9 @@
 
 `RawMesh` is what a reader found before `mesh_files` completes normals and validates;
 `PartMaterial` and `TextureEntry` are what a part's material says and where its images are.
-A reader describes a problem as a phrase (`BadFile` for the file's structure, `BadMaterial`
-for a material); `mesh_files` and `materials` turn it into one `UserError` sentence that
-names the file.
+A reader describes a problem as a phrase (`BadFile` for a file that breaks its format,
+`BadMaterial` for a material, `Unsupported` for a valid file nmcompare does not read);
+`mesh_files` and `materials` turn it into one `UserError` sentence that names the file.
 """
 
 from __future__ import annotations
@@ -22,6 +22,16 @@ class BadFile(Exception):
 
 class BadMaterial(Exception):
     """A material problem, described as a phrase; turned into a UserError with the file's name."""
+
+
+class Unsupported(Exception):
+    """A file that may well be valid but that nmcompare does not read (an extension, a size):
+    `what` continues a sentence whose subject is the file ("requires ..."), `fix` says what
+    reads it. The message never calls the file invalid."""
+
+    def __init__(self, what: str, fix: str):
+        super().__init__(f"{what}; {fix}")
+        self.what, self.fix = what, fix
 
 
 @dataclass
@@ -65,6 +75,11 @@ class TextureEntry:
     label: str  # e.g. "model.glb images[2] (bricks.png)" or "bricks.png (material wall)"
     blob: bytes | None
     suffix: str | None
+    uv_map: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+    """Where this texture is looked up, as an affine map of the mesh's UVs (both in the
+    OpenGL convention): (u', v') = (a u + b v + c, d u + e v + f) for ((a, b, c), (d, e, f)).
+    None: at the mesh's UVs themselves. Set for a glTF texture whose KHR_texture_transform
+    differs from the one the mesh's UVs were read with (`nmcompare.io.texture_transform`)."""
 
     @property
     def identity(self) -> tuple[str, str]:
