@@ -539,18 +539,18 @@ def test_parts_read_the_file_once_and_share_their_images(tmp_path, monkeypatch):
     from asset_files import box, write_box
 
     from nmcompare.core import budget
-    from nmcompare.io import inputs
+    from nmcompare.io import gltf
     from nmcompare.modes.base import texture
 
     path = write_box(tmp_path / "parts.glb", primitives=3, materials=2)
     config = config_for_asset(path, TINY)
-    reads, real = [], inputs.read_regular
+    reads, real = [], gltf.read_document  # the JSON; buffers are read by range, lazily
 
     def counted(p, *args, **kwargs):
         reads.append(p)
         return real(p, *args, **kwargs)
 
-    monkeypatch.setattr(inputs, "read_regular", counted)
+    monkeypatch.setattr(gltf, "read_document", counted)
     objects = prepare_objects(config)
     assert len(objects) == 3 and len(reads) == 2, reads
     faces = box()[3].reshape(6, -1, 3)

@@ -357,7 +357,9 @@ class _Attributes:
     """A primitive's vertex data, from its accessors or its Draco-compressed bufferView."""
 
     def __init__(self, doc, bufs, part: Part, decoded: dict):
-        self.doc, self.bufs, self.part = doc, bufs, part
+        """`decoded` is shared by the primitives of one read: Draco meshes by primitive and
+        accessor arrays by index (instances of a mesh read each accessor once)."""
+        self.doc, self.bufs, self.part, self.decoded = doc, bufs, part, decoded
         self.attrs = part.data["attributes"]
         self.mesh = None
         exts = J.field(part.data, "extensions", part.label, J.obj, {})
@@ -388,7 +390,7 @@ class _Attributes:
         where = f"{self.part.label}.attributes.{name}"
         i = J.index(self.attrs[name], where, self.doc, "accessors")
         if self.mesh is None or name not in self.ids:
-            return _accessor(self.doc, self.bufs, i)
+            return self._accessor(i)
         uid = J.integer(self.ids[name], f"{self.part.label}.extensions.{draco.EXTENSION}.{name}")
         data = draco.attribute(self.mesh, uid, where)
         acc = J.item(self.doc, "accessors", i)
@@ -396,6 +398,12 @@ class _Attributes:
         if len(data) != count:
             raise BadFile(f"{where} decodes to {len(data)} values, but accessors[{i}] has {count}")
         ctype = _component(acc, f"accessors[{i}]")
+        width = _width(acc, f"accessors[{i}]")
+        if data.shape[1] != width:
+            raise BadFile(
+                f"{where} decodes to {data.shape[1]} components, but accessors[{i}] is "
+                f"{acc.get('type')}"
+            )
         out = data.astype(np.float64)
         if acc.get("normalized") is True and data.dtype.kind in "iu":
             out = _normalized(out, ctype)
@@ -408,8 +416,19 @@ class _Attributes:
             i = J.index(
                 self.part.data["indices"], f"{self.part.label}.indices", self.doc, "accessors"
             )
-            return _accessor(self.doc, self.bufs, i)[:, 0].astype(np.int64)
+            return self._accessor(i)[:, 0].astype(np.int64)
         return np.arange(nverts, dtype=np.int64)
+
+    def _accessor(self, i: int) -> np.ndarray:
+        """Accessor i, kept for the read when several primitive instances use it."""
+        key = ("accessor", i)
+        if key in self.decoded:
+            return self.decoded[key]
+        values = _accessor(self.doc, self.bufs, i)
+        if self.decoded["uses"].get(i, 0) > 1:
+            values.flags.writeable = False  # shared by instances
+            self.decoded[key] = values
+        return values
 
     @property
     def mode(self) -> int:
@@ -422,6 +441,19 @@ def _view_bytes(doc: dict, bufs: list[Buffer], value, where: str) -> bytes:
     length = J.integer(J.item(doc, "bufferViews", vi).get("byteLength"), f"bufferViews[{vi}]")
     view = {"bufferView": vi}
     return _view_elements(doc, bufs, view, where, "u1", 1, length).tobytes()
+
+
+def _mesh_uv_transform(ref: TextureRef | None, label: str) -> np.ndarray | None:
+    """The KHR_texture_transform the mesh's UVs are read through (None: none)."""
+    if ref is None or ref.transform is None:
+        return None
+    if not tt.invertible(ref.transform):
+        raise Unsupported(
+            f"has a {tt.EXTENSION} on {ref.where} whose scale has a 0, which collapses the "
+            f"UVs of {label} onto a line (no tangent frame)",
+            "give it a non-zero scale",
+        )
+    return ref.transform
 
 
 def _triangles(idx: np.ndarray, mode: int) -> np.ndarray:
@@ -518,7 +550,12 @@ def _read_parts(doc: dict, bufs: list[Buffer], parts: list[Part]) -> RawMesh:
     part_index, part_info, seen_labels = [], [], set()
     gap = None
     offset = 0
-    decoded: dict = {}
+    uses: dict[int, int] = {}  # accessor -> primitive instances that read it
+    for part in parts:
+        for i in (*part.data["attributes"].values(), part.data.get("indices")):
+            if isinstance(i, int):
+                uses[i] = uses.get(i, 0) + 1
+    decoded: dict = {"uses": uses}
     for part in parts:
         label = part.label
         attrs = _Attributes(doc, bufs, part, decoded)
@@ -558,14 +595,9 @@ def _read_parts(doc: dict, bufs: list[Buffer], parts: list[Part]) -> RawMesh:
         key = f"TEXCOORD_{tex_set}"
         if key in attrs:
             uv = attrs.get(key)[:, :2]
-            if ref is not None and ref.transform is not None:
-                if not tt.invertible(ref.transform):
-                    raise Unsupported(
-                        f"has a {tt.EXTENSION} on {ref.where} whose scale has a 0, which "
-                        f"collapses the UVs of {label} onto a line (no tangent frame)",
-                        "give it a non-zero scale",
-                    )
-                uv = tt.apply(ref.transform, uv)
+            transform = _mesh_uv_transform(ref, label)
+            if transform is not None:
+                uv = tt.apply(transform, uv)
             uv = np.stack([uv[:, 0], 1.0 - uv[:, 1]], axis=1)  # glTF top-left -> bottom-left
             uvs.append(uv)
             hasuv.append(np.ones(nv, bool))
@@ -635,11 +667,10 @@ def gltf_doc(path: Path) -> tuple[dict, Buffer | None]:
 
 
 def gltf_parts(doc: dict) -> list[PartMaterial]:
-    out = []
+    out, seen = [], set()
     for k, part in enumerate(triangle_parts(doc)):
-        shown = part.label
-        if any(p.label == part.label for p in out):
-            shown = f"{part.label} (instance {k})"
+        shown = part.label if part.label not in seen else f"{part.label} (instance {k})"
+        seen.add(part.label)
         has_tangents = _supplies_tangents(part)
         if part.material is None:
             fields = (k, shown, "(none)", GLTF_DEFAULT_ALBEDO, False, False, 1.0)
@@ -692,8 +723,14 @@ def gltf_texture(path: Path, part: int, which: str, cache: dict):
         raise BadMaterial(f"part {part} ({found.label}) has no {key}")
     if which != "albedo":  # the textureInfo is checked whole, as `gltf_parts` reads it
         J.field(ref.info, "scale", ref.where, J.number, 1.0)
-    uv_ref = found.uv_ref
-    uv_map = tt.relative(ref.transform, uv_ref.transform)
+    try:
+        uv_map = tt.relative(ref.transform, _mesh_uv_transform(found.uv_ref, found.label))
+    except ArithmeticError:
+        raise Unsupported(
+            f"has {tt.EXTENSION} values on {ref.where} and {found.uv_ref.where} whose relative "
+            "map overflows",
+            "bring the transforms' offsets and scales toward 1",
+        ) from None
     t = J.index(ref.texture, f"{ref.where}.index", doc, "textures")
     texture = J.item(doc, "textures", t)
     if "source" not in texture:

@@ -44,10 +44,17 @@ def _naming(where: str, path: Path) -> str:
     return where if str(path) in where else f"{where}: {path}"
 
 
-def _not_a_material_file(path: Path, where: str, key: str) -> UserError:
+def _not_a_material_file(path: Path, where: str, key: str | None) -> UserError:
+    """The refusal of a mesh file that names no materials (PLY), for the scene key `key`
+    (`albedo`, `normal_map`) or, without one, for the file as an asset."""
     kind = {".ply": "a PLY file, which carries no materials"}.get(
         path.suffix.lower(), f"a '{path.suffix}' file, from which nmcompare reads no materials"
     )
+    if key is None:
+        return UserError(
+            f"{_naming(where, path)}: {path.name} is {kind}; use a .gltf, .glb or .obj file "
+            "(with its .mtl)."
+        )
     return UserError(
         f"{where}: `{key}: material` takes the image the mesh file's material names, but "
         f"{path.name} is {kind}; give {key} an image file or a colour instead."
@@ -79,7 +86,7 @@ def read_parts(path: Path, where: str) -> list[PartMaterial]:
         if path.suffix.lower() == ".obj":
             return obj_parts(path)
         if path.suffix.lower() not in (".gltf", ".glb"):
-            raise _not_a_material_file(path, where, "material")
+            raise _not_a_material_file(path, where, None)
         doc, _ = gltf_doc(path)
         return gltf_parts(doc)
     except (BadMaterial, BadFile, Unsupported, OSError) as exc:
@@ -114,7 +121,7 @@ def texture_entry(
     False) gets a refusal that says the file is valid, never a texture in the wrong place."""
     path = Path(path)
     cache = {} if cache is None else cache
-    key = where.rsplit(".", 1)[-1] if "." in where else which
+    key = {"albedo": "albedo", "normal": "normal_map"}.get(which, which)  # the scene's key
     try:
         if path.suffix.lower() == ".obj":
             return TextureEntry(*obj_texture(path, part, which, cache))

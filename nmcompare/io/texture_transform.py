@@ -73,12 +73,16 @@ def keeps_tangents(m: np.ndarray | None) -> bool:
 
 
 def relative(texture: np.ndarray | None, mesh: np.ndarray | None):
-    """The OpenGL-convention map from the mesh's UVs (read through `mesh`) to a texture's
-    lookup (through `texture`), as ((a, b, c), (d, e, f)); None when they agree."""
+    """The OpenGL-convention map from the mesh's UVs (read through `mesh`, invertible) to a
+    texture's lookup (through `texture`), as ((a, b, c), (d, e, f)); None when they agree;
+    `ArithmeticError` when it overflows."""
     eye = np.eye(3)
     texture = eye if texture is None else texture
     mesh = eye if mesh is None else mesh
-    rel = opengl(texture @ np.linalg.inv(mesh))
+    with np.errstate(all="ignore"):
+        rel = opengl(texture @ np.linalg.inv(mesh))
+    if not np.isfinite(rel).all():
+        raise ArithmeticError("the relative map overflows")
     if np.allclose(rel, eye, rtol=0, atol=1e-9):
         return None
     return tuple(tuple(float(x) for x in row) for row in rel[:2])
