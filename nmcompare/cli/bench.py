@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import argparse
 import time
-
-from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-from rich.progress import Progress as Bar
-from rich.table import Table
+from typing import TYPE_CHECKING
 
 from nmcompare.cli.common import add_command, add_modes_argument, console, out_console, parse_modes
 from nmcompare.core.errors import UserError
+
+if TYPE_CHECKING:
+    from rich.table import Table
 
 
 def add_parser(sub) -> None:
@@ -89,6 +89,8 @@ def _fmt(value, digits=3) -> str:
 
 def terminal_tables(result) -> list:
     """rich Tables: equal time, equal error (and against the truth), references, tangents."""
+    from rich.table import Table  # rich is imported when a table is drawn
+
     from nmcompare.checks.bench import REF_RATIO  # deferred: loaded when the command runs
 
     out = []
@@ -111,6 +113,8 @@ def terminal_tables(result) -> list:
         for label, cells in ee["seconds"].items():
             t.add_row(label, *("never" if m == "never" else f"{m}{_fmt(s)}" for s, m in cells))
         out.append(t)
+    if result.truth_lights.get("rows"):
+        out.append(truth_lights_table(result.truth_lights))
     t = Table(title=f"references (own RMSE must be under {REF_RATIO} of the smallest error)")
     for col in ("mode/plan", "spp", "own RMSE", "predicted", "smallest error", "ratio", "cached"):
         t.add_column(col, justify="left" if col == "mode/plan" else "right")
@@ -146,6 +150,9 @@ class RichProgress:
     `nmcompare.checks.bench.Progress`)."""
 
     def __init__(self, console):
+        from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+        from rich.progress import Progress as Bar
+
         self.console = console
         self.bar = Bar(
             TextColumn("{task.description:<28}"),
@@ -189,3 +196,22 @@ def parse_plans(text: str) -> tuple[str, ...]:
             "each once."
         )
     return plans
+
+
+def truth_lights_table(data) -> Table:
+    """Each mode against the relief, one light per visible face (`checks.truth_lights`)."""
+    from rich.table import Table  # rich is imported when a table is drawn
+
+    from nmcompare.checks.truth_lights import cells  # deferred: loaded when the command runs
+
+    w, h = data["size"]
+    t = Table(
+        title=f"against the relief, one light per face: RMSE / mean ratio ({w}x{h}, "
+        f"{data['spp']} spp; * closest)"
+    )
+    header, lines = cells(data)
+    for col in header:
+        t.add_column(col, justify="left" if col in ("light", "face") else "right")
+    for row in lines:
+        t.add_row(*row)
+    return t

@@ -12,13 +12,31 @@ import math
 import shutil
 from pathlib import Path
 
-from rich.console import Console
-
 from nmcompare.core.errors import UserError, cut
 
-console = Console(stderr=True, highlight=False)
+
+class LazyConsole:
+    """A rich Console made on first use: importing rich costs more than `nmcompare --help`
+    needs, and a command that fails on its arguments prints one line."""
+
+    def __init__(self, **options):
+        self.options = options
+        self.made = None
+
+    def __getattr__(self, name):
+        if self.made is None:
+            from rich.console import Console
+
+            options = dict(self.options)
+            if options.pop("wide", False):
+                options["width"] = max(120, shutil.get_terminal_size().columns)
+            self.made = Console(**options)
+        return getattr(self.made, name)
+
+
+console = LazyConsole(stderr=True, highlight=False)
 # Tables are read in logs too: never narrower than they need, even when not on a terminal.
-out_console = Console(highlight=False, width=max(120, shutil.get_terminal_size().columns))
+out_console = LazyConsole(highlight=False, wide=True)
 
 PLAN_OPTION = {
     "choices": ("auto", "full"),
@@ -136,10 +154,21 @@ def options_from(args):
     from nmcompare.assets.asset import AssetOptions  # deferred: only mesh files need it
     from nmcompare.checks.validate import DEFAULT_TOLERANCE  # deferred: as above
 
+    renderers = getattr(args, "renderer", None)
     return AssetOptions(
         views=getattr(args, "views", None),
         tangents=getattr(args, "tangents", None),
         normal_convention=getattr(args, "normal_convention", None),
         tolerance=getattr(args, "tolerance", DEFAULT_TOLERANCE),
         size=getattr(args, "size", AssetOptions.size),
+        renderers=() if renderers is None else parse_renderers(renderers),
+        renderer_tolerance=getattr(args, "renderer_tolerance", None)
+        or AssetOptions.renderer_tolerance,
     )
+
+
+def parse_renderers(text: str) -> tuple[str, ...]:
+    """`--renderer a,b`: renderers of the compatibility table, each once."""
+    from nmcompare.checks.compat import parse_renderers as parse  # deferred: as above
+
+    return parse(text)

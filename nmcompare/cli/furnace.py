@@ -4,10 +4,12 @@ derived value."""
 from __future__ import annotations
 
 import argparse
-
-from rich.table import Table
+from typing import TYPE_CHECKING
 
 from nmcompare.cli.common import console, out_console
+
+if TYPE_CHECKING:
+    from rich.table import Table
 
 
 def add_parser(sub) -> None:
@@ -53,6 +55,8 @@ def run(args: argparse.Namespace) -> int:
 
 def table(report) -> Table:
     """One row per map and mode: the mean, its standard error and the expected value."""
+    from rich.table import Table  # rich is imported when a table is drawn
+
     out = Table(
         title=f"nmcompare furnace{' --quick' if report.quick else ''}: {report.seconds:.0f} s"
     )
@@ -65,7 +69,7 @@ def table(report) -> Table:
             row.label,
             f"{fig.mean:.4f}",
             f"{fig.se:.4f}",
-            f"{fig.expected:.4f}" if row.integrator == "furnace" else "(1)",
+            f"{fig.expected:.4f}",
             f"{fig.minimum:.3f}",
             f"{fig.maximum:.3f}",
             ("ok" if ok else "FAILS") if row.checked else "-",

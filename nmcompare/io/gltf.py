@@ -214,13 +214,13 @@ def triangle_parts(doc: dict) -> list[Part]:
     (`LoadedMesh.parts`): a pre-order walk of the scene's nodes, primitives in order;
     points and lines are skipped. Types are checked on the way."""
     out = []
-    for node, mi, world in _mesh_instances(doc):
-        mesh = J.item(doc, "meshes", mi)
-        prims = J.field(mesh, "primitives", f"meshes[{mi}]", J.arr)
+    for node, mesh_index, world in _mesh_instances(doc):
+        mesh = J.item(doc, "meshes", mesh_index)
+        prims = J.field(mesh, "primitives", f"meshes[{mesh_index}]", J.arr)
         if not prims:
-            raise BadFile(f"meshes[{mi}] has no primitives (glTF requires at least one)")
+            raise BadFile(f"meshes[{mesh_index}] has no primitives (glTF requires at least one)")
         for pi, prim in enumerate(prims):
-            label = f"meshes[{mi}].primitives[{pi}]"
+            label = f"meshes[{mesh_index}].primitives[{pi}]"
             prim = J.obj(prim, label)
             if J.integer(prim.get("mode", 4), f"{label}.mode", 6) not in (4, 5, 6):
                 continue  # points and lines carry no surface
@@ -236,7 +236,7 @@ def triangle_parts(doc: dict) -> list[Part]:
                 normal = _texture_ref(doc, material, "normalTexture", where)
                 pbr = J.field(material, "pbrMetallicRoughness", where, J.obj, {})
                 base = _texture_ref(doc, pbr, "baseColorTexture", f"{where}.pbrMetallicRoughness")
-            out.append(Part(mi, pi, node, world, prim, label, m, normal, base))
+            out.append(Part(mesh_index, pi, node, world, prim, label, m, normal, base))
     return out
 
 
