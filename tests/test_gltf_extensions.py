@@ -160,13 +160,20 @@ def test_texture_transformed_uvs_read_as_the_baked_asset_does(mm, tmp_path):
     np.testing.assert_allclose(looked[0], looked[1], atol=1e-3)
     for which in ("normal", "albedo"):
         assert texture_entry(a, 0, which, "x").uv_map is None  # both textures: one transform
-    from nmcompare.assets.asset import config_for_asset  # deferred: the scene layers
+    from nmcompare.assets.asset import AssetOptions, check_asset, config_for_asset
     from nmcompare.scene.prepare import prepare_objects
 
     pa, pb = (prepare_objects(config_for_asset(p))[0] for p in (a, b))
     np.testing.assert_allclose(pa.mesh.uvs, pb.mesh.uvs, atol=2e-6)
     assert angles(pa.tangents, pb.tangents).max() < 0.01
     np.testing.assert_array_equal(pa.normal_map, pb.normal_map)
+    # the verdict about the file: the same checks, the same renderer figures
+    (ra, _), (rb, _) = (check_asset(p, AssetOptions(views=0, size=16)) for p in (a, b))
+    assert ra["verdict"] == rb["verdict"] and ra["checks"] == rb["checks"]
+    for name, mode in ra["renderers"].items():
+        other = rb["renderers"][name]
+        assert mode["islands_visibly_off"] == other["islands_visibly_off"], name
+        assert mode["worst_p99_deg"] == pytest.approx(other["worst_p99_deg"], abs=0.1), name
 
 
 def test_base_colour_with_its_own_transform_gets_a_uv_map(mm, tmp_path):
