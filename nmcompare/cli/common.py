@@ -23,7 +23,8 @@ class LazyConsole:
         self.options = options
         self.made = None
 
-    def __getattr__(self, name):
+    def real(self):
+        """The rich Console itself (what rich's own classes need)."""
         if self.made is None:
             from rich.console import Console
 
@@ -31,7 +32,10 @@ class LazyConsole:
             if options.pop("wide", False):
                 options["width"] = max(120, shutil.get_terminal_size().columns)
             self.made = Console(**options)
-        return getattr(self.made, name)
+        return self.made
+
+    def __getattr__(self, name):
+        return getattr(self.real(), name)
 
 
 console = LazyConsole(stderr=True, highlight=False)
@@ -93,6 +97,20 @@ def check_tolerance(tolerance: float) -> None:
         raise UserError(
             f"--tolerance {tolerance} is not valid; use a positive angle in degrees below 180."
         )
+
+
+def load_scene(args):
+    """The command's scene: a YAML file or a packaged scene's name, or a mesh file (then
+    with the asset flags); the asset modules load only for a mesh file."""
+    from nmcompare.io.materials import ASSET_SUFFIXES  # deferred: as the module says
+
+    if Path(args.config).suffix.lower() in ASSET_SUFFIXES:
+        from nmcompare.assets.asset import config_for_asset  # deferred: mesh files only
+
+        return config_for_asset(Path(args.config), options_from(args))
+    from nmcompare.scene.config import load_config  # deferred: the schema imports pydantic
+
+    return load_config(args.config)
 
 
 def check_spp(spp) -> None:
