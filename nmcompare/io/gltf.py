@@ -438,7 +438,9 @@ class _Attributes:
 def _view_bytes(doc: dict, bufs: list[Buffer], value, where: str) -> bytes:
     """The whole bufferView `value` (an image, a Draco mesh) that `where` names."""
     vi = J.index(value, f"{where}.bufferView", doc, "bufferViews")
-    length = J.integer(J.item(doc, "bufferViews", vi).get("byteLength"), f"bufferViews[{vi}]")
+    length = J.integer(
+        J.item(doc, "bufferViews", vi).get("byteLength"), f"bufferViews[{vi}].byteLength"
+    )
     view = {"bufferView": vi}
     return _view_elements(doc, bufs, view, where, "u1", 1, length).tobytes()
 
