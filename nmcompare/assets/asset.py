@@ -34,7 +34,15 @@ from nmcompare.core.errors import UserError
 from nmcompare.io import materials, outputs
 from nmcompare.io.materials import ASSET_SUFFIXES, read_parts
 from nmcompare.modes import TANGENT_MODES
-from nmcompare.scene.config import MATERIAL, TANGENT_METHODS, SceneConfig, load_config, parse_config
+from nmcompare.modes.material import DEFAULT_SPECULAR
+from nmcompare.scene.config import (
+    MATERIAL,
+    MATERIALS,
+    TANGENT_METHODS,
+    SceneConfig,
+    load_config,
+    parse_config,
+)
 from nmcompare.scene.framing import framed, view_directions
 from nmcompare.scene.prepare import prepare_objects
 
@@ -60,6 +68,7 @@ class AssetOptions:
     modes: tuple[str, ...] = DEFAULT_MODES  # tangent-space modes validated
     spp: int = 16  # samples per pixel for `nmcompare render model.glb`
     view: tuple[float, float, float] | None = None  # render's camera direction (None: default)
+    material: str = "principled"  # the file's own materials; "diffuse": the albedo alone
 
 
 def is_asset(path) -> bool:
@@ -91,6 +100,11 @@ def check_options(path: Path, options: AssetOptions) -> None:
         )
     if len(set(options.modes)) != len(options.modes):
         raise UserError(f"modes {list(options.modes)} list a mode twice (for {path}).")
+    if options.material not in MATERIALS:
+        raise UserError(
+            f"--material {options.material} is not valid (for {path}); use one of "
+            f"{', '.join(MATERIALS)}."
+        )
     if options.views is not None and not 1 <= options.views <= 1000:
         raise UserError(f"--views {options.views} is not valid (for {path}); use 1 to 1000.")
     if not 1 <= options.size <= 16384:
@@ -127,6 +141,8 @@ def config_for_asset(path: Path, options: AssetOptions = AssetOptions()) -> Scen
             obj.update(normal_map=MATERIAL, normal_scale=p.normal_scale)
             obj["normal_convention"] = options.normal_convention or p.convention
         obj["tangents"] = tangents
+        if options.material == "principled":
+            obj.update(_principled_keys(p))
         objects.append(obj)
     camera = {"auto": True, "width": options.size, "height": options.size}
     if options.view is not None:
@@ -141,6 +157,25 @@ def config_for_asset(path: Path, options: AssetOptions = AssetOptions()) -> Scen
     body = yaml.safe_dump(scene, sort_keys=False, default_flow_style=None)
     text = f"# scene nmcompare made for {path.name}\n" + body
     return parse_config(text, path)
+
+
+def _principled_keys(p) -> dict:
+    """The object keys of a part's metallic-roughness material and emission
+    (`nmcompare.modes.material`): a texture as `material` with its factor, else the factor."""
+    keys = {"material": "principled"}
+    for key, textured, factor in (
+        ("roughness", p.roughness_texture, p.roughness),
+        ("metallic", p.metallic_texture, p.metallic),
+    ):
+        keys.update({key: MATERIAL, f"{key}_factor": factor} if textured else {key: factor})
+    if p.specular != DEFAULT_SPECULAR:
+        keys["specular"] = p.specular
+    if any(c > 0 for c in p.emission):
+        if p.emission_texture:
+            keys.update(emission=MATERIAL, emission_factor=list(p.emission))
+        else:
+            keys["emission"] = list(p.emission)
+    return keys
 
 
 def load_scene(path, options: AssetOptions = AssetOptions()) -> SceneConfig:

@@ -147,8 +147,7 @@ def scene_hash(config, objects) -> str:
             obj.mesh.uvs,
             obj.mesh.faces,
             obj.tangents,
-            obj.albedo,
-            obj.normal_map,
+            *obj.images(),
         ):
             if array is not None:
                 a = np.ascontiguousarray(array)

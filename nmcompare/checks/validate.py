@@ -352,7 +352,8 @@ def validate(
             diagnosis=diagnosis,
         )
     convex = len(objects) == 1 and objects[0].convex  # the raster casts no shadows
-    if shading_check and "tbn" in modes and convex:
+    lambert = all(o.config.material == "diffuse" and o.emission is None for o in objects)
+    if shading_check and "tbn" in modes and convex and lambert:  # the raster's is Lambert
         report.shading = check_shading(config, objects, ras, compared & ~report.policy_masks["tbn"])
     return report
 

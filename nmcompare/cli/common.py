@@ -129,6 +129,12 @@ def add_asset_arguments(parser, views: bool) -> None:
     parser.add_argument(
         "--size", type=int, default=256, help="mesh files: pixels per side (default 256)"
     )
+    parser.add_argument(
+        "--material",
+        default="principled",
+        help="mesh files: principled (the file's metallic-roughness materials and emission) "
+        "or diffuse (the albedo alone, the lab's look) (default: principled)",
+    )
 
 
 def options_from(args):
@@ -142,4 +148,5 @@ def options_from(args):
         normal_convention=getattr(args, "normal_convention", None),
         tolerance=getattr(args, "tolerance", DEFAULT_TOLERANCE),
         size=getattr(args, "size", AssetOptions.size),
+        material=getattr(args, "material", AssetOptions.material),
     )

@@ -189,10 +189,10 @@ def estimate_job(config, modes: list[str], spp: int, objects=None, validate=Fals
     texels = vertices = faces = 0
     counted = set()  # parts sharing an image share its textures (`scene.SharedInputs`)
     for obj in objects or ():
-        for image in (obj.albedo, obj.normal_map):
-            if image is not None and image.shape[:2] != (1, 1) and id(image) not in counted:
+        for image in obj.images():  # a one-channel array (roughness) costs a third
+            if image.shape[:2] != (1, 1) and id(image) not in counted:
                 counted.add(id(image))
-                texels += image.shape[0] * image.shape[1]
+                texels += -(-image.size // 3)
         vertices += len(obj.mesh.positions)
         faces += len(obj.mesh.faces)
     return estimate(cam.width, cam.height, len(modes), spp, texels, vertices, faces, validate)

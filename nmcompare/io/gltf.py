@@ -421,9 +421,9 @@ def gltf_parts(doc: dict) -> list[PartMaterial]:
             seen.add(label)
             has_tangents = "TANGENT" in prim.get("attributes", {})
             m = prim.get("material")
-            if m is None:
+            if m is None:  # the spec's default material: white, metallic 1, roughness 1
                 fields = (len(out), shown, "(none)", GLTF_DEFAULT_ALBEDO, False, False, 1.0)
-                out.append(PartMaterial(*fields, "opengl", has_tangents))
+                out.append(PartMaterial(*fields, "opengl", has_tangents, metallic=1.0))
                 continue
             material = doc["materials"][m]
             pbr = material.get("pbrMetallicRoughness", {})
@@ -443,8 +443,84 @@ def gltf_parts(doc: dict) -> list[PartMaterial]:
                 raise BadMaterial(f"materials[{m}] has a baseColorFactor outside [0, 1]")
             name = str(material.get("name", f"materials[{m}]"))
             fields = (len(out), shown, name, factor, base is not None, normal is not None, scale)
-            out.append(PartMaterial(*fields, "opengl", has_tangents))
+            rest = _metallic_roughness(material, m)
+            out.append(PartMaterial(*fields, "opengl", has_tangents, **rest))
     return out
+
+
+def _number(value, what: str, hi: float = 1.0) -> float:
+    """A JSON number in 0..hi (JSON gives NaN, Infinity, bools and strings as well)."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value <= hi:
+        raise BadMaterial(f"{what} is {quote(value)}, not a number in 0..{hi:g}")
+    return float(value)
+
+
+def _metallic_roughness(material: dict, m: int) -> dict:
+    """The rest of a glTF material as `PartMaterial` fields: metallicFactor and
+    roughnessFactor (default 1, spec section 3.9.2) and whether metallicRoughnessTexture
+    multiplies them; emissiveFactor (default black) times KHR_materials_emissive_strength's
+    emissiveStrength (default 1), and whether emissiveTexture multiplies it; whether an
+    occlusionTexture is there (not applied: `nmcompare.modes.material` says why)."""
+    pbr = material.get("pbrMetallicRoughness", {})
+    where = f"materials[{m}]"
+    emissive = material.get("emissiveFactor", [0.0, 0.0, 0.0])
+    if not isinstance(emissive, list) or len(emissive) != 3:
+        raise BadMaterial(f"{where}.emissiveFactor is {quote(emissive)}, not 3 numbers")
+    extension = material.get("extensions", {}).get("KHR_materials_emissive_strength", {})
+    strength = _number(
+        extension.get("emissiveStrength", 1.0),
+        f"{where}.extensions.KHR_materials_emissive_strength.emissiveStrength",
+        1e6,
+    )
+    textured = pbr.get("metallicRoughnessTexture") is not None
+    return {
+        "metallic": _number(
+            pbr.get("metallicFactor", 1.0), f"{where}.pbrMetallicRoughness.metallicFactor"
+        ),
+        "roughness": _number(
+            pbr.get("roughnessFactor", 1.0), f"{where}.pbrMetallicRoughness.roughnessFactor"
+        ),
+        "metallic_texture": textured,
+        "roughness_texture": textured,
+        "emission": tuple(
+            _number(c, f"{where}.emissiveFactor[{i}]") * strength for i, c in enumerate(emissive)
+        ),
+        "emission_texture": material.get("emissiveTexture") is not None,
+        "occlusion_texture": material.get("occlusionTexture") is not None,
+    }
+
+
+_TEXTURE_REFS = {  # which -> (where in the material, key)
+    "albedo": ("pbrMetallicRoughness", "baseColorTexture"),
+    "normal": (None, "normalTexture"),
+    "roughness": ("pbrMetallicRoughness", "metallicRoughnessTexture"),
+    "metallic": ("pbrMetallicRoughness", "metallicRoughnessTexture"),
+    "emission": (None, "emissiveTexture"),
+}
+
+
+def _texture_ref(material: dict, which: str):
+    """(the material's textureInfo for `which`, or None; its key)."""
+    holder, key = _TEXTURE_REFS[which]
+    block = material.get(holder, {}) if holder else material
+    return block.get(key), key
+
+
+def _check_uv_set(material: dict, m, which: str, ref: dict) -> None:
+    """The mesh reader reads one UV set per part, the normal map's, else the base
+    colour's (`read_gltf`); a texture of another set would be looked up at wrong UVs."""
+    if which in ("albedo", "normal"):
+        return  # gltf_parts already refuses a base colour and a normal map on two sets
+    part_set = (material.get("normalTexture") or _texture_ref(material, "albedo")[0] or {}).get(
+        "texCoord", 0
+    )
+    if ref.get("texCoord", 0) != part_set:
+        _, key = _texture_ref(material, which)
+        raise BadMaterial(
+            f"materials[{m}].{key} uses TEXCOORD_{ref.get('texCoord', 0)} while the part's "
+            f"UVs are TEXCOORD_{part_set}, and nmcompare reads one UV set; re-export it on "
+            "one UV set, or render with --material diffuse"
+        )
 
 
 def gltf_texture(path: Path, part: int, which: str, cache: dict):
@@ -465,14 +541,10 @@ def gltf_texture(path: Path, part: int, which: str, cache: dict):
     )
     m = prims[part].get("material")
     material = doc["materials"][m] if m is not None else {}
-    ref = (
-        material.get("pbrMetallicRoughness", {}).get("baseColorTexture")
-        if which == "albedo"
-        else material.get("normalTexture")
-    )
-    key = "baseColorTexture" if which == "albedo" else "normalTexture"
+    ref, key = _texture_ref(material, which)
     if ref is None:
         raise BadMaterial(f"part {part} ({parts[part].label}) has no {key}")
+    _check_uv_set(material, m, which, ref)
     try:
         texture = _item(doc.get("textures"), ref.get("index"), f"materials[{m}].{key}.index")
         if "source" not in texture:

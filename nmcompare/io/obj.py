@@ -168,18 +168,39 @@ def _read_mtl(path: Path, libs: list[str]) -> dict[str, dict]:
                 current = materials.setdefault(" ".join(rest), {})
             elif current is None:
                 continue
-            elif tag == "Kd":
-                try:
-                    current["Kd"] = tuple(float(x) for x in rest[:3])
-                except ValueError:
-                    raise BadMaterial(f"{lib} line {lineno}: Kd needs 3 numbers") from None
-            elif tag in ("map_Kd", "norm", "map_Bump", "bump"):
+            elif tag in _MTL_NUMBERS:
+                count, hi = _MTL_NUMBERS[tag]
+                current[tag] = _numbers(rest, count, hi, f"{lib} line {lineno}: {tag}")
+            elif tag in ("map_Kd", "norm", "map_Bump", "bump", "map_Pr", "map_Pm", "map_Ke"):
                 current.setdefault("map_Bump" if tag == "bump" else tag, _map(rest, lib, lineno))
     return materials
 
 
 _MTL_TAGS = {"newmtl": "newmtl", "kd": "Kd", "map_kd": "map_Kd", "norm": "norm",
-             "map_bump": "map_Bump", "bump": "bump"}  # fmt: skip
+             "map_bump": "map_Bump", "bump": "bump", "ks": "Ks", "ns": "Ns", "ke": "Ke",
+             "pr": "Pr", "pm": "Pm", "map_pr": "map_Pr", "map_pm": "map_Pm",
+             "map_ke": "map_Ke"}  # fmt: skip
+_MTL_NUMBERS = {"Kd": (3, 1.0), "Ks": (3, 1.0), "Ke": (3, 1e6), "Ns": (1, 1e6),
+                "Pr": (1, 1.0), "Pm": (1, 1.0)}  # fmt: skip
+"""Tag -> (how many numbers, the largest each may be); none may be negative."""
+MAX_NS = 1000.0
+"""Blender's OBJ exporter writes Ns = 1000 (1 - roughness)^2 ("an empirical approximation;
+the importer should use the inverse"); a larger Ns is as smooth as roughness 0."""
+
+
+def _numbers(tokens: list[str], count: int, hi: float, what: str) -> tuple[float, ...]:
+    """`count` numbers in 0..hi (a colour of one number is grey, as the spec allows)."""
+    try:
+        values = tuple(float(x) for x in tokens[:count])
+    except ValueError:
+        values = ()
+    if count == 3 and len(values) == 1:
+        values = values * 3
+    if len(values) != count or not all(0 <= v <= hi for v in values):
+        raise BadMaterial(f"{what} needs {count} number(s) in 0..{hi:g}")
+    return values
+
+
 _MAP_OPTIONS = {"-bm": 1, "-boost": 1, "-mm": 2, "-texres": 1, "-clamp": 1, "-blendu": 1,
                 "-blendv": 1, "-imfchan": 1, "-cc": 1, "-type": 1}  # fmt: skip
 
@@ -221,13 +242,49 @@ def obj_parts(path: Path) -> list[PartMaterial]:
             out.append(PartMaterial(*fields, OBJ_DEFAULT_CONVENTION, False))
             continue
         kd = m.get("Kd", (1.0, 1.0, 1.0) if "map_Kd" in m else OBJ_DEFAULT_ALBEDO)
-        if len(kd) != 3 or not all(0 <= c <= 1 for c in kd):
-            raise BadMaterial(f"material {quote(name)} has a Kd outside [0, 1]")
         normal = m.get("norm") or m.get("map_Bump")
         scale = normal["scale"] if normal else 1.0
         fields = (k, label, name, kd, "map_Kd" in m, normal is not None, scale)
-        out.append(PartMaterial(*fields, OBJ_DEFAULT_CONVENTION, False))
+        out.append(PartMaterial(*fields, OBJ_DEFAULT_CONVENTION, False, **_pbr(m)))
     return out
+
+
+def _pbr(m: dict) -> dict:
+    """The `PartMaterial` fields of a material's metallic-roughness look, as far as an MTL
+    goes (a map multiplies its value, which defaults to 1 where the map is given, as Kd
+    does for map_Kd):
+
+    - roughness: `Pr` (the PBR extension) times `map_Pr`; without either, from `Ns` by the
+      inverse of Blender's exporter, 1 - sqrt(min(Ns, 1000) / 1000) (no Ns: 0, roughness 1);
+    - metallic: `Pm` times `map_Pm` (default 0);
+    - specular: the mean of `Ks` (Blender writes its Principled BSDF's "Specular" there,
+      the same Disney parameter as Mitsuba's `specular`: F0 = 0.08 x specular; default 0.5);
+    - emission: `Ke` times `map_Ke` (sRGB; default black).
+
+    Not read: `Ka` (ambient; Blender stores metallic there when it writes no Pm), `Ni`,
+    `d`/`Tr`, `illum`, `map_Ks`, `map_Ns` and the other extension tags."""
+
+    def value(key: str, mapped: str, default: float) -> float:
+        return m[key][0] if key in m else (1.0 if mapped in m else default)
+
+    if "Pr" in m or "map_Pr" in m:
+        roughness = value("Pr", "map_Pr", 1.0)
+    else:
+        roughness = 1.0 - (min(m.get("Ns", (0.0,))[0], MAX_NS) / MAX_NS) ** 0.5
+    ke = m.get("Ke", (1.0, 1.0, 1.0) if "map_Ke" in m else (0.0, 0.0, 0.0))
+    return {
+        "metallic": value("Pm", "map_Pm", 0.0),
+        "roughness": roughness,
+        "metallic_texture": "map_Pm" in m,
+        "roughness_texture": "map_Pr" in m,
+        "specular": sum(m["Ks"]) / 3 if "Ks" in m else 0.5,
+        "emission": ke,
+        "emission_texture": "map_Ke" in m,
+    }
+
+
+_MAP_TAGS = {"albedo": ("map_Kd",), "normal": ("norm", "map_Bump"), "roughness": ("map_Pr",),
+             "metallic": ("map_Pm",), "emission": ("map_Ke",)}  # fmt: skip
 
 
 def obj_texture(path: Path, part: int, which: str, cache: dict):
@@ -237,11 +294,10 @@ def obj_texture(path: Path, part: int, which: str, cache: dict):
     name = order[part]
     mtl = cached(cache, ("mtl", str(path)), lambda: _read_mtl(path, libs))
     m = mtl.get(name, {}) if name is not None else {}
-    entry = m.get("map_Kd") if which == "albedo" else (m.get("norm") or m.get("map_Bump"))
+    tags = _MAP_TAGS[which]
+    entry = next((m[t] for t in tags if t in m), None)
     if entry is None:
-        raise BadMaterial(
-            f"material {quote(name)} has no {'map_Kd' if which == 'albedo' else 'norm'}"
-        )
+        raise BadMaterial(f"material {quote(name)} has no {tags[0]}")
     try:
         target = inputs.confined(path.parent, entry["file"])
     except ValueError as exc:

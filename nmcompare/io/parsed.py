@@ -55,6 +55,16 @@ class PartMaterial:
     normal_scale: float
     convention: str
     has_tangents: bool  # glTF TANGENT on this primitive
+    # The rest of a metallic-roughness material (`nmcompare.modes.material` maps it onto
+    # Mitsuba's `principled`): factors, and whether a texture multiplies them.
+    metallic: float = 0.0
+    roughness: float = 1.0
+    metallic_texture: bool = False  # glTF: metallicRoughnessTexture B; OBJ: map_Pm
+    roughness_texture: bool = False  # glTF: metallicRoughnessTexture G; OBJ: map_Pr
+    specular: float = 0.5  # dielectric F0 = 0.08 x specular (glTF: always 0.04); OBJ: Ks
+    emission: tuple[float, float, float] = (0.0, 0.0, 0.0)  # linear, times the texture
+    emission_texture: bool = False  # glTF emissiveTexture, OBJ map_Ke (sRGB)
+    occlusion_texture: bool = False  # glTF occlusionTexture: read, not applied (see above)
 
 
 @dataclass(frozen=True)

@@ -301,3 +301,44 @@ def _check_nonzero(adjusted: np.ndarray, where: str, scale: float) -> None:
                 f"normal_scale {scale}), which has no direction; a normal map's texels must "
                 "encode non-zero normals."
             )
+
+
+def load_channel(value, resolved: Path | None, where: str, channel: int) -> np.ndarray:
+    """One linear channel (H, W, 1) float32 in [0, 1] of an image, or a number as 1x1:
+    roughness (channel 1, G) and metallic (channel 2, B), glTF's packing of its
+    metallicRoughnessTexture; a grey image (one or two channels) gives its one channel.
+    Never linearised as sRGB (glTF defines these as linear)."""
+    if resolved is None:
+        return np.full((1, 1, 1), value, np.float32)
+    raw = _read_raw(resolved, where)
+    _check_finite(raw, where, str(value))
+    colours = raw.shape[-1] - (raw.shape[-1] in (2, 4))  # alpha dropped
+    index = channel if colours >= 3 else 0
+    picked = raw[..., index : index + 1]
+    pixels = np.ascontiguousarray(_to_float(picked, srgb=False))
+    del raw, picked
+    if not (pixels.min() >= 0 and pixels.max() <= 1):
+        raise UserError(
+            f"{where}: '{value}' has texels outside [0, 1] in the channel read (from "
+            f"{pixels.min():.3g} to {pixels.max():.3g}); scale the image into [0, 1]."
+        )
+    return pixels
+
+
+def load_emission(value, resolved: Path | None, where: str) -> np.ndarray:
+    """Emitted radiance (H, W, 3) float32, linear: an sRGB PNG/JPEG (glTF's emissiveTexture,
+    OBJ map_Ke) linearised, a linear EXR as is (finite, not negative), or [r, g, b] as 1x1."""
+    if resolved is None:
+        return np.asarray(value, np.float32).reshape(1, 1, 3)
+    raw = _read_raw(resolved, where)
+    _check_finite(raw, where, str(value))
+    if raw.shape[-1] in (2, 4):
+        raw = raw[..., :-1]
+    pixels = _to_float(raw[..., :3], srgb=True, channels=3)
+    del raw
+    if not pixels.min() >= 0:
+        raise UserError(
+            f"{where}: '{value}' has negative emission texels (down to {pixels.min():.3g}); "
+            "a surface cannot emit less than nothing, so clamp the image at 0."
+        )
+    return pixels

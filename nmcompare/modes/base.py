@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from nmcompare.modes.material import nested_bsdf as material_bsdf
 from nmcompare.modes.texture import texture
 
 
@@ -58,8 +59,9 @@ class Mode:
 
 
 def nested_bsdf(mi, obj):
-    """The material under every mode: Mitsuba's `diffuse` with the object's albedo."""
-    return mi.load_dict({"type": "diffuse", "reflectance": texture(mi, obj.albedo, obj.filter)})
+    """The material under every mode (`nmcompare.modes.material`): Mitsuba's `diffuse`
+    with the object's albedo, or its `principled` for a metallic-roughness material."""
+    return material_bsdf(mi, obj)
 
 
 def normal_texture(mi, obj):

@@ -61,9 +61,10 @@ def convex_integrator_class(variant: str):
         return dr.select(a2 + b2 > 0, a2 / (a2 + b2), 0.0)
 
     class ConvexDirectIntegrator(mi.SamplingIntegrator):
-        """Camera ray, delta lights every sample, the environment in closed form or by MIS;
-        no other ray. Given a `first_hit.Polytope` the camera ray's hit is found from its
-        planes instead of by Embree."""
+        """Camera ray, an emitting surface's radiance at its hit, delta lights every sample,
+        the environment in closed form or by MIS; no other ray. Given a
+        `first_hit.Polytope` the camera ray's hit is found from its planes instead of by
+        Embree."""
 
         def __init__(self, props=None, closed_form=None, polytope=None):
             super().__init__(props if props is not None else mi.Properties())
@@ -100,6 +101,11 @@ def convex_integrator_class(variant: str):
             if env is not None:
                 miss = active & ~si.is_valid()
                 result += dr.select(miss, env.eval(si, miss), 0.0)
+            glow = shapes[0].emitter() if len(shapes) == 1 else None
+            if glow is not None:  # emission at the hit; a convex object cannot light itself
+                result += dr.select(front, glow.eval(si, front), 0.0)
+            elif len(shapes) > 1:
+                result += dr.select(front, si.emitter(scene, front).eval(si, front), 0.0)
             if self.closed_form is None:
                 return self._mis(scene, env, sampler, si, bsdf, ctx, front, result), active, []
             if self.normal is None:

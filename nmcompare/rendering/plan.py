@@ -15,8 +15,12 @@
 - **environment / shading** (convex case, per mode): a Lambertian BSDF in a shading frame
   (flat, no_tangent, tbn; Mitsuba's normalmap on a mesh whose vertex normals are its face
   normals) gets the environment in closed form, zero variance, and its delta lights by
-  formula (`convex_integrator`, `CLOSED_FORM`); any other BSDF gets the environment by MIS
-  of the BSDF and the environment and its delta lights through `bsdf.eval`;
+  formula (`convex_integrator`, `CLOSED_FORM`); any other BSDF (a `principled` material's
+  glossy lobe included) gets the environment by MIS of the BSDF and the environment and
+  its delta lights through `bsdf.eval`;
+- **emission**: an object's emission (`modes.material`) is added at the camera ray's hit
+  (convex case: a lone convex object cannot light itself); Mitsuba's `path` sees it at
+  every hit and samples it as a light;
 - **modes**: a mode that cannot differ from an earlier one (no normal map) is rendered once;
 - **outputs**: first-hit normals only when the command needs them;
 - **sampler**: `ldsampler` where the convex integrator runs and spp is a power of two
@@ -34,6 +38,7 @@ import numpy as np
 
 from nmcompare import modes as modes_registry
 from nmcompare.core.budget import pass_spp
+from nmcompare.modes.material import is_lambertian
 from nmcompare.rendering import polytope as first_hit
 from nmcompare.rendering.convex_integrator import convex_integrator
 from nmcompare.scene.config import SceneConfig
@@ -134,6 +139,7 @@ class Plan:
         )
 
 
+GLOSSY = "a principled material is glossy, and the closed forms are for a Lambertian BSDF"
 LAMBERT_MODES = ("flat", "no_tangent", "tbn")
 """Modes whose BSDF is Mitsuba's `diffuse` evaluated with one shading normal, limited to
 the visible hemisphere H(n_g) (`shaders` policy 2 for the perturbed ones)."""
@@ -159,7 +165,9 @@ def closed_forms(config: SceneConfig, obj, mode_list) -> tuple[dict[str, str], d
         entry = modes_registry.get(mode)
         if entry.changes_geometry:
             continue
-        if mode in LAMBERT_MODES or (entry.uses_normal_map and obj.normal_map is None):
+        if not is_lambertian(obj):
+            why_not[mode] = GLOSSY
+        elif mode in LAMBERT_MODES or (entry.uses_normal_map and obj.normal_map is None):
             forms[mode] = "lambert"  # without a map a normal-map mode is `flat`
         elif mode == "mitsuba" and not _flat_normals(obj.mesh):
             why_not[mode] = "Mitsuba's normalmap bounds it by the interpolated normal"
@@ -191,7 +199,8 @@ def _environment_decision(forms, why_not, has_env: bool) -> Decision:
             parts.append(f"{mode}: the same lune{shadow} (vertex normals = face normals)")
     mis = [f"{m} by MIS of the BSDF and the environment: {r}" for m, r in why_not.items()]
     if not forms:
-        return Decision("environment", "by MIS of the BSDF and the environment", "; ".join(mis))
+        why = "; ".join(f"{m}: {r}" for m, r in why_not.items())
+        return Decision("environment", "by MIS of the BSDF and the environment", why)
     choice = "constant, closed form for a Lambertian BSDF on a convex object (zero variance)"
     return Decision("environment", choice, "; ".join(parts + mis))
 
@@ -370,6 +379,15 @@ def make_plan(
     )
     if analytic:
         decisions.append(_environment_decision(forms, why_not, bool(env)))
+    glowing = [o.index for o in objects if o.emission is not None]
+    if glowing:
+        listed = ", ".join(f"object {i}" for i in glowing)
+        how = (
+            "added at the camera ray's hit (a lone convex object cannot light itself)"
+            if analytic
+            else "Mitsuba's path: seen at every hit and sampled as a light"
+        )
+        decisions.append(Decision("emission", f"{listed}: an area light on the mesh", how))
     same = _same_as(objects, mode_list)
     if same:
         text = ", ".join(f"{m} same as {o}" for m, o in same.items())

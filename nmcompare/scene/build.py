@@ -11,7 +11,7 @@ import numpy as np
 
 from nmcompare import modes as modes_registry
 from nmcompare.core.conventions import uv_to_mitsuba
-from nmcompare.modes import Shading
+from nmcompare.modes import Shading, material
 from nmcompare.modes.tbn import SIGN_ATTRIBUTE, TANGENT_ATTRIBUTE
 from nmcompare.modes.texture import rgb_dict
 from nmcompare.scene.config import SceneConfig
@@ -81,12 +81,16 @@ def shading_for(mi, config: SceneConfig, obj: PreparedObject, mode: str) -> Shad
 
 
 def mitsuba_mesh(mi, obj: PreparedObject, bsdf, mesh=None):
-    """A Mitsuba mesh with our positions, normals, Mitsuba-convention UVs and tangents;
-    given `mesh` (a mode's own geometry, `relief.ReliefMesh`), that mesh without tangents."""
+    """A Mitsuba mesh with our positions, normals, Mitsuba-convention UVs and tangents, and
+    the object's emission as its area emitter (`modes.material.emitter`); given `mesh` (a
+    mode's own geometry, `relief.ReliefMesh`), that mesh without tangents."""
     own = mesh is None
     mesh = obj.mesh if own else mesh
     props = mi.Properties()
     props["bsdf"] = bsdf
+    glow = material.emitter(mi, obj)  # the object's emission, on whichever mesh is rendered
+    if glow is not None:
+        props["emitter"] = glow
     m = mi.Mesh(
         f"object_{obj.index}",
         len(mesh.positions),

@@ -43,8 +43,13 @@ TANGENT_METHODS = ("face", "vertex", "mikktspace", "supplied")
 """`supplied`: the tangents a mesh file carries (glTF TANGENT); the rest are computed."""
 BUILTIN_MESHES = ("cube",)
 MATERIAL = "material"
-"""`albedo: material` / `normal_map: material`: the texture that the mesh file's own
-material names for the object's `part` (see `nmcompare.io.materials`)."""
+"""`albedo: material` / `normal_map: material` (and `roughness`, `metallic`, `emission`):
+the texture that the mesh file's own material names for the object's `part` (see
+`nmcompare.io.materials`)."""
+MATERIALS = ("diffuse", "principled")
+"""An object's `material`: see `nmcompare.modes.material`."""
+TEXTURE_KEYS = ("albedo", "normal_map", "roughness", "metallic", "emission")
+"""Object keys that may name an image file or `material`."""
 
 # Limits checked where the scene file is read, so nothing overflows later. Mitsuba works
 # in float32 (largest value 3.4e38): coordinates stay within MAX_COORDINATE so products of
@@ -253,9 +258,41 @@ class Object(Strict):
     albedo_factor: Albedo = (1.0, 1.0, 1.0)
     """Multiplies the albedo, linear (glTF baseColorFactor, OBJ Kd)."""
     filter: Literal["bilinear", "nearest"] = "bilinear"
-    """Texture filter for albedo and normal map (wrap mode: repeat)."""
+    """Texture filter for every texture of the object (wrap mode: repeat)."""
     transform: Transform = Transform()
     relief: Relief = Relief()
+    # The material under every mode (`nmcompare.modes.material`): `diffuse`, Mitsuba's
+    # `diffuse` with the albedo (the lab's look, the effect plan's closed forms), or
+    # `principled`, a glTF metallic-roughness material with the albedo as base colour.
+    material: Literal[MATERIALS] = "diffuse"  # type: ignore[valid-type]
+    roughness: Reflectance | str | None = None
+    """principled: a number, or an image (linear, its G channel: glTF's packing; a grey
+    image's one channel), or `material`; unset: `DEFAULT_ROUGHNESS`."""
+    roughness_factor: Reflectance | None = None
+    """principled: multiplies `roughness` (glTF roughnessFactor); unset: 1."""
+    metallic: Reflectance | str | None = None
+    """principled: a number, or an image (linear, its B channel), or `material`; unset:
+    `DEFAULT_METALLIC`."""
+    metallic_factor: Reflectance | None = None
+    """principled: multiplies `metallic` (glTF metallicFactor); unset: 1."""
+    specular: Reflectance | None = None
+    """principled: a dielectric's reflectance at normal incidence is 0.08 x specular;
+    unset: `DEFAULT_SPECULAR` (0.04, glTF's)."""
+    emission: str | NonNegVec3 | None = None
+    """Emitted radiance (an area light on the mesh): an image (sRGB, as the albedo), a
+    linear [r, g, b], or `material`; unset: none."""
+    emission_factor: NonNegVec3 = (1.0, 1.0, 1.0)
+    """Multiplies `emission`, linear (glTF emissiveFactor x emissiveStrength, OBJ Ke)."""
+
+    @field_validator("roughness", "roughness_factor", "metallic", "metallic_factor", "specular")
+    @classmethod
+    def _principled_only(cls, value, info):
+        if value is not None and info.data.get("material") != "principled":
+            raise ValueError(
+                f"'{info.field_name}' is a parameter of the principled material; add "
+                "material: principled to the object, or remove the key"
+            )
+        return value
 
 
 class PointLight(Strict):
@@ -503,7 +540,7 @@ class _UniqueKeyLoader(yaml.SafeLoader):
 
 def _check_files(config: SceneConfig, root) -> None:
     for i, obj in enumerate(config.scene.objects):
-        for key in ("mesh", "albedo", "normal_map"):
+        for key in ("mesh", *TEXTURE_KEYS):
             value = getattr(obj, key)
             if not isinstance(value, str) or (key == "mesh" and value in BUILTIN_MESHES):
                 continue
@@ -597,7 +634,8 @@ def _most_useful(errors: list[dict]) -> dict:
 def _is_vector(loc) -> bool:
     return bool(loc) and loc[-1] in (
         "origin", "target", "up", "translate", "rotate", "scale", "albedo", "normal_map",
-        "position", "intensity", "direction", "irradiance", "radiance",
+        "position", "intensity", "direction", "irradiance", "radiance", "emission",
+        "emission_factor",
     )  # fmt: skip
 
 

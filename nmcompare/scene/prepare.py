@@ -18,8 +18,21 @@ from nmcompare.core.meshes import Mesh
 from nmcompare.core.tangents import compute_tangents, orthonormalize, split_by_corner_tangents
 from nmcompare.io.materials import opened, texture_entry
 from nmcompare.io.mesh_files import load_mesh_file
-from nmcompare.io.textures import image_size, load_albedo, load_normal_map
-from nmcompare.scene.config import MATERIAL, MAX_COORDINATE, SceneConfig, sci_text
+from nmcompare.io.textures import (
+    image_size,
+    load_albedo,
+    load_channel,
+    load_emission,
+    load_normal_map,
+)
+from nmcompare.modes.material import DEFAULT_METALLIC, DEFAULT_ROUGHNESS
+from nmcompare.scene.config import (
+    FLOAT32_MAX,
+    MATERIAL,
+    MAX_COORDINATE,
+    SceneConfig,
+    sci_text,
+)
 from nmcompare.scene.config import Object as ObjectConfig
 from nmcompare.scene.framing import framed
 
@@ -35,6 +48,14 @@ class PreparedObject:
     albedo: np.ndarray  # (H, W, 3) float32 linear
     normal_map: np.ndarray | None  # (H, W, 3) float32 OpenGL-green encoded, or None
     convex: bool
+    roughness: np.ndarray | None = None  # (H, W, 1) float32, factor applied; principled only
+    metallic: np.ndarray | None = None  # (H, W, 1) float32, factor applied; principled only
+    emission: np.ndarray | None = None  # (H, W, 3) float32 linear radiance, or None
+
+    def images(self) -> tuple[np.ndarray, ...]:
+        """Every texel array the object's textures are made of (shared ones included)."""
+        arrays = (self.albedo, self.normal_map, self.roughness, self.metallic, self.emission)
+        return tuple(a for a in arrays if a is not None)
 
     @property
     def filter(self) -> str:
@@ -227,9 +248,11 @@ def prepare_objects(config: SceneConfig) -> list[PreparedObject]:
         def resolved(value):
             return config.resolve(value) if isinstance(value, str) else None
 
-        albedo, normal_map = _object_texels(config, i, resolved, shared)
+        texels = _object_texels(config, i, resolved, shared)
+        albedo, normal_map = texels[:2]
+        convex = meshes_mod.is_convex(mesh)
         prepared.append(
-            PreparedObject(i, obj, mesh, tangents, albedo, normal_map, meshes_mod.is_convex(mesh))
+            PreparedObject(i, obj, mesh, tangents, albedo, normal_map, convex, *texels[2:])
         )
     if config.scene.camera.auto:  # `camera: auto` frames the objects once they are loaded
         config.scene.camera = framed(
@@ -238,12 +261,12 @@ def prepare_objects(config: SceneConfig) -> list[PreparedObject]:
     return prepared
 
 
-def _object_texels(
-    config: SceneConfig, i: int, resolved, shared: SharedInputs
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """Albedo (times `albedo_factor`) and normal-map texels of object i; `material` takes
-    the texture its mesh file's material names (`nmcompare.io.materials`). Objects with the
-    same source read the same way get the same array (`SharedInputs`)."""
+def _object_texels(config: SceneConfig, i: int, resolved, shared: SharedInputs) -> tuple:
+    """(albedo times `albedo_factor`, normal map, roughness, metallic, emission) texels of
+    object i (roughness and metallic None for a diffuse object, emission None without
+    one); `material` takes the texture its mesh file's material names
+    (`nmcompare.io.materials`). Objects with the same source read the same way get the
+    same array (`SharedInputs`)."""
     import contextlib
 
     obj = config.scene.objects[i]
@@ -296,4 +319,52 @@ def _object_texels(
         key = (*identity("albedo", "albedo"), factor)
         scaled = shared.image(key, lambda: base * np.asarray(factor, np.float32))
     key = (*identity("normal_map", "normal"), obj.normal_convention, obj.normal_scale)
-    return scaled, shared.image(key, normal_map)
+    normals = shared.image(key, normal_map)
+
+    def scalar(key: str, channel: int, default: float, factor: float | None):
+        """Roughness (G) or metallic (B) times its factor, (H, W, 1)."""
+
+        def load():
+            with contextlib.ExitStack() as stack:
+                value = getattr(obj, key)
+                if value is None:
+                    return np.full((1, 1, 1), default, np.float32)
+                label, file = source(stack, key, key)
+                shared.reserve(file, f"{where}.{key}")
+                return load_channel(label, file, f"{where}.{key}", channel)
+
+        base = shared.image((*identity(key, key), channel), load)
+        if factor is None or factor == 1.0:
+            return base
+        return shared.image((*identity(key, key), channel, factor), lambda: base * factor)
+
+    def emission():
+        with contextlib.ExitStack() as stack:
+            label, file = source(stack, "emission", "emission")
+            shared.reserve(file, f"{where}.emission")
+            return load_emission(label, file, f"{where}.emission")
+
+    glow = None
+    if obj.emission is not None:
+        glow = shared.image(identity("emission", "emission"), emission)
+        factor = tuple(obj.emission_factor)
+        if factor != (1.0, 1.0, 1.0):
+            key = (*identity("emission", "emission"), factor)
+            glow = shared.image(key, lambda: _emission_scaled(glow, factor, f"{where}.emission"))
+    if obj.material != "principled":
+        return scaled, normals, None, None, glow
+    roughness = scalar("roughness", 1, DEFAULT_ROUGHNESS, obj.roughness_factor)
+    metallic = scalar("metallic", 2, DEFAULT_METALLIC, obj.metallic_factor)
+    return scaled, normals, roughness, metallic, glow
+
+
+def _emission_scaled(texels: np.ndarray, factor, where: str) -> np.ndarray:
+    """Emission texels times `emission_factor`, refused where the product leaves float32."""
+    with np.errstate(over="ignore"):
+        out = texels * np.asarray(factor, np.float32)
+    if not np.isfinite(out).all():
+        raise UserError(
+            f"{where}: the emission times emission_factor {list(factor)} exceeds float32's "
+            f"{FLOAT32_MAX:.3g}; lower the factor or the image's values."
+        )
+    return out
