@@ -30,6 +30,7 @@ from nmcompare.scene.config import (
     FLOAT32_MAX,
     MATERIAL,
     MAX_COORDINATE,
+    TEXTURE_KEYS,
     SceneConfig,
     sci_text,
 )
@@ -125,7 +126,9 @@ def load_object_mesh(
             )
         mesh = meshes_mod.cube()
     else:
-        needs_uvs = obj.normal_map is not None or isinstance(obj.albedo, str)
+        needs_uvs = obj.normal_map is not None or any(
+            isinstance(getattr(obj, key), str) for key in TEXTURE_KEYS
+        )
         loaded, order, starts = (shared or SharedInputs()).mesh_file(
             config.resolve(obj.mesh), where, needs_uvs, obj.tangents == "supplied"
         )
