@@ -50,12 +50,16 @@ MIN_ISLAND_PIXELS = 16
 """Compared pixels (over all views) an island needs to be checked: a p99 of fewer is noise."""
 DEFAULT_MODES = ("mitsuba", "tbn")
 DEFAULT_LIGHTS = (
-    {"type": "directional", "direction": [-0.4, -1.0, -0.6], "irradiance": [2.5, 2.5, 2.5]},
-    {"type": "directional", "direction": [0.6, 0.4, 0.7], "irradiance": [0.6, 0.6, 0.6]},
-    {"type": "constant", "radiance": [0.1, 0.1, 0.1]},
+    {"type": "directional", "direction": [0.6, -0.65, -0.45], "irradiance": [4.0, 4.0, 4.0]},
+    {"type": "directional", "direction": [-0.6, 0.65, 0.45], "irradiance": [0.6, 0.6, 0.6]},
+    {"type": "constant", "radiance": [0.2, 0.2, 0.2]},
 )
-"""The default rig: a key light from above, a fill from below and behind, a dim sky; fixed
-in the world, so every view of one model is lit alike."""
+"""The default rig, fixed in the world so every view of one model is lit alike: a key
+light from the upper left of the default view that rakes across what faces the camera
+(73 degrees from the view direction, so the normal map's relief casts its shading), a dim
+fill from the opposite side (views from below and behind are not black), and a dim
+environment that the background and a metal's reflections show. Figures (noise, seconds)
+in the README; `benchmarks/bench_materials.py --rig` measures them."""
 
 
 @dataclass(frozen=True)
@@ -66,7 +70,7 @@ class AssetOptions:
     tolerance: float = DEFAULT_TOLERANCE
     size: int = 256  # pixels per side of each view
     modes: tuple[str, ...] = DEFAULT_MODES  # tangent-space modes validated
-    spp: int = 16  # samples per pixel for `nmcompare render model.glb`
+    spp: int = 64  # samples per pixel for `nmcompare render model.glb`: "clean" (README)
     view: tuple[float, float, float] | None = None  # render's camera direction (None: default)
     material: str = "principled"  # the file's own materials; "diffuse": the albedo alone
 

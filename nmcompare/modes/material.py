@@ -31,10 +31,13 @@ What agrees and what does not (read in the sources, checked in tests/test_materi
   4 |n.l| |n.v|, the same alpha, no diffuse lobe.
 - A dielectric (metallic 0) differs in two ways. glTF's specular lobe uses Schlick with
   F0 0.04 and its diffuse is Lambert (base colour / pi) weighted by (1 - F); Mitsuba's uses
-  the exact dielectric Fresnel of eta 1.5 (equal at normal incidence, within 0.01 up to
-  about 70 degrees) and Burley's diffuse, (1 - F_i/2)(1 - F_o/2) plus a retro-reflection
-  term that grows with roughness. `benchmarks/bench_materials.py --mapping` prints the
-  directional albedo of both.
+  the exact dielectric Fresnel of eta 1.5 (equal at normal incidence, within 0.02 of
+  Schlick's up to 80 degrees, 0.036 at 85) and Burley's diffuse, (1 - F_i/2)(1 - F_o/2)
+  plus a retro-reflection term that grows with roughness. Their directional albedos
+  (`benchmarks/bench_materials.py --mapping`) differ by +0.004 to +0.06 at normal
+  incidence (base colour 0.2 to 0.8, roughness 0.1 to 1), by up to +0.27 at 80 degrees
+  on a rough bright surface (Burley's retro-reflection) and -0.11 on a smooth one
+  (glTF's Schlick mix exceeds 1 there: 1.16).
 - In between, both blend linearly by metallic.
 - Not mapped: alpha (alphaMode, baseColor alpha), doubleSided (Mitsuba's surfaces are
   one-sided: the back of an open mesh is black, as in every mode), and the KHR_materials_*
@@ -125,11 +128,15 @@ def nested_bsdf(mi, obj):
     return mi.load_dict({"type": "diffuse", "reflectance": texture(mi, obj.albedo, obj.filter)})
 
 
-def emitter(mi, obj):
-    """The object's emission as an `area` emitter for its mesh, or None."""
+def emitter(mi, obj, sampling_weight: float | None = None):
+    """The object's emission as an `area` emitter for its mesh, or None; `sampling_weight`:
+    its share in Mitsuba's choice of an emitter (the effect plan's)."""
     if obj.emission is None:
         return None
-    return mi.load_dict({"type": "area", "radiance": texture_dict(mi, obj.emission, obj.filter)})
+    d = {"type": "area", "radiance": texture_dict(mi, obj.emission, obj.filter)}
+    if sampling_weight is not None:
+        d["sampling_weight"] = float(sampling_weight)
+    return mi.load_dict(d)
 
 
 def is_lambertian(obj) -> bool:

@@ -11,7 +11,9 @@
 - **depth**: direct light only where nothing can be reflected onto the object, else
   `render.max_depth` (auto: `scene.GENERAL_DEPTH`) with Mitsuba's Russian roulette;
 - **lights**: delta lights evaluated at every sample (convex case); a light with zero
-  power, or one that shines only on faces the camera cannot see, is dropped;
+  power, or one that shines only on faces the camera cannot see, is dropped; Mitsuba's
+  `path` chooses among the emitters in proportion to their irradiance
+  (`sampling_weights`), not uniformly;
 - **environment / shading** (convex case, per mode): a Lambertian BSDF in a shading frame
   (flat, no_tangent, tbn; Mitsuba's normalmap on a mesh whose vertex normals are its face
   normals) gets the environment in closed form, zero variance, and its delta lights by
@@ -111,6 +113,9 @@ class Plan:
     not listed gets the environment by MIS."""
     polytope: first_hit.Polytope | None = None
     """Convex integrator: the lone object's planes for the analytic first hit, else Embree."""
+    weights: dict = field(default_factory=dict)
+    """Mitsuba's path: emitter-sampling weights (`sampling_weights`), by light index and,
+    for an object's emission, by "object_<index>"; empty: Mitsuba's uniform choice."""
 
     def integrator_dict(self, mi, mode: str | None = None):
         if mode in self.mode_depths:
@@ -244,6 +249,32 @@ def _same_as(objects, mode_list) -> dict[str, str]:
     return out
 
 
+def sampling_weights(config: SceneConfig, objects, kept) -> dict:
+    """Emitter-sampling weights for Mitsuba's `path`, which picks one emitter per bounce:
+    uniformly, a key light among a fill, an environment and an emitting mesh is chosen a
+    quarter of the time and the rest of its samples are noise. Weighted by the irradiance
+    each can give a surface facing it (mean of RGB): directional E, point I / d^2 at the
+    centre of the objects' bounds, constant pi L, an object's emission pi x its mean
+    radiance (a bound: it lights only other surfaces). The estimate is unbiased for any
+    positive weights; these only move samples to where the light is."""
+    points = np.concatenate([o.mesh.positions for o in objects]) if objects else np.zeros((1, 3))
+    centre = (points.min(axis=0) + points.max(axis=0)) / 2
+    out = {}
+    for i in kept:
+        light = config.scene.lights[i]
+        power = float(np.mean(_power(light)))
+        if light.type == "point":
+            power /= max(float(np.sum((np.asarray(light.position) - centre) ** 2)), 1e-30)
+        elif light.type == "constant":
+            power *= np.pi
+        out[i] = power
+    for obj in objects:
+        if obj.emission is not None:
+            out[f"object_{obj.index}"] = np.pi * float(np.mean(obj.emission))
+    top = max(out.values(), default=0.0)
+    return {k: max(w, 1e-6 * top) for k, w in out.items()} if top > 0 else {}
+
+
 def full_plan(config: SceneConfig, mode_list: list[str] | None = None, command="render") -> Plan:
     """Mitsuba's `path` at depth 8, independent sampler, every light and mode: the reference."""
     lights = tuple(range(len(config.scene.lights)))
@@ -370,6 +401,14 @@ def make_plan(
     if env:
         parts.append("the environment as below" if analytic else "environment by MIS")
     reason = "; ".join(f"light {i} ({lights[i].type}) dropped: {r}" for i, r in dropped.items())
+    weights = sampling_weights(config, objects, kept) if not analytic or geometry_modes else {}
+    if len(weights) > 1:
+        total = sum(weights.values())
+        shares = ", ".join(
+            f"{f'light {k}' if isinstance(k, int) else k.replace('_', ' ')} {w / total:.2f}"
+            for k, w in weights.items()
+        )
+        parts.append(f"emitter sampling by irradiance ({shares})")
     decisions.append(
         Decision(
             "lights",
@@ -413,4 +452,5 @@ def make_plan(
         mode_depths,
         forms,
         polytope,
+        weights,
     )

@@ -55,9 +55,11 @@ def sensor_dict(mi, config: SceneConfig, sampler: dict | None = None) -> dict:
     }
 
 
-def emitter_dicts(config: SceneConfig, keep=None) -> dict:
-    """Mitsuba emitters of the config's lights (only the indices in `keep`, if given)."""
+def emitter_dicts(config: SceneConfig, keep=None, weights=None) -> dict:
+    """Mitsuba emitters of the config's lights (only the indices in `keep`, if given), with
+    the emitter-sampling weights of an effect plan (`Plan.weights`), if given."""
     out = {}
+    weights = weights or {}
     for i, light in enumerate(config.scene.lights):
         if keep is not None and i not in keep:
             continue
@@ -67,6 +69,8 @@ def emitter_dicts(config: SceneConfig, keep=None) -> dict:
             d = {"direction": list(light.direction), "irradiance": rgb_dict(light.irradiance)}
         else:
             d = {"radiance": rgb_dict(light.radiance)}
+        if i in weights:
+            d["sampling_weight"] = float(weights[i])
         out[f"light_{i}_{light.type}"] = {"type": light.type, **d}
     return out
 
@@ -80,7 +84,7 @@ def shading_for(mi, config: SceneConfig, obj: PreparedObject, mode: str) -> Shad
     return entry.shading(mi, config, obj)
 
 
-def mitsuba_mesh(mi, obj: PreparedObject, bsdf, mesh=None):
+def mitsuba_mesh(mi, obj: PreparedObject, bsdf, mesh=None, emitter_weight=None):
     """A Mitsuba mesh with our positions, normals, Mitsuba-convention UVs and tangents, and
     the object's emission as its area emitter (`modes.material.emitter`); given `mesh` (a
     mode's own geometry, `relief.ReliefMesh`), that mesh without tangents."""
@@ -88,7 +92,7 @@ def mitsuba_mesh(mi, obj: PreparedObject, bsdf, mesh=None):
     mesh = obj.mesh if own else mesh
     props = mi.Properties()
     props["bsdf"] = bsdf
-    glow = material.emitter(mi, obj)  # the object's emission, on whichever mesh is rendered
+    glow = material.emitter(mi, obj, emitter_weight)  # on whichever mesh is rendered
     if glow is not None:
         props["emitter"] = glow
     m = mi.Mesh(
@@ -128,8 +132,9 @@ def build_scene(
     used unless `integrator` / `sampler` are given; without one, Mitsuba's `path` at
     `plan_max_depth` with every light.
     """
-    lights = None
+    lights, weights = None, {}
     if plan is not None:
+        weights = plan.weights
         integrator = integrator or plan.integrator_dict(mi, mode)
         sampler = sampler or plan.sampler_dict(config.scene.render.spp)
         lights = plan.lights
@@ -137,14 +142,15 @@ def build_scene(
         "type": "scene",
         "integrator": integrator or {"type": "path", "max_depth": plan_max_depth(config, objects)},
         "sensor": sensor_dict(mi, config, sampler),
-        **emitter_dicts(config, lights),
+        **emitter_dicts(config, lights, weights),
     }
     parts = []
     entry = modes_registry.get(mode)
     for obj in objects:
         shading = shading_for(mi, config, obj, mode)
         geometry = entry.geometry(config, obj) if entry.geometry else None
-        shape = mitsuba_mesh(mi, obj, shading.bsdf, geometry)
+        weight = weights.get(f"object_{obj.index}")
+        shape = mitsuba_mesh(mi, obj, shading.bsdf, geometry, weight)
         shading.bind(shape)
         scene[f"object_{obj.index}"] = shape
         parts.append((shape, shading))
