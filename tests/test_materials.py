@@ -528,3 +528,32 @@ def test_yaml_material_keys_refuse_bad_values(extra, message):
     with pytest.raises(UserError, match=message) as err:
         parse_config(text, "scene.yaml")
     assert "scene.yaml" in str(err.value).split(": ")[0]
+
+
+def test_weighted_emitter_sampling_agrees_with_uniform_and_is_less_noisy(write_scene):
+    """Two principled cubes (one glowing) under a key, a fill and an environment: Mitsuba's
+    path with the plan's emitter-sampling weights (by irradiance) agrees with the full
+    plan's uniform choice by the z-test, and its summed per-pixel variance is lower."""
+    cube = {"mesh": "cube", "albedo": [0.7, 0.5, 0.3], **PLAN_OBJECTS["principled"]}
+    other = {
+        **cube,
+        "emission": [0.4, 0.4, 0.2],
+        "transform": {"translate": [1.6, -0.6, 1.2], "scale": 0.5},
+    }
+    lights = [
+        {"type": "directional", "direction": [0.6, -0.65, -0.45], "irradiance": [4.0] * 3},
+        {"type": "directional", "direction": [-0.6, 0.65, 0.45], "irradiance": [0.3] * 3},
+        {"type": "constant", "radiance": [0.1, 0.1, 0.1]},
+    ]
+    scene = scene_dict(objects=[cube, other], lights=lights, modes=["tbn"])
+    config = small(load_config(write_scene(scene)))
+    objects = prepare_objects(config)
+    plan = make_plan(config, objects, ["tbn"])
+    assert plan.integrator == "path" and set(plan.weights) == {0, 1, 2, "object_1"}
+    assert plan.weights[0] > 10 * plan.weights[1]
+    text = {d.topic: d for d in plan.decisions}["lights"].choice
+    assert "emitter sampling by irradiance (light 0 0." in text and "object 1 0." in text
+    auto = plan_images(config, objects, "tbn", "auto")
+    full = plan_images(config, objects, "tbn", "full")
+    assert z_test_share(auto, full) >= PASS_SHARE
+    assert auto.var(axis=0).sum() < 0.7 * full.var(axis=0).sum()
