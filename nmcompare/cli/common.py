@@ -142,6 +142,7 @@ def options_from(args):
     from nmcompare.assets.asset import AssetOptions  # deferred: only mesh files need it
     from nmcompare.checks.validate import DEFAULT_TOLERANCE  # deferred: as above
 
+    renderers = getattr(args, "renderer", None)
     return AssetOptions(
         views=getattr(args, "views", None),
         tangents=getattr(args, "tangents", None),
@@ -149,4 +150,14 @@ def options_from(args):
         tolerance=getattr(args, "tolerance", DEFAULT_TOLERANCE),
         size=getattr(args, "size", AssetOptions.size),
         material=getattr(args, "material", AssetOptions.material),
+        renderers=() if renderers is None else parse_renderers(renderers),
+        renderer_tolerance=getattr(args, "renderer_tolerance", None)
+        or AssetOptions.renderer_tolerance,
     )
+
+
+def parse_renderers(text: str) -> tuple[str, ...]:
+    """`--renderer a,b`: renderers of the compatibility table, each once."""
+    from nmcompare.checks.compat import parse_renderers as parse  # deferred: as above
+
+    return parse(text)
