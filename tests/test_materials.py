@@ -455,9 +455,13 @@ def test_gltf_material_fields(tmp_path):
 @pytest.mark.parametrize(
     ("pbr", "extra", "message"),
     [
-        ({"metallicFactor": 1.5}, {}, r"metallicFactor is 1\.5, not a number in 0\.\.1"),
-        ({"roughnessFactor": "rough"}, {}, "roughnessFactor is 'rough'"),
-        ({}, {"emissiveFactor": [1, 1]}, "emissiveFactor is"),
+        (
+            {"metallicFactor": 1.5},
+            {},
+            r"pbrMetallicRoughness\.metallicFactor is 1\.5, outside 0\.\.1",
+        ),
+        ({"roughnessFactor": "rough"}, {}, r"roughnessFactor is a string \('rough'\)"),
+        ({}, {"emissiveFactor": [1, 1]}, "emissiveFactor has 2 numbers, not 3"),
         (
             {},
             {"extensions": {"KHR_materials_emissive_strength": {"emissiveStrength": -1}}},
