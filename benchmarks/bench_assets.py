@@ -1,7 +1,7 @@
 """A production-sized asset end to end: a ~1M-triangle mesh with 4k albedo and normal map.
 
 Run: `.venv/bin/python benchmarks/bench_assets.py [--rings 500] [--segments 1000]
-[--texture 4096] [--keep DIR]`.
+[--texture 4096] [--keep DIR] [--principled]`.
 
 Writes (in a temporary folder) a displaced UV sphere with a mirrored half as binary PLY, a
 4096x4096 8-bit albedo PNG and a 16-bit normal-map PNG (Paeth-filtered rows, as image
@@ -113,7 +113,7 @@ def write_textures(folder: Path, n: int) -> None:
     write_png16_paeth(folder / "normal.png", np.round(normal * 65535).astype(np.uint16))
 
 
-def write_scene(folder: Path) -> Path:
+def write_scene(folder: Path, principled: bool = False) -> Path:
     scene = {
         "name": "bench",
         "camera": {
@@ -129,6 +129,14 @@ def write_scene(folder: Path) -> Path:
         "lights": [{"type": "directional", "direction": [-1.0, -1.0, -0.5]}],
         "modes": ["flat", "no_tangent", "mitsuba", "tbn"],
     }
+    if principled:  # every material texture at full size (the albedo's texels stand in)
+        scene["objects"][0].update(
+            material="principled",
+            roughness="albedo.png",
+            metallic="albedo.png",
+            emission="albedo.png",
+            emission_factor=[0.1, 0.1, 0.1],
+        )
     path = folder / "scene.yaml"
     path.write_text(yaml.safe_dump(scene))
     return path
@@ -206,6 +214,11 @@ def main() -> None:
     parser.add_argument("--segments", type=int, default=1000)
     parser.add_argument("--texture", type=int, default=4096)
     parser.add_argument("--keep", type=Path, help="write the assets here and keep them")
+    parser.add_argument(
+        "--principled",
+        action="store_true",
+        help="material: principled with 4k roughness, metallic and emission textures too",
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         folder = args.keep or Path(tmp)
@@ -213,7 +226,7 @@ def main() -> None:
         t = time.perf_counter()
         write_ply(folder / "mesh.ply", *displaced_sphere(args.rings, args.segments))
         write_textures(folder, args.texture)
-        scene = write_scene(folder)
+        scene = write_scene(folder, args.principled)
         print(
             f"assets written in {time.perf_counter() - t:.1f} s: "
             f"{2 * args.rings * args.segments} triangles, {args.texture}^2 textures"

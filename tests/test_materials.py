@@ -561,3 +561,15 @@ def test_weighted_emitter_sampling_agrees_with_uniform_and_is_less_noisy(write_s
     full = plan_images(config, objects, "tbn", "full")
     assert z_test_share(auto, full) >= PASS_SHARE
     assert auto.var(axis=0).sum() < 0.7 * full.var(axis=0).sum()
+
+
+def test_cli_plan_prints_the_material_and_emission_decisions(write_scene, capsys):
+    from nmcompare.cli import main
+
+    obj = {"mesh": "cube", **PLAN_OBJECTS["emissive"]}
+    path = write_scene(scene_dict(objects=[obj], lights=[{"type": "constant"}]))
+    assert main(["plan", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "material: principled (object 0) (glossy: delta lights through bsdf.eval" in out
+    assert "emission: object 0: an area light on the mesh (added at the camera ray's hit" in out
+    assert "environment: by MIS of the BSDF and the environment (flat: a principled" in out

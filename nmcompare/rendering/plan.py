@@ -418,6 +418,16 @@ def make_plan(
     )
     if analytic:
         decisions.append(_environment_decision(forms, why_not, bool(env)))
+    glossy = [o.index for o in objects if not is_lambertian(o)]
+    if glossy:
+        which = "object 0" if len(objects) == 1 else f"{len(glossy)} of {len(objects)} objects"
+        how = (
+            "glossy: delta lights through bsdf.eval, the environment by MIS, no Lambertian "
+            "closed form"
+            if analytic
+            else "Mitsuba's path samples and evaluates its BSDF at every bounce"
+        )
+        decisions.append(Decision("material", f"principled ({which})", how))
     glowing = [o.index for o in objects if o.emission is not None]
     if glowing:
         listed = ", ".join(f"object {i}" for i in glowing)
