@@ -35,7 +35,7 @@ def test_registry_is_what_every_command_reads():
 
 def test_one_module_per_mode():
     package = Path(modes.__file__).parent
-    shared = {"__init__", "base", "texture", "perturbed"}  # what every mode builds on
+    shared = {"__init__", "base", "texture", "perturbed", "material"}  # what every mode builds on
     modules = {p.stem for p in package.glob("*.py")} - shared
     assert modules == set(modes.NAMES)
 
