@@ -42,7 +42,15 @@ from nmcompare.core.errors import UserError
 from nmcompare.io import materials, outputs
 from nmcompare.io.materials import ASSET_SUFFIXES, read_parts
 from nmcompare.modes import TANGENT_MODES
-from nmcompare.scene.config import MATERIAL, TANGENT_METHODS, SceneConfig, load_config, parse_config
+from nmcompare.modes.material import DEFAULT_SPECULAR
+from nmcompare.scene.config import (
+    MATERIAL,
+    MATERIALS,
+    TANGENT_METHODS,
+    SceneConfig,
+    load_config,
+    parse_config,
+)
 from nmcompare.scene.framing import framed, view_directions
 from nmcompare.scene.prepare import prepare_objects
 
@@ -52,12 +60,16 @@ MIN_ISLAND_PIXELS = 16
 """Compared pixels (over all views) an island needs to be checked: a p99 of fewer is noise."""
 DEFAULT_MODES = ("mitsuba", "tbn")
 DEFAULT_LIGHTS = (
-    {"type": "directional", "direction": [-0.4, -1.0, -0.6], "irradiance": [2.5, 2.5, 2.5]},
-    {"type": "directional", "direction": [0.6, 0.4, 0.7], "irradiance": [0.6, 0.6, 0.6]},
-    {"type": "constant", "radiance": [0.1, 0.1, 0.1]},
+    {"type": "directional", "direction": [0.6, -0.65, -0.45], "irradiance": [4.0, 4.0, 4.0]},
+    {"type": "directional", "direction": [-0.6, 0.65, 0.45], "irradiance": [0.6, 0.6, 0.6]},
+    {"type": "constant", "radiance": [0.2, 0.2, 0.2]},
 )
-"""The default rig: a key light from above, a fill from below and behind, a dim sky; fixed
-in the world, so every view of one model is lit alike."""
+"""The default rig, fixed in the world so every view of one model is lit alike: a key
+light from the upper left of the default view that rakes across what faces the camera
+(73 degrees from the view direction, so the normal map's relief casts its shading), a dim
+fill from the opposite side (views from below and behind are not black), and a dim
+environment that the background and a metal's reflections show. Figures (noise, seconds)
+in the README; `benchmarks/bench_materials.py --rig` measures them."""
 
 
 @dataclass(frozen=True)
@@ -68,8 +80,9 @@ class AssetOptions:
     tolerance: float = DEFAULT_TOLERANCE
     size: int = 256  # pixels per side of each view
     modes: tuple[str, ...] = DEFAULT_MODES  # tangent-space modes validated
-    spp: int = 16  # samples per pixel for `nmcompare render model.glb`
+    spp: int = 64  # samples per pixel for `nmcompare render model.glb`: "clean" (README)
     view: tuple[float, float, float] | None = None  # render's camera direction (None: default)
+    material: str = "principled"  # the file's own materials; "diffuse": the albedo alone
     renderers: tuple[str, ...] = ()  # renderers whose "visibly off" makes the verdict wrong
     renderer_tolerance: float = VISIBLE_DEG  # degrees on an island's p99, for "visibly off"
 
@@ -103,6 +116,11 @@ def check_options(path: Path, options: AssetOptions) -> None:
         )
     if len(set(options.modes)) != len(options.modes):
         raise UserError(f"modes {list(options.modes)} list a mode twice (for {path}).")
+    if options.material not in MATERIALS:
+        raise UserError(
+            f"--material {options.material} is not valid (for {path}); use one of "
+            f"{', '.join(MATERIALS)}."
+        )
     if options.views is not None and not 0 <= options.views <= 1000:
         raise UserError(
             f"--views {options.views} is not valid (for {path}); use 0 (no views) to 1000."
@@ -152,6 +170,8 @@ def config_for_asset(path: Path, options: AssetOptions = AssetOptions()) -> Scen
             obj.update(normal_map=MATERIAL, normal_scale=p.normal_scale)
             obj["normal_convention"] = options.normal_convention or p.convention
         obj["tangents"] = tangents
+        if options.material == "principled":
+            obj.update(_principled_keys(p))
         objects.append(obj)
     camera = {"auto": True, "width": options.size, "height": options.size}
     if options.view is not None:
@@ -166,6 +186,25 @@ def config_for_asset(path: Path, options: AssetOptions = AssetOptions()) -> Scen
     body = yaml.safe_dump(scene, sort_keys=False, default_flow_style=None)
     text = f"# scene nmcompare made for {path.name}\n" + body
     return parse_config(text, path)
+
+
+def _principled_keys(p) -> dict:
+    """The object keys of a part's metallic-roughness material and emission
+    (`nmcompare.modes.material`): a texture as `material` with its factor, else the factor."""
+    keys = {"material": "principled"}
+    for key, textured, factor in (
+        ("roughness", p.roughness_texture, p.roughness),
+        ("metallic", p.metallic_texture, p.metallic),
+    ):
+        keys.update({key: MATERIAL, f"{key}_factor": factor} if textured else {key: factor})
+    if p.specular != DEFAULT_SPECULAR:
+        keys["specular"] = p.specular
+    if any(c > 0 for c in p.emission):
+        if p.emission_texture:
+            keys.update(emission=MATERIAL, emission_factor=list(p.emission))
+        else:
+            keys["emission"] = list(p.emission)
+    return keys
 
 
 def load_scene(path, options: AssetOptions = AssetOptions()) -> SceneConfig:

@@ -674,9 +674,9 @@ def gltf_parts(doc: dict) -> list[PartMaterial]:
         shown = part.label if part.label not in seen else f"{part.label} (instance {k})"
         seen.add(part.label)
         has_tangents = _supplies_tangents(part)
-        if part.material is None:
+        if part.material is None:  # the spec's default material: white, metallic 1, roughness 1
             fields = (k, shown, "(none)", GLTF_DEFAULT_ALBEDO, False, False, 1.0)
-            out.append(PartMaterial(*fields, "opengl", has_tangents))
+            out.append(PartMaterial(*fields, "opengl", has_tangents, metallic=1.0))
             continue
         m = part.material
         where = f"materials[{m}]"
@@ -706,12 +706,85 @@ def gltf_parts(doc: dict) -> list[PartMaterial]:
         name = material.get("name", where)
         name = name if isinstance(name, str) else where
         fields = (k, shown, name, factor, base is not None, normal is not None, scale)
-        out.append(PartMaterial(*fields, "opengl", has_tangents))
+        rest = _metallic_roughness(doc, material, pbr, where)
+        out.append(PartMaterial(*fields, "opengl", has_tangents, **rest))
     return out
 
 
+def _metallic_roughness(doc: dict, material: dict, pbr: dict, where: str) -> dict:
+    """The rest of a glTF material as `PartMaterial` fields: metallicFactor and
+    roughnessFactor (default 1, spec section 3.9.2) and whether metallicRoughnessTexture
+    multiplies them; emissiveFactor (default black) times KHR_materials_emissive_strength's
+    emissiveStrength (default 1), and whether emissiveTexture multiplies it; whether an
+    occlusionTexture is there (not applied: `nmcompare.modes.material` says why)."""
+    at = f"{where}.pbrMetallicRoughness"
+
+    def unit(value, path):
+        return J.number(value, path, 0.0, 1.0)
+
+    emissive = J.field(
+        material, "emissiveFactor", where, lambda v, p: J.numbers(v, p, 3), [0.0, 0.0, 0.0]
+    )
+    if not all(0 <= c <= 1 for c in emissive):
+        raise BadMaterial(f"{where}.emissiveFactor is {emissive}, outside [0, 1]")
+    extensions = J.field(material, "extensions", where, J.obj, {})
+    strength = J.field(extensions, EMISSIVE_STRENGTH, f"{where}.extensions", J.obj, {})
+    strength = J.field(
+        strength,
+        "emissiveStrength",
+        f"{where}.extensions.{EMISSIVE_STRENGTH}",
+        lambda v, p: J.number(v, p, 0.0, MAX_EMISSIVE_STRENGTH),
+        1.0,
+    )
+    textured = _texture_ref(doc, pbr, "metallicRoughnessTexture", at) is not None
+    return {
+        "metallic": J.field(pbr, "metallicFactor", at, unit, 1.0),
+        "roughness": J.field(pbr, "roughnessFactor", at, unit, 1.0),
+        "metallic_texture": textured,
+        "roughness_texture": textured,
+        "emission": tuple(c * strength for c in emissive),
+        "emission_texture": _texture_ref(doc, material, "emissiveTexture", where) is not None,
+        "occlusion_texture": _texture_ref(doc, material, "occlusionTexture", where) is not None,
+    }
+
+
+EMISSIVE_STRENGTH = "KHR_materials_emissive_strength"
+MAX_EMISSIVE_STRENGTH = 1e6
+_MATERIAL_TEXTURES = {  # which -> (in pbrMetallicRoughness?, key)
+    "roughness": (True, "metallicRoughnessTexture"),
+    "metallic": (True, "metallicRoughnessTexture"),
+    "emission": (False, "emissiveTexture"),
+}
+
+
+def _material_texture(doc: dict, found: Part, which: str) -> tuple[TextureRef | None, str]:
+    """(the part's textureInfo for `which`, its key): the base colour and normal map from
+    the part, the metallic-roughness and emissive textures from its material, on the UV set
+    the mesh is read with (`Part.uv_ref`) or refused: another set would be looked up at the
+    wrong UVs."""
+    if which in ("albedo", "normal"):
+        key = "baseColorTexture" if which == "albedo" else "normalTexture"
+        return (found.base if which == "albedo" else found.normal), key
+    in_pbr, key = _MATERIAL_TEXTURES[which]
+    if found.material is None:
+        return None, key
+    where = f"materials[{found.material}]"
+    material = J.item(doc, "materials", found.material)
+    holder = J.field(material, "pbrMetallicRoughness", where, J.obj, {}) if in_pbr else material
+    ref = _texture_ref(doc, holder, key, f"{where}.pbrMetallicRoughness" if in_pbr else where)
+    uv_set = 0 if found.uv_ref is None else found.uv_ref.tex_coord
+    if ref is not None and ref.tex_coord != uv_set:
+        raise BadMaterial(
+            f"{ref.where} uses TEXCOORD_{ref.tex_coord} while the part's UVs are "
+            f"TEXCOORD_{uv_set}, and nmcompare reads one UV set per part; re-export it on one "
+            "UV set, or render with --material diffuse"
+        )
+    return ref, key
+
+
 def gltf_texture(path: Path, part: int, which: str, cache: dict):
-    """(file, label, blob, suffix, uv_map) of a part's `albedo` or `normal` image
+    """(file, label, blob, suffix, uv_map) of a part's `albedo`, `normal`, `roughness`,
+    `metallic` (both the metallicRoughnessTexture) or `emission` image
     (`TextureEntry`'s fields); `uv_map` is the texture's KHR_texture_transform relative
     to the one the mesh's UVs were read with (None when they agree)."""
     doc, glb_bin = cached(cache, ("gltf", str(path)), lambda: gltf_doc(path))
@@ -719,11 +792,10 @@ def gltf_texture(path: Path, part: int, which: str, cache: dict):
     if not 0 <= part < len(parts):
         raise BadMaterial(f"there is no part {part} (the file has {len(parts)})")
     found = parts[part]
-    ref = found.base if which == "albedo" else found.normal
-    key = "baseColorTexture" if which == "albedo" else "normalTexture"
+    ref, key = _material_texture(doc, found, which)
     if ref is None:
         raise BadMaterial(f"part {part} ({found.label}) has no {key}")
-    if which != "albedo":  # the textureInfo is checked whole, as `gltf_parts` reads it
+    if which == "normal":  # the textureInfo is checked whole, as `gltf_parts` reads it
         J.field(ref.info, "scale", ref.where, J.number, 1.0)
     try:
         uv_map = tt.relative(ref.transform, _mesh_uv_transform(found.uv_ref, found.label))

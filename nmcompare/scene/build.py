@@ -14,7 +14,7 @@ import numpy as np
 from nmcompare import modes as modes_registry
 from nmcompare.core.backend import load_mitsuba
 from nmcompare.core.conventions import uv_to_mitsuba
-from nmcompare.modes import Shading
+from nmcompare.modes import Shading, material
 from nmcompare.modes.tbn import SIGN_ATTRIBUTE, TANGENT_ATTRIBUTE
 from nmcompare.modes.texture import rgb_dict
 from nmcompare.scene.config import SceneConfig
@@ -58,9 +58,11 @@ def sensor_dict(mi, config: SceneConfig, sampler: dict | None = None) -> dict:
     }
 
 
-def emitter_dicts(config: SceneConfig, keep=None) -> dict:
-    """Mitsuba emitters of the config's lights (only the indices in `keep`, if given)."""
+def emitter_dicts(config: SceneConfig, keep=None, weights=None) -> dict:
+    """Mitsuba emitters of the config's lights (only the indices in `keep`, if given), with
+    the emitter-sampling weights of an effect plan (`Plan.weights`), if given."""
     out = {}
+    weights = weights or {}
     for i, light in enumerate(config.scene.lights):
         if keep is not None and i not in keep:
             continue
@@ -70,6 +72,8 @@ def emitter_dicts(config: SceneConfig, keep=None) -> dict:
             d = {"direction": list(light.direction), "irradiance": rgb_dict(light.irradiance)}
         else:
             d = {"radiance": rgb_dict(light.radiance)}
+        if i in weights:
+            d["sampling_weight"] = float(weights[i])
         out[f"light_{i}_{light.type}"] = {"type": light.type, **d}
     return out
 
@@ -83,13 +87,17 @@ def shading_for(mi, config: SceneConfig, obj: PreparedObject, mode: str) -> Shad
     return entry.shading(mi, config, obj)
 
 
-def mitsuba_mesh(mi, obj: PreparedObject, bsdf, mesh=None):
-    """A Mitsuba mesh with our positions, normals, Mitsuba-convention UVs and tangents;
-    given `mesh` (a mode's own geometry, `relief.ReliefMesh`), that mesh without tangents."""
+def mitsuba_mesh(mi, obj: PreparedObject, bsdf, mesh=None, emitter_weight=None):
+    """A Mitsuba mesh with our positions, normals, Mitsuba-convention UVs and tangents, and
+    the object's emission as its area emitter (`modes.material.emitter`); given `mesh` (a
+    mode's own geometry, `relief.ReliefMesh`), that mesh without tangents."""
     own = mesh is None
     mesh = obj.mesh if own else mesh
     props = mi.Properties()
     props["bsdf"] = bsdf
+    glow = material.emitter(mi, obj, emitter_weight)  # on whichever mesh is rendered
+    if glow is not None:
+        props["emitter"] = glow
     m = mi.Mesh(
         f"object_{obj.index}",
         len(mesh.positions),
@@ -127,8 +135,9 @@ def build_scene(
     used unless `integrator` / `sampler` are given; without one, Mitsuba's `path` at
     `plan_max_depth` with every light.
     """
-    lights = None
+    lights, weights = None, {}
     if plan is not None:
+        weights = plan.weights
         integrator = integrator or plan.integrator_dict(mi, mode)
         sampler = sampler or plan.sampler_dict(config.scene.render.spp)
         lights = plan.lights
@@ -136,14 +145,15 @@ def build_scene(
         "type": "scene",
         "integrator": integrator or {"type": "path", "max_depth": plan_max_depth(config, objects)},
         "sensor": sensor_dict(mi, config, sampler),
-        **emitter_dicts(config, lights),
+        **emitter_dicts(config, lights, weights),
     }
     parts = []
     entry = modes_registry.get(mode)
     for obj in objects:
         shading = shading_for(mi, config, obj, mode)
         geometry = entry.geometry(config, obj) if entry.geometry else None
-        shape = mitsuba_mesh(mi, obj, shading.bsdf, geometry)
+        weight = weights.get(f"object_{obj.index}")
+        shape = mitsuba_mesh(mi, obj, shading.bsdf, geometry, weight)
         shading.bind(shape)
         scene[f"object_{obj.index}"] = shape
         parts.append((shape, shading))
