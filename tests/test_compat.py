@@ -210,7 +210,7 @@ def test_every_island_of_a_self_occluding_asset_is_checked(tmp_path):
     samples every triangle of every island of both."""
     path = cube_asset(tmp_path, "boxed.glb", inner=True)
     row, _ = check_asset(path, AssetOptions(size=24, views=2))
-    assert row["coverage"]["islands_unchecked"] == 6 and row["coverage"]["triangles"] == 0.5
+    assert row["coverage"]["islands_unseen"] == 6 and row["coverage"]["triangles_seen"] == 0.5
     report, _, objects = report_for(path, renderers=("tbn", "mitsuba", "threejs"))
     assert len(report.parts) == 2
     for part, obj in zip(report.parts, objects, strict=True):
