@@ -108,13 +108,11 @@ def write_gltf(path: Path, prims, materials, images, image_mode="view"):
     gl_prims = []
     for prim in prims:
         p, n, uv, f, material, *tangents = prim
-        uv = uv.copy()
-        uv[:, 1] = 1 - uv[:, 1]  # glTF's top-left origin
-        attrs = {
-            "POSITION": accessor(p, "VEC3"),
-            "NORMAL": accessor(n, "VEC3"),
-            "TEXCOORD_0": accessor(uv, "VEC2"),
-        }
+        attrs = {"POSITION": accessor(p, "VEC3"), "NORMAL": accessor(n, "VEC3")}
+        if uv is not None:  # None: a primitive without UVs
+            uv = uv.copy()
+            uv[:, 1] = 1 - uv[:, 1]  # glTF's top-left origin
+            attrs["TEXCOORD_0"] = accessor(uv, "VEC2")
         if tangents:
             attrs["TANGENT"] = accessor(tangents[0], "VEC4")
         entry = {"attributes": attrs, "indices": accessor(f.reshape(-1), "SCALAR", 5125)}
@@ -308,6 +306,42 @@ def test_tangents_supplied_when_the_file_has_them_and_the_flag_overrides(tmp_pat
     assert forced.scene.objects[0].tangents == "vertex"
     with pytest.raises(UserError, match="TANGENT"):
         prepare_objects(config_for_asset(without, AssetOptions(tangents="supplied")))
+
+
+def test_each_part_gets_its_own_tangents_in_a_file_that_mixes_them(tmp_path):
+    """A glTF whose first primitive carries TANGENT and whose second does not: the first is
+    checked against its TANGENT (handedness applies, and catches its negated w), the second
+    against MikkTSpace; neither loses what it has to the other."""
+    p, n, uv, f, m = quad_prim(0)
+    q = quad_prim(0, x=3.0)
+    bad = np.tile([1.0, 0, 0, -1.0], (4, 1))  # w negated: contradicts the UV winding
+    path = write_gltf(
+        tmp_path / "mixed.glb", [(p, n, uv, f, m, bad), q], [material("a", normal=0)],
+        [png(normal_codes())],
+    )  # fmt: skip
+    config = config_for_asset(path)
+    assert [o.tangents for o in config.scene.objects] == ["supplied", "mikktspace"]
+    objects = prepare_objects(config)
+    assert objects[0].tangents[:, 3].tolist() == [-1.0] * len(objects[0].tangents)
+    row, detail = check_asset(path, AssetOptions(views=0))
+    statuses = {(c["name"], c["part"]): c["status"] for c in detail["checks"]}
+    assert statuses[("handedness", "meshes[0].primitives[0]")] == "fail"
+    assert statuses[("handedness", "meshes[0].primitives[1]")] == "not applicable"
+    assert row["verdict"] == "wrong" and [x["check"] for x in row["failed"]] == ["handedness"]
+
+
+def test_a_part_without_uvs_that_needs_none_does_not_refuse_the_file(tmp_path):
+    """A textured primitive beside an untextured one without TEXCOORD_0 (as
+    TextureTransformMultiTest has): the file reads, the untextured part renders flat."""
+    p, n, uv, f, m = quad_prim(0)
+    q, qn, _, qf, _ = quad_prim(1, x=3.0)
+    path = write_gltf(
+        tmp_path / "bare.glb", [(p, n, uv, f, m), (q, qn, None, qf, None)],
+        [material("a", normal=0)], [png(normal_codes())],
+    )  # fmt: skip
+    objects = prepare_objects(config_for_asset(path))
+    assert objects[0].normal_map is not None and objects[1].normal_map is None
+    assert np.all(objects[1].mesh.uvs == 0)
 
 
 # ------------------------------------------------------------------------------- camera

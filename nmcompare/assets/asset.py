@@ -156,9 +156,6 @@ def config_for_asset(path: Path, options: AssetOptions = AssetOptions()) -> Scen
     parts = materials.read_parts(path, str(path))
     if not parts:
         raise UserError(f"{path}: the file has no triangles to validate; export its faces.")
-    tangents = options.tangents or (
-        "supplied" if all(p.has_tangents for p in parts) else "mikktspace"
-    )
     objects = []
     for p in parts:
         obj = {"mesh": path.name, "part": p.part}
@@ -169,7 +166,8 @@ def config_for_asset(path: Path, options: AssetOptions = AssetOptions()) -> Scen
         if p.normal_texture:
             obj.update(normal_map=MATERIAL, normal_scale=p.normal_scale)
             obj["normal_convention"] = options.normal_convention or p.convention
-        obj["tangents"] = tangents
+        # The intended frame: the part's own TANGENT, or MikkTSpace where it has none.
+        obj["tangents"] = options.tangents or ("supplied" if p.has_tangents else "mikktspace")
         if options.material == "principled":
             obj.update(_principled_keys(p))
         objects.append(obj)

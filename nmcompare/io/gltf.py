@@ -548,7 +548,7 @@ def _world_linear(part: Part) -> tuple[np.ndarray, float]:
 
 
 def _read_parts(doc: dict, bufs: list[Buffer], parts: list[Part]) -> RawMesh:
-    pos, nrm, hasn, uvs, hasuv, tan, faces, origin = [], [], [], [], [], [], [], []
+    pos, nrm, hasn, uvs, hasuv, tan, hast, faces, origin = [], [], [], [], [], [], [], [], []
     part_index, part_info, seen_labels = [], [], set()
     gap = None
     offset = 0
@@ -611,8 +611,10 @@ def _read_parts(doc: dict, bufs: list[Buffer], parts: list[Part]) -> RawMesh:
             if t.shape[1] != 4:
                 raise BadFile(f"{label}.attributes.TANGENT is not VEC4")
             tan.append(transformed_tangents(t, part.world))
+            hast.append(np.ones(nv, bool))
         else:
-            tan.append(None)
+            tan.append(np.tile([1.0, 0.0, 0.0, 1.0], (nv, 1)))
+            hast.append(np.zeros(nv, bool))
             if "TANGENT" in attrs:
                 gap = gap or (
                     f"a TANGENT on {label} that does not follow its UVs ({ref.where} has a "
@@ -640,7 +642,10 @@ def _read_parts(doc: dict, bufs: list[Buffer], parts: list[Part]) -> RawMesh:
             "no TANGENT", np.zeros(0, np.int64), describe,
         )  # fmt: skip
     has_uv = np.concatenate(hasuv)
-    tangents = None if gap else np.concatenate(tan)
+    has_tangent = np.concatenate(hast)
+    # Parts without TANGENT keep (1, 0, 0, 1) rows, marked in `has_tangent`: a file of parts
+    # with and without it gives each part what it has.
+    tangents = np.concatenate(tan) if has_tangent.any() else None
     return RawMesh(
         positions=np.concatenate(pos),
         normals=np.concatenate(nrm),
@@ -654,6 +659,7 @@ def _read_parts(doc: dict, bufs: list[Buffer], parts: list[Part]) -> RawMesh:
         describe=describe,
         part=np.concatenate(part_index),
         part_info=tuple(part_info),
+        has_tangent=None if has_tangent.all() else has_tangent,
     )
 
 

@@ -91,6 +91,11 @@ class LoadedMesh:
     part_info: tuple[tuple[str, object], ...] = ()
     """Per part: (label, material), the material a glTF material index (or None) or an OBJ
     material name (or None before any `usemtl`)."""
+    has_uv: np.ndarray | None = None
+    """(V,) bool: the vertices the file gives UVs (the others hold 0, 0); None: every one."""
+    has_tangent: np.ndarray | None = None
+    """(V,) bool: the vertices whose `tangents` row is the file's (a glTF whose primitives
+    do not all carry TANGENT; the others hold (1, 0, 0, 1)); None: every one."""
 
 
 def load_mesh_file(
@@ -249,10 +254,13 @@ def _finish(raw: RawMesh, where: str, name: str, need_uvs: bool, need_tangents: 
 
     tangents = raw.tangents
     gap = raw.tangent_gap
+    has_tangent = raw.has_tangent
     if tangents is not None:
         # Only the tangents of vertices that faces use must be valid; others become +x.
         used = np.zeros(nv, dtype=bool)
         used[faces.ravel()] = True
+        if has_tangent is not None:
+            used &= has_tangent
         tangents = np.where(used[:, None], tangents, np.array([1.0, 0.0, 0.0, 1.0]))
         bad = _first_bad(tangents)
         xyz, t_ok = _unit(np.nan_to_num(tangents[:, :3]) if bad is not None else tangents[:, :3])
@@ -262,11 +270,11 @@ def _finish(raw: RawMesh, where: str, name: str, need_uvs: bool, need_tangents: 
         elif not t_ok.all() or zero_w.any():
             i = int(np.flatnonzero(~t_ok | zero_w)[0])
             gap = f"a zero TANGENT or w = 0 at vertex {i} ({raw.describe(i)})"
-        if gap is not None:
-            tangents = None
+        if gap is not None and (bad is not None or not t_ok.all() or zero_w.any()):
+            tangents = has_tangent = None
         else:
             tangents = np.concatenate([xyz, np.where(tangents[:, 3:] < 0, -1.0, 1.0)], axis=1)
-    if need_tangents and tangents is None:
+    if need_tangents and (tangents is None or has_tangent is not None):
         why = gap or "no glTF TANGENT attribute (only .gltf and .glb files can supply them)"
         raise UserError(
             f"{where}: `tangents: supplied` needs tangents from the file, but {name} has "
@@ -278,9 +286,12 @@ def _finish(raw: RawMesh, where: str, name: str, need_uvs: bool, need_tangents: 
         np.ascontiguousarray(uvs, dtype=np.float64),
         np.ascontiguousarray(faces, dtype=np.int64),
     )
+    has_uv = None if raw.has_uv is None or raw.has_uv.all() else raw.has_uv
     return LoadedMesh(
         mesh,
         None if tangents is None else tangents.astype(np.float64),
         None if raw.part is None else np.asarray(raw.part, np.int64),
         raw.part_info,
+        has_uv=np.zeros(nv, bool) if raw.uvs is None else has_uv,
+        has_tangent=has_tangent,
     )

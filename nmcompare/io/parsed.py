@@ -50,6 +50,7 @@ class RawMesh:
     describe: Callable[[int], str]  # vertex index -> where it comes from in the file
     part: np.ndarray | None = None  # (F,) part index per face (see LoadedMesh.parts)
     part_info: tuple[tuple[str, object], ...] = ()
+    has_tangent: np.ndarray | None = None  # (V,) bool where `tangents` holds the file's; None: all
 
 
 @dataclass(frozen=True)

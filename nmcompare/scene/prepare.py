@@ -79,12 +79,14 @@ class SharedInputs:
         self.sized: set[str] = set()  # image files counted by `reserve`
         self.texel_count = 0
 
-    def mesh_file(self, path, where: str, need_uvs: bool, need_tangents: bool):
-        """(LoadedMesh, faces' order by part, start of each part in that order)."""
-
-        key = (str(path), need_uvs, need_tangents)
+    def mesh_file(self, path, where: str):
+        """(LoadedMesh, faces' order by part, start of each part in that order), read once
+        for every object that names the file: UVs and tangents are required per object, of
+        the faces it takes (`load_object_mesh`), so a part without UVs or TANGENT that no
+        object needs them of does not refuse a valid file."""
+        key = str(path)
         if key not in self.files:
-            loaded = load_mesh_file(path, where, need_uvs=need_uvs, need_tangents=need_tangents)
+            loaded = load_mesh_file(path, where, need_uvs=False, need_tangents=False)
             order = starts = None
             if loaded.parts is not None:
                 order = np.argsort(loaded.parts, kind="stable")
@@ -129,12 +131,16 @@ def load_object_mesh(
         needs_uvs = obj.normal_map is not None or any(
             isinstance(getattr(obj, key), str) for key in TEXTURE_KEYS
         )
-        loaded, order, starts = (shared or SharedInputs()).mesh_file(
-            config.resolve(obj.mesh), where, needs_uvs, obj.tangents == "supplied"
-        )
-        mesh, supplied = loaded.mesh, loaded.tangents
+        path = config.resolve(obj.mesh)
+        loaded, order, starts = (shared or SharedInputs()).mesh_file(path, where)
+        mesh, supplied, used = loaded.mesh, loaded.tangents, slice(None)
+        label = f"mesh file '{path}'"
         if obj.part is not None:
-            mesh, supplied = _select_part(loaded, order, starts, obj.part, where)
+            mesh, supplied, used = _select_part(loaded, order, starts, obj.part, where)
+            label = f"part {obj.part} ({loaded.part_info[obj.part][0]}) of {label}"
+        _check_supplied(loaded, used, label, where, needs_uvs, obj.tangents == "supplied")
+        if obj.tangents != "supplied":
+            supplied = None
         _check_world_mesh(mesh, supplied, where, "re-export the mesh at a smaller scale")
         _check_uvs(mesh, where)
     t = obj.transform
@@ -171,7 +177,29 @@ def _select_part(loaded, order, starts, part: int, where: str) -> tuple[Mesh, np
     mesh = Mesh(
         m.positions[used], m.normals[used], m.uvs[used], compact.reshape(-1, 3).astype(np.int64)
     )
-    return mesh, None if loaded.tangents is None else loaded.tangents[used]
+    return mesh, None if loaded.tangents is None else loaded.tangents[used], used
+
+
+def _check_supplied(loaded, used, label: str, where: str, uvs: bool, tangents: bool) -> None:
+    """The object's vertices (`used`) have what its keys need: UVs for a texture, the file's
+    TANGENT for `tangents: supplied`; one sentence naming the part otherwise."""
+    if uvs and loaded.has_uv is not None and not loaded.has_uv[used].all():
+        missing = "no texture coordinates" if not loaded.has_uv[used].any() else "vertices "
+        if missing == "vertices ":
+            missing = "vertices without texture coordinates"
+        raise UserError(
+            f"{where}: {label} has {missing}, and normal mapping needs UVs; re-export the "
+            "mesh with UVs (texture coordinates) on every vertex."
+        )
+    if tangents and (
+        loaded.tangents is None
+        or (loaded.has_tangent is not None and not loaded.has_tangent[used].all())
+    ):
+        raise UserError(
+            f"{where}: `tangents: supplied` needs tangents from the file, but {label} has no "
+            "usable glTF TANGENT (only .gltf and .glb files can supply them); use "
+            "`tangents: mikktspace` (what glTF viewers compute) instead."
+        )
 
 
 MAX_UV = 1e6

@@ -17,8 +17,8 @@ from nmcompare.io.textures import read_image
 def load_parts(path, normal_convention: str | None = None, where: str | None = None):
     """Every part of the file as a `CheckPart`. `normal_convention` overrides an OBJ's
     declared convention (glTF is OpenGL by definition). Images shared by parts are read
-    once. A file whose primitives do not all carry TANGENT gives no part tangents (the
-    mesh reader keeps tangents only when every primitive has them)."""
+    once. A part gets the file's tangents when every one of its vertices has them (a file
+    may carry TANGENT on some primitives only)."""
 
     path = Path(path)
     where = where or str(path)
@@ -44,7 +44,9 @@ def load_parts(path, normal_convention: str | None = None, where: str | None = N
                 images[entry.identity] = (_rgb(pixels), shown)
             stored, label = images[entry.identity]
         tangents = None
-        if loaded.tangents is not None and p.has_tangents:
+        if loaded.tangents is not None and (
+            loaded.has_tangent is None or loaded.has_tangent[used].all()
+        ):
             tangents = loaded.tangents[used]
         out.append(
             CheckPart(
