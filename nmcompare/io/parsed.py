@@ -2,9 +2,9 @@
 
 `RawMesh` is what a reader found before `mesh_files` completes normals and validates;
 `PartMaterial` and `TextureEntry` are what a part's material says and where its images are.
-A reader describes a problem as a phrase (`BadFile` for the file's structure, `BadMaterial`
-for a material); `mesh_files` and `materials` turn it into one `UserError` sentence that
-names the file.
+A reader describes a problem as a phrase (`BadFile` for a file that breaks its format,
+`BadMaterial` for a material, `Unsupported` for a valid file nmcompare does not read);
+`mesh_files` and `materials` turn it into one `UserError` sentence that names the file.
 """
 
 from __future__ import annotations
@@ -24,6 +24,16 @@ class BadMaterial(Exception):
     """A material problem, described as a phrase; turned into a UserError with the file's name."""
 
 
+class Unsupported(Exception):
+    """A file that may well be valid but that nmcompare does not read (an extension, a size):
+    `what` continues a sentence whose subject is the file ("requires ..."), `fix` says what
+    reads it. The message never calls the file invalid."""
+
+    def __init__(self, what: str, fix: str):
+        super().__init__(f"{what}; {fix}")
+        self.what, self.fix = what, fix
+
+
 @dataclass
 class RawMesh:
     """What a reader found, before normals are completed and everything is validated."""
@@ -40,6 +50,7 @@ class RawMesh:
     describe: Callable[[int], str]  # vertex index -> where it comes from in the file
     part: np.ndarray | None = None  # (F,) part index per face (see LoadedMesh.parts)
     part_info: tuple[tuple[str, object], ...] = ()
+    has_tangent: np.ndarray | None = None  # (V,) bool where `tangents` holds the file's; None: all
 
 
 @dataclass(frozen=True)
@@ -55,6 +66,16 @@ class PartMaterial:
     normal_scale: float
     convention: str
     has_tangents: bool  # glTF TANGENT on this primitive
+    # The rest of a metallic-roughness material (`nmcompare.modes.material` maps it onto
+    # Mitsuba's `principled`): factors, and whether a texture multiplies them.
+    metallic: float = 0.0
+    roughness: float = 1.0
+    metallic_texture: bool = False  # glTF: metallicRoughnessTexture B; OBJ: map_Pm
+    roughness_texture: bool = False  # glTF: metallicRoughnessTexture G; OBJ: map_Pr
+    specular: float = 0.5  # dielectric F0 = 0.08 x specular (glTF: always 0.04); OBJ: Ks
+    emission: tuple[float, float, float] = (0.0, 0.0, 0.0)  # linear, times the texture
+    emission_texture: bool = False  # glTF emissiveTexture, OBJ map_Ke (sRGB)
+    occlusion_texture: bool = False  # glTF occlusionTexture: read, not applied (see above)
 
 
 @dataclass(frozen=True)
@@ -65,6 +86,11 @@ class TextureEntry:
     label: str  # e.g. "model.glb images[2] (bricks.png)" or "bricks.png (material wall)"
     blob: bytes | None
     suffix: str | None
+    uv_map: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+    """Where this texture is looked up, as an affine map of the mesh's UVs (both in the
+    OpenGL convention): (u', v') = (a u + b v + c, d u + e v + f) for ((a, b, c), (d, e, f)).
+    None: at the mesh's UVs themselves. Set for a glTF texture whose KHR_texture_transform
+    differs from the one the mesh's UVs were read with (`nmcompare.io.texture_transform`)."""
 
     @property
     def identity(self) -> tuple[str, str]:

@@ -11,12 +11,18 @@
 - **depth**: direct light only where nothing can be reflected onto the object, else
   `render.max_depth` (auto: `scene.GENERAL_DEPTH`) with Mitsuba's Russian roulette;
 - **lights**: delta lights evaluated at every sample (convex case); a light with zero
-  power, or one that shines only on faces the camera cannot see, is dropped;
+  power, or one that shines only on faces the camera cannot see, is dropped; Mitsuba's
+  `path` chooses among the emitters in proportion to their irradiance
+  (`sampling_weights`), not uniformly;
 - **environment / shading** (convex case, per mode): a Lambertian BSDF in a shading frame
   (flat, no_tangent, tbn; Mitsuba's normalmap on a mesh whose vertex normals are its face
   normals) gets the environment in closed form, zero variance, and its delta lights by
-  formula (`convex_integrator`, `CLOSED_FORM`); any other BSDF gets the environment by MIS
-  of the BSDF and the environment and its delta lights through `bsdf.eval`;
+  formula (`convex_integrator`, `CLOSED_FORM`); any other BSDF (a `principled` material's
+  glossy lobe included) gets the environment by MIS of the BSDF and the environment and
+  its delta lights through `bsdf.eval`;
+- **emission**: an object's emission (`modes.material`) is added at the camera ray's hit
+  (convex case: a lone convex object cannot light itself); Mitsuba's `path` sees it at
+  every hit and samples it as a light;
 - **modes**: a mode that cannot differ from an earlier one (no normal map) is rendered once;
 - **outputs**: first-hit normals only when the command needs them;
 - **sampler**: `ldsampler` where the convex integrator runs and spp is a power of two
@@ -34,6 +40,7 @@ import numpy as np
 
 from nmcompare import modes as modes_registry
 from nmcompare.core.budget import plan_passes
+from nmcompare.modes.material import is_lambertian
 from nmcompare.rendering import polytope as first_hit
 from nmcompare.rendering.convex_integrator import convex_integrator
 from nmcompare.scene.config import SceneConfig
@@ -108,6 +115,9 @@ class Plan:
     not listed gets the environment by MIS."""
     polytope: first_hit.Polytope | None = None
     """Convex integrator: the lone object's planes for the analytic first hit, else Embree."""
+    weights: dict = field(default_factory=dict)
+    """Mitsuba's path: emitter-sampling weights (`sampling_weights`), by light index and,
+    for an object's emission, by "object_<index>"; empty: Mitsuba's uniform choice."""
 
     def integrator_dict(self, mi, mode: str | None = None):
         if mode in self.mode_depths:
@@ -136,6 +146,7 @@ class Plan:
         )
 
 
+GLOSSY = "a principled material is glossy, and the closed forms are for a Lambertian BSDF"
 LAMBERT_MODES = ("flat", "no_tangent", "tbn")
 """Modes whose BSDF is Mitsuba's `diffuse` evaluated with one shading normal, limited to
 the visible hemisphere H(n_g) (`shaders` policy 2 for the perturbed ones)."""
@@ -161,7 +172,9 @@ def closed_forms(config: SceneConfig, obj, mode_list) -> tuple[dict[str, str], d
         entry = modes_registry.get(mode)
         if entry.changes_geometry:
             continue
-        if mode in LAMBERT_MODES or (entry.uses_normal_map and obj.normal_map is None):
+        if not is_lambertian(obj):
+            why_not[mode] = GLOSSY
+        elif mode in LAMBERT_MODES or (entry.uses_normal_map and obj.normal_map is None):
             forms[mode] = "lambert"  # without a map a normal-map mode is `flat`
         elif mode == "mitsuba" and not _flat_normals(obj.mesh):
             why_not[mode] = "Mitsuba's normalmap bounds it by the interpolated normal"
@@ -193,7 +206,8 @@ def _environment_decision(forms, why_not, has_env: bool) -> Decision:
             parts.append(f"{mode}: the same lune{shadow} (vertex normals = face normals)")
     mis = [f"{m} by MIS of the BSDF and the environment: {r}" for m, r in why_not.items()]
     if not forms:
-        return Decision("environment", "by MIS of the BSDF and the environment", "; ".join(mis))
+        why = "; ".join(f"{m}: {r}" for m, r in why_not.items())
+        return Decision("environment", "by MIS of the BSDF and the environment", why)
     choice = "constant, closed form for a Lambertian BSDF on a convex object (zero variance)"
     return Decision("environment", choice, "; ".join(parts + mis))
 
@@ -235,6 +249,32 @@ def _same_as(objects, mode_list) -> dict[str, str]:
         else:
             out[mode] = first_flat
     return out
+
+
+def sampling_weights(config: SceneConfig, objects, kept) -> dict:
+    """Emitter-sampling weights for Mitsuba's `path`, which picks one emitter per bounce:
+    uniformly, a key light among a fill, an environment and an emitting mesh is chosen a
+    quarter of the time and the rest of its samples are noise. Weighted by the irradiance
+    each can give a surface facing it (mean of RGB): directional E, point I / d^2 at the
+    centre of the objects' bounds, constant pi L, an object's emission pi x its mean
+    radiance (a bound: it lights only other surfaces). The estimate is unbiased for any
+    positive weights; these only move samples to where the light is."""
+    points = np.concatenate([o.mesh.positions for o in objects]) if objects else np.zeros((1, 3))
+    centre = (points.min(axis=0) + points.max(axis=0)) / 2
+    out = {}
+    for i in kept:
+        light = config.scene.lights[i]
+        power = float(np.mean(_power(light)))
+        if light.type == "point":
+            power /= max(float(np.sum((np.asarray(light.position) - centre) ** 2)), 1e-30)
+        elif light.type == "constant":
+            power *= np.pi
+        out[i] = power
+    for obj in objects:
+        if obj.emission is not None:
+            out[f"object_{obj.index}"] = np.pi * float(np.mean(obj.emission))
+    top = max(out.values(), default=0.0)
+    return {k: max(w, 1e-6 * top) for k, w in out.items()} if top > 0 else {}
 
 
 def full_plan(config: SceneConfig, mode_list: list[str] | None = None, command="render") -> Plan:
@@ -363,6 +403,14 @@ def make_plan(
     if env:
         parts.append("the environment as below" if analytic else "environment by MIS")
     reason = "; ".join(f"light {i} ({lights[i].type}) dropped: {r}" for i, r in dropped.items())
+    weights = sampling_weights(config, objects, kept) if not analytic or geometry_modes else {}
+    if len(weights) > 1:
+        total = sum(weights.values())
+        shares = ", ".join(
+            f"{f'light {k}' if isinstance(k, int) else k.replace('_', ' ')} {w / total:.2f}"
+            for k, w in weights.items()
+        )
+        parts.append(f"emitter sampling by irradiance ({shares})")
     decisions.append(
         Decision(
             "lights",
@@ -372,6 +420,25 @@ def make_plan(
     )
     if analytic:
         decisions.append(_environment_decision(forms, why_not, bool(env)))
+    glossy = [o.index for o in objects if not is_lambertian(o)]
+    if glossy:
+        which = "object 0" if len(objects) == 1 else f"{len(glossy)} of {len(objects)} objects"
+        how = (
+            "glossy: delta lights through bsdf.eval, the environment by MIS, no Lambertian "
+            "closed form"
+            if analytic
+            else "Mitsuba's path samples and evaluates its BSDF at every bounce"
+        )
+        decisions.append(Decision("material", f"principled ({which})", how))
+    glowing = [o.index for o in objects if o.emission is not None]
+    if glowing:
+        listed = ", ".join(f"object {i}" for i in glowing)
+        how = (
+            "added at the camera ray's hit (a lone convex object cannot light itself)"
+            if analytic
+            else "Mitsuba's path: seen at every hit and sampled as a light"
+        )
+        decisions.append(Decision("emission", f"{listed}: an area light on the mesh", how))
     same = _same_as(objects, mode_list)
     if same:
         text = ", ".join(f"{m} same as {o}" for m, o in same.items())
@@ -397,4 +464,5 @@ def make_plan(
         mode_depths,
         forms,
         polytope,
+        weights,
     )

@@ -18,8 +18,22 @@ from nmcompare.core.meshes import Mesh
 from nmcompare.core.tangents import compute_tangents, orthonormalize, split_by_corner_tangents
 from nmcompare.io.materials import opened, texture_entry
 from nmcompare.io.mesh_files import load_mesh_file
-from nmcompare.io.textures import image_size, load_albedo, load_normal_map
-from nmcompare.scene.config import MATERIAL, MAX_COORDINATE, SceneConfig, sci_text
+from nmcompare.io.textures import (
+    image_size,
+    load_albedo,
+    load_channel,
+    load_emission,
+    load_normal_map,
+)
+from nmcompare.modes.material import DEFAULT_METALLIC, DEFAULT_ROUGHNESS
+from nmcompare.scene.config import (
+    FLOAT32_MAX,
+    MATERIAL,
+    MAX_COORDINATE,
+    TEXTURE_KEYS,
+    SceneConfig,
+    sci_text,
+)
 from nmcompare.scene.config import Object as ObjectConfig
 from nmcompare.scene.framing import framed
 
@@ -35,6 +49,14 @@ class PreparedObject:
     albedo: np.ndarray  # (H, W, 3) float32 linear
     normal_map: np.ndarray | None  # (H, W, 3) float32 OpenGL-green encoded, or None
     convex: bool
+    roughness: np.ndarray | None = None  # (H, W, 1) float32, factor applied; principled only
+    metallic: np.ndarray | None = None  # (H, W, 1) float32, factor applied; principled only
+    emission: np.ndarray | None = None  # (H, W, 3) float32 linear radiance, or None
+
+    def images(self) -> tuple[np.ndarray, ...]:
+        """Every texel array the object's textures are made of (shared ones included)."""
+        arrays = (self.albedo, self.normal_map, self.roughness, self.metallic, self.emission)
+        return tuple(a for a in arrays if a is not None)
 
     @property
     def filter(self) -> str:
@@ -57,12 +79,14 @@ class SharedInputs:
         self.sized: set[str] = set()  # image files counted by `reserve`
         self.texel_count = 0
 
-    def mesh_file(self, path, where: str, need_uvs: bool, need_tangents: bool):
-        """(LoadedMesh, faces' order by part, start of each part in that order)."""
-
-        key = (str(path), need_uvs, need_tangents)
+    def mesh_file(self, path, where: str):
+        """(LoadedMesh, faces' order by part, start of each part in that order), read once
+        for every object that names the file: UVs and tangents are required per object, of
+        the faces it takes (`load_object_mesh`), so a part without UVs or TANGENT that no
+        object needs them of does not refuse a valid file."""
+        key = str(path)
         if key not in self.files:
-            loaded = load_mesh_file(path, where, need_uvs=need_uvs, need_tangents=need_tangents)
+            loaded = load_mesh_file(path, where, need_uvs=False, need_tangents=False)
             order = starts = None
             if loaded.parts is not None:
                 order = np.argsort(loaded.parts, kind="stable")
@@ -104,13 +128,19 @@ def load_object_mesh(
             )
         mesh = meshes_mod.cube()
     else:
-        needs_uvs = obj.normal_map is not None or isinstance(obj.albedo, str)
-        loaded, order, starts = (shared or SharedInputs()).mesh_file(
-            config.resolve(obj.mesh), where, needs_uvs, obj.tangents == "supplied"
+        needs_uvs = obj.normal_map is not None or any(
+            isinstance(getattr(obj, key), str) for key in TEXTURE_KEYS
         )
-        mesh, supplied = loaded.mesh, loaded.tangents
+        path = config.resolve(obj.mesh)
+        loaded, order, starts = (shared or SharedInputs()).mesh_file(path, where)
+        mesh, supplied, used = loaded.mesh, loaded.tangents, slice(None)
+        label = f"mesh file '{path}'"
         if obj.part is not None:
-            mesh, supplied = _select_part(loaded, order, starts, obj.part, where)
+            mesh, supplied, used = _select_part(loaded, order, starts, obj.part, where)
+            label = f"part {obj.part} ({loaded.part_info[obj.part][0]}) of {label}"
+        _check_supplied(loaded, used, label, where, needs_uvs, obj.tangents == "supplied")
+        if obj.tangents != "supplied":
+            supplied = None
         _check_world_mesh(mesh, supplied, where, "re-export the mesh at a smaller scale")
         _check_uvs(mesh, where)
     t = obj.transform
@@ -147,7 +177,29 @@ def _select_part(loaded, order, starts, part: int, where: str) -> tuple[Mesh, np
     mesh = Mesh(
         m.positions[used], m.normals[used], m.uvs[used], compact.reshape(-1, 3).astype(np.int64)
     )
-    return mesh, None if loaded.tangents is None else loaded.tangents[used]
+    return mesh, None if loaded.tangents is None else loaded.tangents[used], used
+
+
+def _check_supplied(loaded, used, label: str, where: str, uvs: bool, tangents: bool) -> None:
+    """The object's vertices (`used`) have what its keys need: UVs for a texture, the file's
+    TANGENT for `tangents: supplied`; one sentence naming the part otherwise."""
+    if uvs and loaded.has_uv is not None and not loaded.has_uv[used].all():
+        missing = "no texture coordinates" if not loaded.has_uv[used].any() else "vertices "
+        if missing == "vertices ":
+            missing = "vertices without texture coordinates"
+        raise UserError(
+            f"{where}: {label} has {missing}, and normal mapping needs UVs; re-export the "
+            "mesh with UVs (texture coordinates) on every vertex."
+        )
+    if tangents and (
+        loaded.tangents is None
+        or (loaded.has_tangent is not None and not loaded.has_tangent[used].all())
+    ):
+        raise UserError(
+            f"{where}: `tangents: supplied` needs tangents from the file, but {label} has no "
+            "usable glTF TANGENT (only .gltf and .glb files can supply them); use "
+            "`tangents: mikktspace` (what glTF viewers compute) instead."
+        )
 
 
 MAX_UV = 1e6
@@ -227,9 +279,11 @@ def prepare_objects(config: SceneConfig) -> list[PreparedObject]:
         def resolved(value):
             return config.resolve(value) if isinstance(value, str) else None
 
-        albedo, normal_map = _object_texels(config, i, resolved, shared)
+        texels = _object_texels(config, i, resolved, shared)
+        albedo, normal_map = texels[:2]
+        convex = meshes_mod.is_convex(mesh)
         prepared.append(
-            PreparedObject(i, obj, mesh, tangents, albedo, normal_map, meshes_mod.is_convex(mesh))
+            PreparedObject(i, obj, mesh, tangents, albedo, normal_map, convex, *texels[2:])
         )
     if config.scene.camera.auto:  # `camera: auto` frames the objects once they are loaded
         config.scene.camera = framed(
@@ -238,12 +292,12 @@ def prepare_objects(config: SceneConfig) -> list[PreparedObject]:
     return prepared
 
 
-def _object_texels(
-    config: SceneConfig, i: int, resolved, shared: SharedInputs
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """Albedo (times `albedo_factor`) and normal-map texels of object i; `material` takes
-    the texture its mesh file's material names (`nmcompare.io.materials`). Objects with the
-    same source read the same way get the same array (`SharedInputs`)."""
+def _object_texels(config: SceneConfig, i: int, resolved, shared: SharedInputs) -> tuple:
+    """(albedo times `albedo_factor`, normal map, roughness, metallic, emission) texels of
+    object i (roughness and metallic None for a diffuse object, emission None without
+    one); `material` takes the texture its mesh file's material names
+    (`nmcompare.io.materials`). Objects with the same source read the same way get the
+    same array (`SharedInputs`)."""
     import contextlib
 
     obj = config.scene.objects[i]
@@ -296,4 +350,52 @@ def _object_texels(
         key = (*identity("albedo", "albedo"), factor)
         scaled = shared.image(key, lambda: base * np.asarray(factor, np.float32))
     key = (*identity("normal_map", "normal"), obj.normal_convention, obj.normal_scale)
-    return scaled, shared.image(key, normal_map)
+    normals = shared.image(key, normal_map)
+
+    def scalar(key: str, channel: int, default: float, factor: float | None):
+        """Roughness (G) or metallic (B) times its factor, (H, W, 1)."""
+
+        def load():
+            with contextlib.ExitStack() as stack:
+                value = getattr(obj, key)
+                if value is None:
+                    return np.full((1, 1, 1), default, np.float32)
+                label, file = source(stack, key, key)
+                shared.reserve(file, f"{where}.{key}")
+                return load_channel(label, file, f"{where}.{key}", channel)
+
+        base = shared.image((*identity(key, key), channel), load)
+        if factor is None or factor == 1.0:
+            return base
+        return shared.image((*identity(key, key), channel, factor), lambda: base * factor)
+
+    def emission():
+        with contextlib.ExitStack() as stack:
+            label, file = source(stack, "emission", "emission")
+            shared.reserve(file, f"{where}.emission")
+            return load_emission(label, file, f"{where}.emission")
+
+    glow = None
+    if obj.emission is not None:
+        glow = shared.image(identity("emission", "emission"), emission)
+        factor = tuple(obj.emission_factor)
+        if factor != (1.0, 1.0, 1.0):
+            key = (*identity("emission", "emission"), factor)
+            glow = shared.image(key, lambda: _emission_scaled(glow, factor, f"{where}.emission"))
+    if obj.material != "principled":
+        return scaled, normals, None, None, glow
+    roughness = scalar("roughness", 1, DEFAULT_ROUGHNESS, obj.roughness_factor)
+    metallic = scalar("metallic", 2, DEFAULT_METALLIC, obj.metallic_factor)
+    return scaled, normals, roughness, metallic, glow
+
+
+def _emission_scaled(texels: np.ndarray, factor, where: str) -> np.ndarray:
+    """Emission texels times `emission_factor`, refused where the product leaves float32."""
+    with np.errstate(over="ignore"):
+        out = texels * np.asarray(factor, np.float32)
+    if not np.isfinite(out).all():
+        raise UserError(
+            f"{where}: the emission times emission_factor {list(factor)} exceeds float32's "
+            f"{FLOAT32_MAX:.3g}; lower the factor or the image's values."
+        )
+    return out
