@@ -13,6 +13,7 @@ nav:
   - The relief as geometry: relief.md
   - The effect plan: effect-plan.md
   - Bench: bench.md
+  - Materials: materials.md
   - Stability and energy: stability.md
   - The report page: report.md
   - Robustness: robustness.md
