@@ -112,6 +112,19 @@ def test_tangent_measures_a_turned_frame(degrees, turn):
         assert f"turned {turn:.0f} degrees" in r.fix
 
 
+def test_tangent_leaves_an_island_of_one_or_two_triangles_undecided():
+    """The panel's islands have 128 triangles each; cut island 1 down to 2 triangles with its
+    frame turned: too few to judge the file by (undecided), while island 0 still fails."""
+    part = panel(tangents=rotated_tangents(panel(), 90.0))
+    island, _ = part.geometry.islands
+    keep = np.flatnonzero(island == 0).tolist() + np.flatnonzero(island == 1)[:2].tolist()
+    small = panel(faces=part.faces[keep], tangents=part.tangents)
+    r = tangent.check(small)
+    by_island = {row.island: row.status for row in r.rows}
+    assert by_island == {0: "fail", 1: "undecided"} and r.status == "fail"
+    assert r.rows[1].values["corners_checked"] == 6
+
+
 def test_mikktspace_reports_the_frame_angle_as_information():
     part = panel(tangents=rotated_tangents(panel(), 30.0))
     r = tangent.check_mikktspace(part)

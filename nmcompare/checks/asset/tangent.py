@@ -24,6 +24,7 @@ from nmcompare.checks.asset.result import (
     INFO,
     NOT_APPLICABLE,
     PASS,
+    UNDECIDED,
     CheckResult,
     Row,
     not_applicable,
@@ -44,6 +45,10 @@ MAX_UV_DIRECTION_NOISE_DEG = 1.0
 """Faces whose dP/du direction float32 rounding of their UVs can move by more than this
 are skipped: slivers in UV space (FlightHelmet has one 24 texels long and 0.003 wide, whose
 dP/du is known to about 17 degrees) have no UV direction to hold a tangent to."""
+MIN_ISLAND_TRIANGLES = 3
+"""Checked triangles an island needs to fail: one or two triangles of their own (Draco's UV
+quantisation makes them on WaterBottle, 89 degrees from their neighbours' average tangent)
+say nothing about the file's frame; they are `undecided`."""
 QS = (50.0, 95.0)
 
 
@@ -100,6 +105,8 @@ def check(part: CheckPart) -> CheckResult:
             continue
         turn = float(rotation[i])
         status = FAIL if abs(turn) > ROTATION_TOLERANCE_DEG else PASS
+        if status == FAIL and checked[i] < 3 * MIN_ISLAND_TRIANGLES:
+            status = UNDECIDED
         values = {
             "rotation_deg": turn,
             "consistency": float(consistency[i]),
