@@ -49,7 +49,7 @@ from nmcompare.scene.config import (
     TANGENT_METHODS,
     SceneConfig,
     load_config,
-    parse_config,
+    scene_from_dict,
 )
 from nmcompare.scene.framing import framed, view_directions
 from nmcompare.scene.prepare import prepare_objects
@@ -181,9 +181,9 @@ def config_for_asset(path: Path, options: AssetOptions = AssetOptions()) -> Scen
         "objects": objects,
         "lights": [dict(light) for light in DEFAULT_LIGHTS],
     }
-    body = yaml.safe_dump(scene, sort_keys=False, default_flow_style=None)
-    text = f"# scene nmcompare made for {path.name}\n" + body
-    return parse_config(text, path)
+    dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)  # libyaml's, where PyYAML has it
+    body = yaml.dump(scene, Dumper=dumper, sort_keys=False, default_flow_style=None)
+    return scene_from_dict(scene, path, f"# scene nmcompare made for {path.name}\n" + body)
 
 
 def _principled_keys(p) -> dict:

@@ -447,6 +447,22 @@ def parse_config(text: str, path: str | Path = "<string>") -> SceneConfig:
     return config
 
 
+def scene_from_dict(data: dict, path: str | Path, text: str) -> SceneConfig:
+    """A scene nmcompare wrote itself (a mesh file's, `assets.asset.config_for_asset`):
+    validated by the same schema as a file's, without parsing `text` back (kept for the
+    EXR header); the stranger-file checks of the YAML text (size, nesting, aliases) do not
+    apply. A 1000-part asset spent 45 s in the round trip through the pure-Python parser."""
+    path = Path(path)
+    try:
+        scene = Scene.model_validate(data)
+    except ValidationError as err:
+        raise UserError(_describe(err, path, None)) from None
+    config = SceneConfig(scene, path.resolve(), text)
+    _merge_constant_lights(config)
+    _check_files(config, None)
+    return config
+
+
 def _merge_constant_lights(config: SceneConfig) -> None:
     """Mitsuba takes one environment emitter per scene; constant lights add, so several
     become one with the summed radiance (the same light), in the first one's place."""
