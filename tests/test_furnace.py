@@ -37,7 +37,7 @@ MICROFACET_STRATEGIES = [
     *(
         (case, how, spp)
         for case in ("tilt", "brick")
-        for how, spp in (("light", 128), ("auto", 8), ("full", 8))
+        for how, spp in (("light", 128), ("auto", 8), ("mis", 8), ("full", 8))
     ),
 ]
 
@@ -45,8 +45,9 @@ MICROFACET_STRATEGIES = [
 @pytest.mark.parametrize(("case", "integrator", "spp"), MICROFACET_STRATEGIES)
 def test_microfacet_furnace_is_one_under_every_strategy(case, integrator, spp):
     """microfacet with albedo 1 keeps all energy whether light arrives by BSDF sampling,
-    by light sampling alone (`bsdf.eval` over the environment's pdf) or by MIS under
-    --plan auto (convex integrator) and --plan full (Mitsuba's path): 1 within 3 standard
+    by light sampling alone (`bsdf.eval` over the environment's pdf), by MIS in the convex
+    integrator and in --plan full (Mitsuba's path), and under --plan auto, whose closed form
+    (a Lambertian of albedo rho_eff) is exact: 1 within 3 standard
     errors of at most 1e-3 (16 seeds, 64 px); each face within the Student-t bound,
     Sidak-corrected over the three faces at 1e-3."""
     from scipy import stats
@@ -54,7 +55,9 @@ def test_microfacet_furnace_is_one_under_every_strategy(case, integrator, spp):
     figures, _ = run_furnace("microfacet", case, seeds=16, width=64, spp=spp, integrator=integrator)
     assert abs(figures.mean - 1.0) <= max(3 * figures.se, 1e-6), (figures.mean, figures.se)
     assert figures.se <= 1e-3
-    if integrator != "furnace":
+    if integrator == "auto":  # the plan's closed form: L rho_eff, no variance
+        assert figures.se == 0 and figures.minimum == figures.maximum
+    elif integrator != "furnace":
         assert figures.se > 0  # a stochastic estimate, not the BSDF weight alone
     t = stats.t.ppf(1 - (1 - (1 - 1e-3) ** (1 / 3)) / 2, 15)
     assert len(figures.faces) == 3
@@ -98,7 +101,8 @@ def test_furnace_command_has_microfacet_rows_for_every_strategy(tmp_path):
     assert main(["furnace", "--quick", "--modes", "microfacet", "--out", str(out)]) == 0
     data = json.loads((out / "furnace.json").read_text())
     labels = [(r["case"], r["label"]) for r in data["rows"]]
-    strategies = ("", " via light sampling", " via plan auto (MIS)", " via plan full (path, MIS)")
+    strategies = ("", " via light sampling", " via plan auto", " via MIS (convex integrator)",
+                  " via plan full (path, MIS)")  # fmt: skip
     assert labels == [(c, f"microfacet{s}") for c in ("tilt", "brick") for s in strategies]
     assert all(r["checked"] and r["expected"] == 1.0 for r in data["rows"])
     assert data["ok"], data["problems"]

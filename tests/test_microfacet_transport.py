@@ -71,7 +71,7 @@ def test_point_light_is_the_closed_form_per_pixel(write_scene):
     config = lab_cube(write_scene, ALBEDO, [POINT])
     objects = prepare_objects(config)
     hit, normals = mode_normals(config, objects, ["microfacet"])
-    c = np.clip(np.sum(normals["microfacet"]["normal"] * hit.geo_normal, -1), 0.05, 1.0)
+    c = np.clip(np.sum(normals["microfacet"]["mapped_normal"] * hit.geo_normal, -1), 0.05, 1.0)
     assert c.min() < 0.9  # the brick map's bevels
     rho = np.asarray(ALBEDO)
     rho_eff = rho * c[..., None] / (1.0 - rho * (1.0 - c[..., None]))

@@ -145,10 +145,11 @@ def test_plan_takes_the_environment_in_closed_form_or_by_mis(write_scene):
         "no_tangent": "lambert",
         "mitsuba": "normalmap_shadowed",
         "tbn": "lambert",
+        "microfacet": "lambert",  # Lambertian about the surface, albedo rho_eff
     }
     text = decisions(plan)["environment"]
     assert text.startswith("constant, closed form for a Lambertian BSDF on a convex object")
-    assert "microfacet by MIS of the BSDF and the environment: not a Lambertian" in text
+    assert "by MIS" not in text
     scene = scene_dict(lights=lights, modes=modes_, mitsuba={"use_shadowing_function": False})
     no_shadow = load_config(write_scene(scene))
     assert make_plan(no_shadow, prepare_objects(no_shadow)).closed_form["mitsuba"] == "normalmap"

@@ -43,6 +43,7 @@ import yaml
 from nmcompare.core.backend import load_mitsuba
 from nmcompare.core.conventions import encode_normals
 from nmcompare.data import SCENES, TEXTURES
+from nmcompare.rendering.convex_integrator import convex_integrator
 from nmcompare.rendering.plan import make_plan
 from nmcompare.rendering.renderer import mode_normals
 from nmcompare.scene.build import build_scene
@@ -223,6 +224,10 @@ def run_furnace(
     if integrator in ("auto", "full"):
         plan = make_plan(config, objects, [mode], integrator, command="furnace")
         scene, _ = build_scene(mi, config, objects, mode, plan=plan)
+    elif integrator == "mis":  # the plan's convex integrator without its closed form
+        plan = make_plan(config, objects, [mode], "auto", command="furnace")
+        mis = convex_integrator(mi, None, plan.polytope)
+        scene, _ = build_scene(mi, config, objects, mode, integrator=mis, plan=plan)
     else:
         integ = {"furnace": furnace_integrator_class, "light": light_sampling_integrator_class}
         if integrator not in integ:
@@ -263,7 +268,8 @@ def run_furnace(
 INTEGRATORS = {
     "furnace": "",
     "light": " via light sampling",
-    "auto": " via plan auto (MIS)",
+    "auto": " via plan auto",
+    "mis": " via MIS (convex integrator)",
     "full": " via plan full (path, MIS)",
 }
 """How a row is estimated (module docstring) -> what its label adds."""

@@ -311,11 +311,13 @@ def shading(mi, config, obj) -> Shading:
             "give it a diffuse material."
         ) from None
 
-    def normal(si, active=True):
-        wp, _, _, _ = bsdf.microsurface(si, active)
-        return si.sh_frame.to_world(wp)
-
-    return Shading(bsdf, normal, lambda si, active=True: bsdf.world_normal(si, active)[0])
+    # It shades about the surface's own normal (a Lambertian about w_g, albedo rho_eff);
+    # validate holds the mapped normal w_p (tbn's frame) to the reference.
+    return Shading(
+        bsdf,
+        lambda si, active=True: si.sh_frame.n,
+        lambda si, active=True: bsdf.world_normal(si, active)[0],
+    )
 
 
 MODE = Mode(

@@ -147,7 +147,10 @@ class Plan:
 
 
 GLOSSY = "a principled material is glossy, and the closed forms are for a Lambertian BSDF"
-LAMBERT_MODES = ("flat", "no_tangent", "tbn")
+LAMBERT_MODES = ("flat", "no_tangent", "tbn", "microfacet")
+"""Modes whose BSDF is Lambertian about their shading normal on a diffuse material:
+`microfacet` too, whose walk on a Lambertian facet sums to a Lambertian about the surface
+with albedo rho_eff (`modes.microfacet`, `eval_diffuse_reflectance`)."""
 """Modes whose BSDF is Mitsuba's `diffuse` evaluated with one shading normal, limited to
 the visible hemisphere H(n_g) (`shaders` policy 2 for the perturbed ones)."""
 
