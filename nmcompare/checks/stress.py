@@ -18,8 +18,8 @@ mode through `nmcompare.rendering.renderer.render`, and measured (`measure`, on 
   no correct mode may exceed, derived for a Lambertian (Mitsuba `diffuse`) nested BSDF of
   largest albedo a under delta lights and a constant environment L:
 
-      flat:          a/pi * sum_l E_l      + 2 a L
-      normal mapped: a/pi * sum_l E_perp_l + 2 a L   (tbn, no_tangent, mitsuba, microfacet)
+      flat, microfacet: a/pi * sum_l E_l      + 2 a L
+      normal mapped:    a/pi * sum_l E_perp_l + 2 a L   (tbn, no_tangent, mitsuba)
 
   E_l is the largest irradiance a light gives any surface point (a point light of
   intensity I: I h / r^3 at the triangle's point nearest the light, h its height over the
@@ -31,11 +31,8 @@ mode through `nmcompare.rendering.renderer.render`, and measured (`measure`, on 
   because MIS adds one BSDF and one light sample per path, each weighted to at most a L.
   On a scene the plan does not find convex (Mitsuba's `path`), interreflection adds at
   most a times the largest radiance again: the bound is divided by (1 - a) (no bound for
-  a = 1). `microfacet` gets twice the delta-light term: its tangent facet is a mirror, so
-  the perturbed facet sees each light once directly and once mirrored (its `eval` stops
-  at two events); and its MIS light samples divide by an approximate pdf, so its
-  environment term is bounded in the mean, not per sample: a max above the bound there is
-  noise of the estimator, not energy from nowhere (max/bound is reported, not asserted).
+  a = 1). `microfacet` is flat's bound: on a Lambertian material its walk sums to a
+  Lambertian about the surface's own normal of albedo rho_eff <= a (`modes.microfacet`).
 - **seconds**: the mode's render time (kernel compilation included; 0 for a mode the plan
   renders once as an identical earlier one).
 
@@ -182,9 +179,7 @@ def bound(mode: str, config: SceneConfig, objects, convex: bool) -> float | None
     albedo = max(float(o.albedo.max()) for o in objects)
     e_geo, e_perp, env = light_irradiance(config, objects)
     mapped = REGISTRY[mode].uses_normal_map and any(o.normal_map is not None for o in objects)
-    delta = e_perp if mapped else e_geo
-    if mode == "microfacet" and mapped:
-        delta *= 2.0
+    delta = e_perp if mapped and mode != "microfacet" else e_geo
     value = albedo / math.pi * delta + 2.0 * albedo * env
     if not convex:
         if albedo >= 1.0:

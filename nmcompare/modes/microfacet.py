@@ -308,7 +308,7 @@ def shading(mi, config, obj) -> Shading:
     except NotLambertian as exc:
         raise UserError(
             f"{config.path}: objects[{obj.index}]: {exc}; render this object in mode tbn, or "
-            "give it a diffuse material."
+            "give it `material: diffuse` (`--material diffuse` for a mesh file)."
         ) from None
 
     # It shades about the surface's own normal (a Lambertian about w_g, albedo rho_eff);
