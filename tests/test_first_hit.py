@@ -90,7 +90,7 @@ def random_rays(mesh: Mesh, count: int, seed: int):
 
 def lone_scene(mesh: Mesh):
     bsdf = mi.load_dict({"type": "diffuse"})
-    shape = mitsuba_mesh(mi, types.SimpleNamespace(index=0), bsdf, mesh)
+    shape = mitsuba_mesh(mi, types.SimpleNamespace(index=0, emission=None), bsdf, mesh)  # no glow
     return mi.load_dict({"type": "scene", "mesh": shape})
 
 
