@@ -282,21 +282,32 @@ def resolve(document, path: str):
     return document
 
 
+def check_cell(found, src, path, value, text, mark, unit, step) -> None:
+    """A figure's cell holds the JSON's value exactly and shows it: to 4 significant digits,
+    or rounded to `step` (a whole percentage, seconds to a tenth) in its unit ("%": the
+    value times 100, as the terminal prints shares)."""
+    figure = float(resolve(found[src], path))
+    assert float(value) == figure, (src, path)
+    assert text.startswith(mark) and text.endswith(unit), (src, path, text)
+    shown = float(text[len(mark) : len(text) - len(unit)])
+    expected = 100 * figure if unit == "%" else figure
+    if step:
+        assert abs(shown - expected) <= step / 2 + 1e-9, (src, path, text)
+    else:
+        assert shown == pytest.approx(expected, rel=5e-4 + 1e-12, abs=1e-300), (src, path, text)
+
+
 def test_every_figure_in_a_table_equals_its_json(loaded, outputs):
     tab, problems = loaded
     cells = tab.eval_on_selector_all(
         "[data-value]",
         "els => els.map(e => [e.dataset.src, e.dataset.path, e.dataset.value, e.textContent, "
-        "e.dataset.mark || ''])",
+        "e.dataset.mark || '', e.dataset.unit || '', Number(e.dataset.step || 0)])",
     )
     found = sources(outputs)
     by_source: dict[str, int] = {}
-    for src, path, value, text, mark in cells:
-        figure = float(resolve(found[src], path))
-        assert float(value) == figure, (src, path)
-        assert text.startswith(mark)
-        shown = float(text[len(mark) :])
-        assert shown == pytest.approx(figure, rel=5e-4 + 1e-12, abs=1e-300), (src, path, text)
+    for src, path, value, text, mark, unit, step in cells:
+        check_cell(found, src, path, value, text, mark, unit, step)
         by_source[src] = by_source.get(src, 0) + 1
     data = found["bench.json"]
     bench_cells = 5 * len(data["references"])
@@ -321,10 +332,11 @@ def test_every_figure_in_a_table_equals_its_json(loaded, outputs):
     furnace = found["furnace.json"]["rows"]  # flat and tbn on the tilt and the brick map
     assert [r["label"] for r in furnace] == ["flat", "tbn", "tbn"]
     assert by_source["furnace.json"] == 5 * len(furnace)
-    assert by_source["assets.jsonl#1"] == 4 and by_source["assets.jsonl#2"] == 3
+    # islands, triangles checked, seconds; the broken asset: islands 0 and seconds
+    assert by_source["assets.jsonl#1"] == 3 and by_source["assets.jsonl#2"] == 2
     assert "b/broken.obj: not an OBJ file." in tab.inner_text("#assets")
     links = tab.eval_on_selector_all("#assets a", "els => els.map(e => e.getAttribute('href'))")
-    assert links == ["a__good_glb/"]  # the broken asset has no folder, so no link
+    assert links == []  # a folder without an asset report has no page: never a folder listing
     assert problems == []
 
 

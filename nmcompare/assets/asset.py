@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from nmcompare.assets import pictures
 from nmcompare.checks import asset as asset_checks
 from nmcompare.checks.compat import RENDERERS, VISIBLE_DEG, check_compat
 from nmcompare.checks.validate import DEFAULT_TOLERANCE, AngleStats, uv_islands, validate
@@ -39,7 +40,7 @@ from nmcompare.core import budget
 from nmcompare.core.backend import load_mitsuba
 from nmcompare.core.conventions import NORMAL_CONVENTIONS
 from nmcompare.core.errors import UserError
-from nmcompare.io import materials, outputs
+from nmcompare.io import exr, materials, outputs
 from nmcompare.io.materials import ASSET_SUFFIXES, read_parts
 from nmcompare.modes import TANGENT_MODES
 from nmcompare.modes.material import DEFAULT_SPECULAR
@@ -263,9 +264,12 @@ def validate_and_write(path: Path, out_dir, options: AssetOptions, holder=None):
     with outputs.output_lock(out_dir), outputs.OutputSet(out_dir) as outs:
         if holder is not None:
             holder.outputs = outs
-        row, detail = check_asset(path, options)
+        shots = pictures.Pictures(config.scene.name)
+        shots.header = exr.provenance(path, out_dir)
+        row, detail = check_asset(path, options, shots)
         text = json.dumps({**row, **detail}, indent=1)
         outs.stage(name, lambda temp: Path(temp).write_text(text))
+        pictures.stage(shots, outs)
         written = outs.commit()
     return row, detail, written
 
@@ -273,9 +277,12 @@ def validate_and_write(path: Path, out_dir, options: AssetOptions, holder=None):
 # ------------------------------------------------------------------------------- CLI
 
 
-def check_asset(path: Path, options: AssetOptions = AssetOptions()) -> tuple[dict, dict]:
+def check_asset(
+    path: Path, options: AssetOptions = AssetOptions(), shots: pictures.Pictures | None = None
+) -> tuple[dict, dict]:
     """(summary row, detail), nothing written: the verdict from the asset checks, the
-    renderer compatibility table, and (with views) the screen-space comparison per view.
+    renderer compatibility table, and (with views) the screen-space comparison per view;
+    with `shots`, the pictures are drawn into it (`nmcompare.assets.pictures`).
 
     Parameters
     ----------
@@ -300,8 +307,14 @@ def check_asset(path: Path, options: AssetOptions = AssetOptions()) -> tuple[dic
     budget.check_fits(job, str(path))
     seconds = {"prepare": time.perf_counter() - start}
     clock = time.perf_counter()
-    checks = asset_checks.check_asset(path, options.normal_convention)
+    kept = [] if shots is not None else None
+    checks = asset_checks.check_asset(path, options.normal_convention, keep=kept)
     seconds["checks"] = time.perf_counter() - clock
+    if shots is not None:  # the UV pictures while the parts' maps are in memory
+        clock = time.perf_counter()
+        shots.add_maps([part for part, _ in kept], [own for _, own in kept])
+        kept.clear()
+        seconds["uv pictures"] = time.perf_counter() - clock
     islands = [
         uv_islands(o.mesh.positions, o.mesh.normals, o.mesh.uvs, o.mesh.faces) for o in objects
     ]
@@ -309,7 +322,9 @@ def check_asset(path: Path, options: AssetOptions = AssetOptions()) -> tuple[dic
     compat = check_compat(config, objects, tuple(RENDERERS), options.renderer_tolerance, islands)
     seconds["compatibility"] = time.perf_counter() - clock
     clock = time.perf_counter()
-    views = screen_views(path, config, objects, parts, islands, options)
+    views = screen_views(path, config, objects, parts, islands, options, shots)
+    if shots is not None:
+        shots.finish(list(options.modes))
     seconds["views"] = time.perf_counter() - clock
     seconds["total"] = time.perf_counter() - start
     row = _summary(path, objects, parts, checks, compat, views, options, seconds)
@@ -319,19 +334,23 @@ def check_asset(path: Path, options: AssetOptions = AssetOptions()) -> tuple[dic
         "verdict_rule": "wrong when an asset check fails (or, with --renderer, when a named "
         "renderer shades an island visibly off); right otherwise",
         "checks": [r.to_json() for r in checks.results],
+        "part_labels": [p.label for p in parts],  # the compatibility table's part numbers
         "stage_seconds": {k: float(v) for k, v in seconds.items()},
         "check_seconds": checks.seconds,
         "compatibility": compat.to_json(),
         "views": views["detail"] if views else None,
+        "pictures": shots.manifest if shots is not None else None,
     }
     return row, detail
 
 
-def screen_views(path, config, objects, parts, islands, options: AssetOptions) -> dict | None:
+def screen_views(
+    path, config, objects, parts, islands, options: AssetOptions, shots=None
+) -> dict | None:
     """The screen-space comparison with the OpenGL reference from `options.views` views (None
     for 0): per view the compared pixels and each mode's p99, per island the angles merged
-    over the views and the area seen. For pictures and the lab's per-pixel check; the
-    verdict does not depend on it."""
+    over the views and the area seen. For pictures (`shots`: the first views are rendered
+    into it) and the lab's per-pixel check; the verdict does not depend on it."""
     directions = view_directions(options.views) if options.views != 0 else []
     if not directions:
         return None
@@ -345,7 +364,7 @@ def screen_views(path, config, objects, parts, islands, options: AssetOptions) -
     views = []
     points = [o.mesh.positions for o in objects]
     cache: dict = {}  # vertex buffers, Mitsuba scene and BSDFs: built once for every view
-    for direction in directions:
+    for index, direction in enumerate(directions):
         camera = framed(
             config.scene.camera.model_copy(update={"view": direction}), points, str(path)
         )
@@ -354,6 +373,8 @@ def screen_views(path, config, objects, parts, islands, options: AssetOptions) -
             one, objects, modes=modes, tolerance=options.tolerance, shading_check=False,
             islands=islands, cache=cache,
         )  # fmt: skip
+        if shots is not None and shots.wants_view(index):
+            shots.add_view(index, direction, one, cache, modes, report)
         ids = report.pixel_ids
         mask = ids["object"] >= 0
         obj, prim, isl = ids["object"][mask], ids["prim"][mask], ids["island"][mask]

@@ -39,11 +39,13 @@ from pathlib import Path
 import numpy as np
 
 from nmcompare import __version__
+from nmcompare.assets.library import JSONL_NAME
 from nmcompare.assets.library import asset_id as library_id
 from nmcompare.core import budget
 from nmcompare.core.errors import UserError, cut
 from nmcompare.io import exr, outputs
 from nmcompare.io.exr import stack
+from nmcompare.present import asset_page
 
 PAGE_NAME = "index.html"
 MAX_SIDE = 256
@@ -463,51 +465,6 @@ def furnace_section(path: Path) -> dict:
     return section
 
 
-def assets_section(path: Path) -> dict:
-    rows = []
-    try:
-        lines = path.read_text().splitlines()
-    except (OSError, UnicodeDecodeError) as err:
-        raise bad_file(path, str(err)) from None
-    for n, line in enumerate(lines, 1):
-        if not line.strip():
-            continue
-        src = f"{path.name}#{n}"
-        try:
-            row = json.loads(line)
-            coverage = row.get("coverage") or {}
-            folder = path.parent / asset_id(str(row["asset"]))
-            link = None
-            if folder.is_dir():
-                link = folder.name + ("/index.html" if (folder / PAGE_NAME).is_file() else "/")
-            failed = row.get("failed") or []
-            rows.append(
-                {
-                    "asset": str(row["asset"]),
-                    "link": link,
-                    "verdict": str(row["verdict"]),
-                    "primitives": num(row.get("primitives"), src, pointer("primitives")),
-                    "islands": num(row.get("islands"), src, pointer("islands")),
-                    "failed": ", ".join(sorted({f"{f['check']} ({f['part']})" for f in failed})),
-                    "renderers_off": ", ".join(map(str, row.get("renderers_off") or [])),
-                    "coverage": num(
-                        coverage.get("triangles_checked"),
-                        src,
-                        pointer("coverage", "triangles_checked"),
-                    ),
-                    "not_checked": ", ".join(map(str, row.get("not_checked") or [])),
-                    "seconds": num(row.get("seconds"), src, pointer("seconds")),
-                    "error": row.get("error"),
-                }
-            )
-        except (ValueError, KeyError, TypeError, AttributeError) as err:
-            raise UserError(
-                f"{path} line {n} is not an asset row ({cut(err, 80)}); run nmcompare validate "
-                "on the folder again, or move the file away."
-            ) from None
-    return {"id": "assets", "file": path.name, "rows": rows}
-
-
 def asset_id(asset: str) -> str:
     """The folder of an asset's outputs, named as `nmcompare.assets.library` names it."""
 
@@ -522,6 +479,8 @@ def collect(folder: Path) -> dict:
     """Everything the page shows, as plain data (the template's only input)."""
     renders, validates = [], []
     for path in sorted(folder.glob("*.exr")):
+        if path.name.endswith(VIEWS_SUFFIX):  # an asset's views: its section reads them
+            continue
         if path.name.endswith(".validate.exr"):
             validates.append(validate_section(path))
         else:
@@ -533,9 +492,10 @@ def collect(folder: Path) -> dict:
         furnace_section(folder / "furnace.json") if (folder / "furnace.json").is_file() else None
     )
     assets = (
-        assets_section(folder / "assets.jsonl") if (folder / "assets.jsonl").is_file() else None
+        library_section(folder / "assets.jsonl") if (folder / "assets.jsonl").is_file() else None
     )
-    if not (renders or validates or bench or stress or furnace or assets):
+    asset_reports = asset_sections(folder)
+    if not (renders or validates or bench or stress or furnace or assets or asset_reports):
         raise UserError(
             f"'{folder}' holds no nmcompare outputs (<scene>.exr, <scene>.validate.exr, "
             "bench.json, stress.json, furnace.json, assets.jsonl); run render, validate, bench, "
@@ -599,6 +559,11 @@ def collect(folder: Path) -> dict:
             }
         )
     viewers = [s["viewer"] for s in (*renders, *validates)]
+    viewers += [v for a in asset_reports for v in a["views"]]
+    results[:0] = [
+        {"kind": "asset", "file": a["file"], "scene": a["asset"], "versions": a["versions"]}
+        for a in asset_reports
+    ]
     return {
         "title": f"nmcompare report: {folder.resolve().name}",
         "built": {
@@ -606,7 +571,7 @@ def collect(folder: Path) -> dict:
             "nmcompare": __version__,
             "host": f"{platform.system()} {platform.machine()}, Python {platform.python_version()}",
         },
-        "machine": bench["machine"] if bench else first_machine(renders, validates),
+        "machine": bench["machine"] if bench else first_machine(renders, validates, asset_reports),
         "results": results,
         "renders": renders,
         "validates": validates,
@@ -614,6 +579,7 @@ def collect(folder: Path) -> dict:
         "stress": stress,
         "furnace": furnace,
         "assets": assets,
+        "asset_reports": asset_reports,
         "viewers": viewers,
         "max_side": MAX_SIDE,
     }
@@ -659,5 +625,141 @@ def build(folder: str | Path) -> Path:
     with outputs.output_lock(folder), outputs.OutputSet(folder) as outs:
         html = render_html(collect(folder))
         outs.stage(PAGE_NAME, lambda temp: Path(temp).write_text(html, encoding="utf-8"))
-        (path,) = outs.commit()
+        stage_asset_pages(folder, outs)
+        path = outs.commit()[0]
     return path
+
+
+# ---------------------------------------------------------------- assets and libraries
+ASSET_SUFFIX = ".asset.json"
+VIEWS_SUFFIX = ".views.exr"
+
+
+def asset_sections(folder: Path) -> list[dict]:
+    """A section per `<name>.asset.json` in `folder` (`validate model.glb --out folder`),
+    with its views' A/B viewers from `<name>.views.exr`."""
+    out = []
+    for path in sorted(folder.glob("*" + ASSET_SUFFIX)):
+        doc = read_json(path)
+        name = path.name[: -len(ASSET_SUFFIX)]
+        try:
+            if not isinstance(doc, dict):
+                raise TypeError("not a JSON object")
+            viewers, meta = asset_viewers(folder, doc, name)
+            section = asset_page.asset_report(doc, path.name, name, viewers)
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError) as err:
+            raise bad_file(path, f"is not an asset report ({cut(err, 80)})") from None
+        section["versions"] = versions_of(meta)
+        section["machine"] = machine_of(meta)
+        section["library"] = "../" + PAGE_NAME if (folder.parent / JSONL_NAME).is_file() else None
+        out.append(section)
+    return out
+
+
+def asset_viewers(folder: Path, doc: dict, name: str) -> tuple[list[dict], dict]:
+    """One A/B viewer per picture view of an asset: each mode's radiance and angle heat
+    map (`nmcompare.assets.pictures`), and the EXR's header."""
+    views = (doc.get("pictures") or {}).get("views")
+    if not views:
+        return [], {}
+    path = folder / str(views["file"])
+    if Path(views["file"]).name != views["file"] or not path.is_file():
+        raise bad_file(folder / f"{name}{ASSET_SUFFIX}", f"names a missing {views['file']}")
+    channels, meta = read_exr(path)
+    modes = [str(m) for m in views["modes"]]
+    heat_max = float(views["heat_max_deg"])
+    out = []
+    for k, view in enumerate(views["views"]):
+        try:
+            radiance = {m: stack(channels, f"view{k}.{m}", "RGB") for m in modes}
+            angle = {m: stack(channels, f"view{k}.{m}.angle", "Y") for m in modes}
+        except KeyError as err:
+            raise bad_file(path, f"lacks the channel {err}") from None
+        h, w = radiance[modes[0]].shape[:2]
+        factor = downsample_factor(h, w)
+        layers = [layer(m, f"{m} radiance", "radiance", radiance[m], factor) for m in modes]
+        for m in modes:
+            heat = layer(f"{m}.angle", f"{m} angle", "angle", angle[m], factor)
+            heat.update(max=heat_max, lut="magma")
+            layers.append(heat)
+        out.append(
+            {
+                "id": f"view-{slug(name)}-{k}",
+                "layers": layers,
+                "a": modes[0],
+                "b": modes[-1],
+                "luts": {"magma": magma_lut()},
+                "view": [float(c) for c in view["view"]],
+                "size": [int(w), int(h)],
+                "factor": factor,
+            }
+        )
+    return out, meta
+
+
+def magma_lut() -> list[int]:
+    """The angle colour scale: matplotlib's magma as 256 8-bit sRGB triples (flat)."""
+    from matplotlib import colormaps
+
+    colours = colormaps["magma"](np.linspace(0.0, 1.0, 256))[:, :3]
+    return [int(v) for v in np.round(colours * 255).astype(int).ravel()]
+
+
+def library_section(path: Path) -> dict:
+    """The library table of `assets.jsonl` (`validate DIR --out OUT`): a row per asset
+    with its thumbnail and a link to its own page (OUT/<asset-id>/index.html)."""
+    rows = []
+    try:
+        lines = path.read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as err:
+        raise bad_file(path, str(err)) from None
+    folders = {}
+    for n, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+            row["id"] = asset_id(str(row["asset"]))
+            rows.append(row)
+            folders[row["id"]] = asset_folder(path.parent / row["id"])
+        except (ValueError, KeyError, TypeError, AttributeError) as err:
+            raise UserError(
+                f"{path} line {n} is not an asset row ({cut(err, 80)}); run nmcompare validate "
+                "on the folder again, or move the file away."
+            ) from None
+    try:
+        table = asset_page.library_rows(rows, path.name, folders)
+    except (ValueError, KeyError, TypeError, AttributeError) as err:
+        raise UserError(
+            f"{path} holds a row that is not an asset row ({cut(err, 80)}); run nmcompare "
+            "validate on the folder again, or move the file away."
+        ) from None
+    return {"id": "assets", "file": path.name, **table}
+
+
+def asset_folder(folder: Path) -> dict:
+    """What a library asset's folder offers the table: its page (built when it holds an
+    asset report) and its thumbnail, as paths relative to the library's folder."""
+    reports = sorted(folder.glob("*" + ASSET_SUFFIX)) if folder.is_dir() else []
+    if not reports:
+        return {"page": None, "thumbnail": None}
+    thumbnail = None
+    doc = read_json(reports[0])
+    found = (doc.get("pictures") or {}).get("thumbnail") if isinstance(doc, dict) else None
+    if isinstance(found, str) and Path(found).name == found and (folder / found).is_file():
+        thumbnail = f"{folder.name}/{found}"
+    return {"page": f"{folder.name}/{PAGE_NAME}", "thumbnail": thumbnail}
+
+
+def stage_asset_pages(folder: Path, outs) -> None:
+    """A library's assets each get their own page, OUT/<asset-id>/index.html, staged in the
+    same output set as the library's page (all of them replaced, or none)."""
+    jsonl = folder / JSONL_NAME
+    if not jsonl.is_file():
+        return
+    for row in library_section(jsonl)["rows"]:
+        if row["link"] is None:
+            continue
+        sub = folder / Path(row["link"]).parent
+        html = render_html(collect(sub))
+        outs.stage(row["link"], lambda temp, html=html: Path(temp).write_text(html, "utf-8"))

@@ -173,22 +173,31 @@ def mode_normals(
 
 
 def render_passes(
-    mi, scene, spp: int, seed: int, max_pass_samples: int | None = None, integrator=None
+    mi,
+    scene,
+    spp: int,
+    seed: int,
+    max_pass_samples: int | None = None,
+    integrator=None,
+    sensor=None,
 ):
     """Radiance of `scene` at `spp`, rendered in the passes `budget.plan_passes` plans, as
     float32 (H, W, C). One pass is exactly `mi.render(scene, spp=spp, seed=seed)`; several
     are averaged in float64, weighted by their spp, each with its `budget.pass_seed`.
-    `integrator`: instead of the scene's own (a `JobScene` renders every mode in one scene).
+    `integrator`: instead of the scene's own (a `JobScene` renders every mode in one scene);
+    `sensor`: instead of the scene's camera (another view of the same scene).
     """
     import drjit as dr
 
-    size = scene.sensors()[0].film().crop_size()
+    sensor = scene.sensors()[0] if sensor is None else sensor
+    size = sensor.film().crop_size()
     pixels = int(size[0]) * int(size[1])
     limit = budget.MAX_PASS_SAMPLES if max_pass_samples is None else max_pass_samples
     plan = budget.plan_passes(pixels, spp, limit)
     total = None
     for k, n in enumerate(plan):
-        image = mi.render(scene, spp=n, seed=budget.pass_seed(seed, k), integrator=integrator)
+        image = mi.render(scene, sensor=sensor, spp=n, seed=budget.pass_seed(seed, k),
+                          integrator=integrator)  # fmt: skip
         dr.eval(image)
         dr.sync_thread()
         if len(plan) == 1:

@@ -96,13 +96,19 @@ class AssetChecks:
         }
 
 
-def check_asset(path, normal_convention: str | None = None, names=None) -> AssetChecks:
-    """Every part of a mesh file through the checks."""
+def check_asset(
+    path, normal_convention: str | None = None, names=None, keep: list | None = None
+) -> AssetChecks:
+    """Every part of a mesh file through the checks; `keep` (a list) receives each part
+    with its results, (CheckPart, [CheckResult]), for pictures drawn from them."""
     seconds: dict[str, float] = {}
     start = time.perf_counter()
     parts = load_parts(path, normal_convention)
     seconds["load"] = time.perf_counter() - start
     results = []
     for part in parts:
-        results += run_checks(part, names, seconds)
+        own = run_checks(part, names, seconds)
+        results += own
+        if keep is not None:
+            keep.append((part, own))
     return AssetChecks(str(path), results, seconds)

@@ -51,6 +51,16 @@ function paint(rgba, j, src, i, kind, gain) {
   rgba[j + 3] = 255;
 }
 
+// An angle layer (one channel, degrees): its colour scale, grey where not compared.
+function paintAngle(rgba, j, v, layer, lut) {
+  if (Number.isNaN(v)) {
+    rgba[j] = 128; rgba[j + 1] = 128; rgba[j + 2] = 128; rgba[j + 3] = 255;
+    return;
+  }
+  const k = 3 * Math.min(255, Math.max(0, Math.floor((v / layer.max) * 256)));
+  rgba[j] = lut[k]; rgba[j + 1] = lut[k + 1]; rgba[j + 2] = lut[k + 2]; rgba[j + 3] = 255;
+}
+
 function fmt(v) {
   return Number.isFinite(v) ? Number(v.toPrecision(4)).toString() : String(v);
 }
@@ -131,14 +141,21 @@ class Viewer {
     this.draw();
   }
 
+  // Pixel p of layer `key` into rgba at j: radiance and normals per their kind, angles
+  // through the viewer's colour scale.
+  paintPixel(rgba, j, key, p, gain) {
+    const layer = this.layers[key], src = this.pixels[key];
+    if (layer.kind === "angle") paintAngle(rgba, j, src[p], layer, this.spec.luts[layer.lut]);
+    else paint(rgba, j, src, 3 * p, layer.kind, gain);
+  }
+
   draw() {
     const img = this.ctx.createImageData(this.w, this.h);
-    const A = this.pixels[this.a], B = this.pixels[this.b];
     const cut = Math.round(this.split * this.w), gain = 2 ** this.stops;
     for (let y = 0; y < this.h; y++) {
       for (let x = 0; x < this.w; x++) {
         const p = y * this.w + x;
-        paint(img.data, 4 * p, (x < cut) !== this.flipped ? A : B, 3 * p, this.kind, gain);
+        this.paintPixel(img.data, 4 * p, (x < cut) !== this.flipped ? this.a : this.b, p, gain);
       }
     }
     this.ctx.putImageData(img, 0, 0);
@@ -173,8 +190,7 @@ class Viewer {
     const gain = 2 ** this.stops;
     for (const [c, key] of this.strip) {
       const ctx = c.getContext("2d"), img = ctx.createImageData(this.w, this.h);
-      const src = this.pixels[key];
-      for (let p = 0; p < this.w * this.h; p++) paint(img.data, 4 * p, src, 3 * p, this.kind, gain);
+      for (let p = 0; p < this.w * this.h; p++) this.paintPixel(img.data, 4 * p, key, p, gain);
       ctx.putImageData(img, 0, 0);
     }
   }
@@ -184,14 +200,22 @@ class Viewer {
     const x = Math.floor(((e.clientX - r.left) / r.width) * this.w);
     const y = Math.floor(((e.clientY - r.top) / r.height) * this.h);
     if (x < 0 || y < 0 || x >= this.w || y >= this.h) return;
-    const i = 3 * (y * this.w + x);
-    const a = Array.from(this.pixels[this.a].subarray(i, i + 3));
-    const b = Array.from(this.pixels[this.b].subarray(i, i + 3));
+    const values = (key) => {
+      const n = this.layers[key].kind === "angle" ? 1 : 3, i = n * (y * this.w + x);
+      return Array.from(this.pixels[key].subarray(i, i + n));
+    };
+    const shown = (key, v) => {
+      const kind = this.layers[key].kind;
+      if (kind !== "angle") return v.map(fmt).join(" ");
+      return Number.isNaN(v[0]) ? "not compared" : `${fmt(v[0])}°`;
+    };
+    const a = values(this.a), b = values(this.b);
     const el = this.root.querySelector(".readout");
     Object.assign(el.dataset, { x, y, a: JSON.stringify(a), b: JSON.stringify(b) });
-    const what = this.kind === "radiance" ? "linear RGB" : "normal XYZ";
-    el.textContent = `pixel (${x}, ${y}), ${what}: A ${this.layers[this.a].label} ` +
-      `${a.map(fmt).join(" ")} | B ${this.layers[this.b].label} ${b.map(fmt).join(" ")}`;
+    const kinds = { radiance: "linear RGB", normal: "normal XYZ", angle: "angle" };
+    const what = [...new Set([this.a, this.b].map((k) => kinds[this.layers[k].kind]))];
+    el.textContent = `pixel (${x}, ${y}), ${what.join(" / ")}: A ${this.layers[this.a].label} ` +
+      `${shown(this.a, a)} | B ${this.layers[this.b].label} ${shown(this.b, b)}`;
   }
 }
 Viewer.active = null;
@@ -203,6 +227,67 @@ document.addEventListener("keydown", (e) => {
   e.preventDefault();
   v.flip();
 });
+
+// UV pictures: the buttons choose which check's layer the island picture shows.
+for (const map of document.querySelectorAll("[data-uvmap]")) {
+  const img = map.querySelector("img.uvmap-img");
+  for (const button of map.querySelectorAll("button.layer")) {
+    button.addEventListener("click", () => {
+      img.src = button.dataset.file;
+      img.dataset.layer = button.dataset.layer;
+      map.querySelector(".shown-layer").textContent = button.textContent;
+      for (const b of map.querySelectorAll("button.layer")) {
+        b.setAttribute("aria-pressed", b === button ? "true" : "false");
+      }
+    });
+  }
+}
+
+// Sortable tables: a click on a column's name sorts by the rows' data attribute, again
+// reverses; filters hide rows whose attribute lacks the chosen word or text.
+for (const table of document.querySelectorAll("table.sortable")) {
+  const body = table.tBodies[0];
+  for (const th of table.querySelectorAll("th[data-sort]")) {
+    th.tabIndex = 0;
+    const sort = () => {
+      const key = th.dataset.sort, numeric = th.dataset.type === "number";
+      const up = th.getAttribute("aria-sort") !== "ascending";
+      for (const other of table.querySelectorAll("th[data-sort]")) other.removeAttribute("aria-sort");
+      th.setAttribute("aria-sort", up ? "ascending" : "descending");
+      const rows = Array.from(body.rows);
+      const value = (r) => (numeric ? Number(r.dataset[key]) : (r.dataset[key] || "").toLowerCase());
+      rows.sort((r, s) => {
+        const x = value(r), y = value(s);
+        const c = x < y ? -1 : x > y ? 1 : 0;
+        return (up ? c : -c) || r.dataset.asset.localeCompare(s.dataset.asset);
+      });
+      body.append(...rows);
+    };
+    th.addEventListener("click", sort);
+    th.addEventListener("keydown", (e) => { if (e.key === "Enter") sort(); });
+  }
+}
+for (const bar of document.querySelectorAll(".filters[data-table]")) {
+  const table = document.getElementById(bar.dataset.table);
+  const apply = () => {
+    const text = bar.querySelector(".filter-text").value.trim().toLowerCase();
+    let shown = 0;
+    for (const row of table.tBodies[0].rows) {
+      let keep = !text || row.textContent.toLowerCase().includes(text);
+      for (const sel of bar.querySelectorAll("select.filter")) {
+        if (!sel.value) continue;
+        const column = sel.dataset.column;
+        const words = column === "verdict" ? [row.dataset.verdictName] : row.dataset[column].split(" ");
+        keep = keep && words.includes(sel.value);
+      }
+      row.hidden = !keep;
+      shown += keep;
+    }
+    bar.querySelector(".shown-count").textContent = `${shown} shown`;
+  };
+  bar.addEventListener("input", apply);
+  bar.addEventListener("change", apply);
+}
 
 Viewer.all = [];
 (async () => {
