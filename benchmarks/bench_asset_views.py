@@ -8,8 +8,10 @@ mirrored half) whose material names a 4096^2 8-bit albedo PNG and a 16-bit norma
 (files beside it), split over `--primitives` glTF primitives of that one material, each
 with its own vertices (as exporters write a model of many parts), then runs `nmcompare
 validate model.glb --views N` as a subprocess and prints wall seconds and peak RSS
-(os.wait4). `--profile` also runs the same validation in-process under cProfile and
-prints where the time goes. Shared machine: figures are noisy.
+(os.wait4), each stage's seconds and what the pictures cost (seconds of the UV pictures
+and of the picture views' renders, bytes on disk). `--profile` also runs the same
+validation in-process under cProfile and prints where the time goes. Shared machine:
+figures are noisy.
 """
 
 from __future__ import annotations
@@ -80,6 +82,30 @@ def write_glb(path: Path, pos, normals, uv, faces, primitives: int = 1) -> None:
     path.write_bytes(b"glTF" + struct.pack("<II", 2, 12 + len(body)) + body)
 
 
+def print_pictures(out: Path) -> None:
+    """Stage seconds of the validation and what its pictures cost (time and bytes)."""
+    reports = sorted(out.glob("*.asset.json"))
+    if not reports:
+        return
+    doc = json.loads(reports[0].read_text())
+    stages = ", ".join(f"{k} {v:.2f} s" for k, v in doc["stage_seconds"].items())
+    print(f"stages: {stages}")
+    pictures = doc.get("pictures") or {}
+    seconds = pictures.get("seconds") or {}
+    views = pictures.get("views") or {}
+    renders = [s for v in views.get("views", []) for s in v["seconds"].values()]
+    print(
+        f"pictures: UV maps {seconds.get('maps', 0.0):.2f} s; {len(views.get('views', []))} "
+        f"picture views at {views.get('spp')} spp, {views.get('size')} px: "
+        f"{seconds.get('views', 0.0):.2f} s, renders {', '.join(f'{s:.2f}' for s in renders)} s"
+    )
+    files = [p for p in out.iterdir() if p.name.endswith((".png", ".exr"))]
+    total = sum(p.stat().st_size for p in files)
+    print(f"pictures on disk: {len(files)} files, {total / 2**20:.2f} MiB")
+    for m in pictures.get("maps", []):
+        print(f"  UV picture {m['index']}: map {m['map_size']} shown {m['size']}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rings", type=int, default=500)
@@ -107,6 +133,7 @@ def main() -> None:
         flags = ["--views", str(args.views), "--size", str(args.size)]
         code, wall, rss, last = run_measured([*cli, "--out", str(folder / "out"), *flags])
         print(f"validate: exit {code}, {wall:.1f} s wall, peak RSS {rss:.2f} GiB; {last}")
+        print_pictures(folder / "out")
         if args.profile:
             from nmcompare.assets.asset import AssetOptions, check_asset
 

@@ -6,7 +6,7 @@ Pictures, not measurements. They are drawn on a grid of at most `MAP_SIDE` texel
 the longer side: a map is box-filtered by the integer factor ceil(side / MAP_SIDE) (a 4k
 map becomes 1024 x 1024, one picture texel per 4 x 4 map texels; a map under `MIN_SIDE` is
 enlarged by an integer factor instead), and the islands are drawn
-by OpenGL on the same grid (`texel_raster.island_texels`: a picture texel belongs to an
+by OpenGL on the same grid (`texel_raster.label_texels`: a picture texel belongs to an
 island when its centre falls in one of the island's triangles, so an island smaller than a
 picture texel may not show). Cost: one draw of the part's triangles for the island ids, and
 one per distinct pattern of statuses (a check whose islands all share one status needs no
@@ -31,7 +31,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from nmcompare.checks.asset import CHECKS, FAIL, INFO, NOT_APPLICABLE, PASS, UNDECIDED
-from nmcompare.checks.asset.texel_raster import island_texels
+from nmcompare.checks.asset.texel_raster import label_texels
 from nmcompare.checks.asset.texels import WHOLE_IMAGE
 from nmcompare.io.preview import _font
 
@@ -140,21 +140,22 @@ def picture_grid(layout: Layout) -> None:
     layout.height = math.ceil(h / layout.factor) * layout.zoom
 
 
-def box_filter(image: np.ndarray, factor: int, rows: int = 256) -> np.ndarray:
-    """(H, W, C) float32 box-filtered by `factor` (the last block repeats the edge), a band
-    of `rows` output rows at a time so that no full-size temporary is made."""
+def box_filter(image: np.ndarray, factor: int) -> np.ndarray:
+    """(H, W, C) float32 box-filtered by `factor` (the last block repeats the edge): a sum
+    of factor^2 strided views, so the only full-size copy is the edge padding of a map whose
+    sides are not multiples of `factor`."""
     image = np.asarray(image)
     if factor == 1:
         return image.astype(np.float32, copy=True)
     h, w, c = image.shape
     hh, ww = math.ceil(h / factor), math.ceil(w / factor)
-    out = np.empty((hh, ww, c), np.float32)
-    cols = np.minimum(np.arange(ww * factor), w - 1)
-    for r0 in range(0, hh, rows):
-        r1 = min(r0 + rows, hh)
-        src = np.minimum(np.arange(r0 * factor, r1 * factor), h - 1)
-        band = image[src][:, cols].astype(np.float32)
-        out[r0:r1] = band.reshape(r1 - r0, factor, ww, factor, c).mean(axis=(1, 3))
+    if (hh * factor, ww * factor) != (h, w):
+        image = np.pad(image, ((0, hh * factor - h), (0, ww * factor - w), (0, 0)), mode="edge")
+    out = np.zeros((hh, ww, c), np.float32)
+    for i in range(factor):
+        for j in range(factor):
+            out += image[i::factor, j::factor]
+    out /= factor * factor
     return out
 
 
@@ -177,26 +178,28 @@ def draw_layout(layout: Layout) -> None:
         }
         status[OVERALL] = np.max(np.stack([status[name] for name in names]), axis=0)
         face_island = g.island
-        own_ids = island_texels(part.uvs, g.faces, face_island, w, h)
-        if own_ids is None:
+        # One draw per distinct status pattern (a check whose islands share one status
+        # needs none), all from one vertex buffer: the highest value wins where islands
+        # overlap, so island numbers replaced by status ranks show the worst.
+        patterns = {v.tobytes(): v for v in status.values() if not (v == v[0]).all()}
+        drawn = label_texels(
+            part.uvs, g.faces, [face_island, *(v[face_island] for v in patterns.values())], w, h
+        )
+        if drawn is None:
             layout.skipped = (
                 f"the UVs of {part.label} repeat the image too often to draw their islands"
             )
             return
+        own_ids, by_pattern = drawn[0], dict(zip(patterns, drawn[1:], strict=True))
         covered = own_ids >= 0
         offset = len(keys)
         keys += [(k, part, i) for i in range(n)]
         ids[covered] = own_ids[covered] + offset
-        drawn: dict[bytes, np.ndarray] = {}
         for name, vector in status.items():
             if (vector == vector[0]).all():
                 image = np.where(covered, vector[0], -1).astype(np.int8)
             else:
-                key = vector.tobytes()
-                if key not in drawn:
-                    # Island numbers replaced by their status: the worst is drawn last.
-                    drawn[key] = island_texels(part.uvs, g.faces, vector[face_island], w, h)
-                image = drawn[key].astype(np.int8)
+                image = by_pattern[vector.tobytes()].astype(np.int8)
             np.maximum(ranks[name], image, out=ranks[name])
             failing_by_layer[name].update(offset + np.flatnonzero(vector == RANK[FAIL]))
         for i in np.flatnonzero(status[OVERALL] == RANK[FAIL]):
@@ -257,7 +260,8 @@ def island_centres(layout: Layout, keys) -> dict[int, tuple[float, float, float]
         g = part.geometry
         uv = np.asarray(part.uvs, np.float64)[g.faces]
         centre = uv.mean(axis=1)
-        area = np.abs(g.terms["uv_area"]) + 1e-30
+        d1, d2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+        area = np.abs(d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]) + 1e-30
         n = g.n_islands
         total = np.bincount(g.island, area, minlength=n)
         cu = np.bincount(g.island, area * centre[:, 0], minlength=n) / total

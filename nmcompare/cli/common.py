@@ -113,7 +113,8 @@ def add_asset_arguments(parser, views: bool) -> None:
         parser.add_argument(
             "--views",
             type=int,
-            help="mesh files: number of views (default 14: the 8 diagonals, then the 6 axes)",
+            help="mesh files: number of views (default 14: the 8 diagonals, then the 6 axes); "
+            "the first 4 are rendered as pictures, 0 writes no view pictures",
         )
     from nmcompare.core.tangents import METHODS  # deferred: numpy, only for the help text
 

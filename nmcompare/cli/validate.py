@@ -178,8 +178,17 @@ def validate_asset(args: argparse.Namespace) -> int:
         out_console.print(views_table(row, detail["views"]))
     for line in verdict_lines(row):
         out_console.print(line, markup=False, soft_wrap=True)
+    pictures = [path for path in written if not path.name.endswith(".asset.json")]
     for path in written:
-        out_console.print(f"wrote {path}")
+        if path not in pictures:
+            out_console.print(f"wrote {path}")
+    if pictures:
+        out_console.print(
+            f"wrote {len(pictures)} pictures beside it (views, UV islands per check, the normal "
+            f"map, a thumbnail); nmcompare report {args.out} makes the page",
+            markup=False,
+            soft_wrap=True,
+        )
     return int(row["verdict"] == WRONG)
 
 

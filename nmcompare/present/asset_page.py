@@ -280,7 +280,7 @@ def compat_table(doc: dict, row: dict, src: str) -> dict | None:
     }
 
 
-def map_sections(doc: dict, name: str) -> list[dict]:
+def map_sections(doc: dict) -> list[dict]:
     """Each UV picture with its layers (the first failing check's shown first), the
     normal map with the failing islands outlined, and the failing islands by name."""
     pictures = doc.get("pictures") or {}
@@ -356,7 +356,7 @@ def asset_report(doc: dict, file: str, name: str, viewers: list[dict]) -> dict:
     """The section of one asset from its `<name>.asset.json` (`doc`, read from `file`) and
     its views' A/B viewers (built by the page from the views' EXR)."""
     src = file
-    row = doc
+    row = doc  # the summary row's keys are the report's top level
     pictures = doc.get("pictures") or {}
     views = pictures.get("views") or {}
     slug_name = "".join(c if c.isalnum() or c in "_-" else "-" for c in name)
@@ -378,7 +378,7 @@ def asset_report(doc: dict, file: str, name: str, viewers: list[dict]) -> dict:
         ),
         "cards": cards(doc, src),
         "compat": compat_table(doc, row, src),
-        "maps": map_sections(doc, name),
+        "maps": map_sections(doc),
         "maps_not_drawn": pictures.get("maps_not_drawn") or [],
         "legend": legend(),
         "views": viewers,

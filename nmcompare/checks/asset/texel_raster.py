@@ -47,12 +47,9 @@ def _program(ctx):
     return cache[id(ctx)]
 
 
-def island_texels(uvs, faces, island, width: int, height: int) -> np.ndarray | None:
-    """(height, width) int32: the island of each texel (-1 where no triangle covers it),
-    row 0 at the top of the image; None when repeats would multiply the triangles by more
-    than `MAX_REPEATS`."""
-    import moderngl
-
+def _pixel_triangles(uvs, faces, width: int, height: int):
+    """(face of each drawn copy, (copies, 3, 2) pixel coordinates): every triangle once per
+    repeat of the image its UV box touches, shifted back onto it; None past `MAX_REPEATS`."""
     uv = np.asarray(uvs, np.float64)[np.asarray(faces)]  # (F, 3, 2)
     px = np.empty_like(uv)
     px[..., 0] = uv[..., 0] * width
@@ -63,10 +60,24 @@ def island_texels(uvs, faces, island, width: int, height: int) -> np.ndarray | N
     copies = span[:, 0] * span[:, 1]
     if copies.sum() > MAX_REPEATS * max(len(faces), 1):
         return None
+    if (copies == 1).all():  # no triangle crosses a repeat: each drawn once
+        return np.arange(len(faces)), px - (lo * [width, height])[:, None, :]
     face = np.repeat(np.arange(len(faces)), copies)
     k = np.arange(len(face)) - np.repeat(np.cumsum(copies) - copies, copies)
     shift = lo[face] + np.stack([k % span[face, 0], k // span[face, 0]], axis=1)
-    pixel = px[face] - (shift * [width, height])[:, None, :]
+    return face, px[face] - (shift * [width, height])[:, None, :]
+
+
+def island_texels(uvs, faces, island, width: int, height: int) -> np.ndarray | None:
+    """(height, width) int32: the island of each texel (-1 where no triangle covers it),
+    row 0 at the top of the image; None when repeats would multiply the triangles by more
+    than `MAX_REPEATS`."""
+    import moderngl
+
+    found = _pixel_triangles(uvs, faces, width, height)
+    if found is None:
+        return None
+    face, pixel = found
     label = np.repeat(np.asarray(island, np.float32)[face] + 1, 3)  # 0: uncovered
     order = np.argsort(label[::3], kind="stable")  # higher islands drawn last
     data = np.empty(len(face) * 3, [("p", "f4", 2), ("l", "f4")])
@@ -100,3 +111,67 @@ def island_texels(uvs, faces, island, width: int, height: int) -> np.ndarray | N
     finally:
         buffer.release()
     return out - 1
+
+
+_DEPTH_VERTEX = """
+#version 330 core
+uniform vec2 size;
+uniform float levels;    // labels + 2: a label's depth is (label + 1) / levels, in (0, 1)
+in vec2 in_pixel;
+in float in_label;
+flat out float v_label;
+void main() {
+    float depth = (in_label + 1.0) / levels;
+    gl_Position = vec4(2.0 * in_pixel / size - 1.0, 2.0 * depth - 1.0, 1.0);
+    v_label = in_label;
+}
+"""
+
+
+def label_texels(uvs, faces, labels: list, width: int, height: int) -> list[np.ndarray] | None:
+    """For each per-face label vector in `labels` (non-negative integers), the (height,
+    width) int32 label of each texel, the **highest** label where triangles overlap (-1
+    where none covers it); None past `MAX_REPEATS`. One vertex buffer for every vector
+    (only the labels are uploaded again) and a depth test instead of a sort: the cost is
+    one draw of the triangles per vector. Pictures are small: one tile of at most `TILE`."""
+    import moderngl
+
+    if width > TILE or height > TILE:
+        raise ValueError(f"label_texels draws one tile of at most {TILE} texels a side")
+    found = _pixel_triangles(uvs, faces, width, height)
+    if found is None:
+        return None
+    face, pixel = found
+    ctx, _ = gl_context()
+    cache = label_texels.__dict__.setdefault("programs", {})
+    if id(ctx) not in cache:
+        cache[id(ctx)] = ctx.program(vertex_shader=_DEPTH_VERTEX, fragment_shader=_FRAGMENT)
+    program = cache[id(ctx)]
+    positions = ctx.buffer(np.ascontiguousarray(pixel, np.float32).tobytes())
+    values = ctx.buffer(reserve=max(len(face), 1) * 3 * 4)
+    target = ctx.texture((width, height), 1, dtype="f4")
+    depth = ctx.depth_renderbuffer((width, height))
+    fbo = ctx.framebuffer(color_attachments=[target], depth_attachment=depth)
+    out = []
+    try:
+        vao = ctx.vertex_array(program, [(positions, "2f", "in_pixel"), (values, "1f", "in_label")])
+        fbo.use()
+        ctx.disable(moderngl.CULL_FACE | moderngl.BLEND)
+        ctx.enable(moderngl.DEPTH_TEST)
+        ctx.depth_func = ">"
+        program["size"].value = (float(width), float(height))
+        for label in labels:
+            per_face = np.asarray(label, np.float64)
+            program["levels"].value = float(per_face.max(initial=0.0) + 2.0)
+            values.write(np.repeat(per_face[face], 3).astype(np.float32).tobytes())
+            fbo.clear(-1.0, depth=0.0)
+            vao.render(moderngl.TRIANGLES)
+            tile = np.frombuffer(fbo.read(components=1, dtype="f4"), np.float32)
+            out.append(tile.reshape(height, width).astype(np.int32))
+        vao.release()
+    finally:
+        ctx.depth_func = "<"
+        ctx.disable(moderngl.DEPTH_TEST)
+        for thing in (fbo, depth, target, values, positions):
+            thing.release()
+    return out
