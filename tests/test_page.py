@@ -473,7 +473,11 @@ def test_the_page_files_are_package_data():
     ]["nmcompare"]
     package = REPO / "nmcompare"
     shipped = {p for g in globs for p in package.glob(g)}
-    files = {p for p in package.rglob("*") if p.is_file() and p.suffix not in (".py", ".pyc")}
+    files = {
+        p
+        for p in package.rglob("*")
+        if p.is_file() and p.suffix not in (".py", ".pyc", ".c", ".so")
+    }
     assert shipped == files
     names = {p.name for p in shipped}
     assert names >= {"index.html.j2", "page.js", "page.css", "cube.yaml", "cube_normal.png"}

@@ -12,13 +12,35 @@ import math
 import shutil
 from pathlib import Path
 
-from rich.console import Console
-
 from nmcompare.core.errors import UserError, cut
 
-console = Console(stderr=True, highlight=False)
+
+class LazyConsole:
+    """A rich Console made on first use: importing rich costs more than `nmcompare --help`
+    needs, and a command that fails on its arguments prints one line."""
+
+    def __init__(self, **options):
+        self.options = options
+        self.made = None
+
+    def real(self):
+        """The rich Console itself (what rich's own classes need)."""
+        if self.made is None:
+            from rich.console import Console
+
+            options = dict(self.options)
+            if options.pop("wide", False):
+                options["width"] = max(120, shutil.get_terminal_size().columns)
+            self.made = Console(**options)
+        return self.made
+
+    def __getattr__(self, name):
+        return getattr(self.real(), name)
+
+
+console = LazyConsole(stderr=True, highlight=False)
 # Tables are read in logs too: never narrower than they need, even when not on a terminal.
-out_console = Console(highlight=False, width=max(120, shutil.get_terminal_size().columns))
+out_console = LazyConsole(highlight=False, wide=True)
 
 PLAN_OPTION = {
     "choices": ("auto", "full"),
@@ -75,6 +97,20 @@ def check_tolerance(tolerance: float) -> None:
         raise UserError(
             f"--tolerance {tolerance} is not valid; use a positive angle in degrees below 180."
         )
+
+
+def load_scene(args):
+    """The command's scene: a YAML file or a packaged scene's name, or a mesh file (then
+    with the asset flags); the asset modules load only for a mesh file."""
+    from nmcompare.io.materials import ASSET_SUFFIXES  # deferred: as the module says
+
+    if Path(args.config).suffix.lower() in ASSET_SUFFIXES:
+        from nmcompare.assets.asset import config_for_asset  # deferred: mesh files only
+
+        return config_for_asset(Path(args.config), options_from(args))
+    from nmcompare.scene.config import load_config  # deferred: the schema imports pydantic
+
+    return load_config(args.config)
 
 
 def check_spp(spp) -> None:
