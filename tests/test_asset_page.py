@@ -120,7 +120,8 @@ def test_single_asset_page_loads_shows_its_island_map_and_names_the_failing_isla
         failing = [row["island"] for row in result["rows"] if row["status"] == "fail"]
         assert failing == [1]  # the mirrored half, as generated
         named = card.locator(".failing .island").all_inner_texts()
-        assert named == [f"{result['part']}: island 1 (mirrored)"]
+        assert named == ["island 1 (mirrored)"]  # one part: its name is not repeated
+        assert card.locator(".failing").get_attribute("data-failing") == "1"
         assert tab.locator("article.card[data-check=tangent] .failing").count() == 0
         assert "island 1" in tab.inner_text(".fixes")
         # The island map, handedness layer: island 1's rectangle in the fail colour.

@@ -23,6 +23,7 @@ once per view and merges the per-pixel angles per (primitive, UV island). A tria
 
 from __future__ import annotations
 
+import gc
 import json
 import re
 import time
@@ -315,6 +316,9 @@ def check_asset(
         shots.add_maps([part for part, _ in kept], [own for _, own in kept])
         kept.clear()
         seconds["uv pictures"] = time.perf_counter() - clock
+    # A part and its Geometry refer to each other: the maps and texel rasters they hold go
+    # at the next cycle collection, which should come before the next stages allocate.
+    gc.collect()
     islands = [
         uv_islands(o.mesh.positions, o.mesh.normals, o.mesh.uvs, o.mesh.faces) for o in objects
     ]

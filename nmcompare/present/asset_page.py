@@ -39,6 +39,8 @@ MAX_ROWS = 200
 """Island rows listed per check and part (failing ones first); the JSON holds them all."""
 MAX_NAMED = 5
 """Failing islands named per check in a card's sentence (as on the terminal)."""
+MAX_LISTED = 12
+"""Failing islands listed per part in a card and under a UV picture (the JSON has all)."""
 
 
 # ---------------------------------------------------------------- cells and units
@@ -95,6 +97,12 @@ def island_name(island, mirrored=None) -> str:
     if island is None or island == -1:
         return "the whole map"
     return f"island {island}" + (" (mirrored)" if mirrored is True else "")
+
+
+def island_group(part: str, names: list[str]) -> dict:
+    """Failing islands of one part, the first `MAX_LISTED` named, how many more."""
+    return {"part": part, "islands": names[:MAX_LISTED], "more": max(0, len(names) - MAX_LISTED),
+            "count": len(names)}  # fmt: skip
 
 
 def island_list(islands: list) -> str:
@@ -166,10 +174,14 @@ def cards(doc: dict, src: str) -> list[dict]:
         )
         failing = []
         for _, r in results:
-            for row in r["rows"]:
-                if row["status"] == FAIL:
-                    island = row["pair"] if row["pair"] is not None else row["island"]
-                    failing.append(f"{r['part']}: {island_name(island, row['mirrored'])}")
+            names = [
+                island_name(row["pair"] if row["pair"] is not None else row["island"],
+                            row["mirrored"])
+                for row in r["rows"]
+                if row["status"] == FAIL
+            ]  # fmt: skip
+            if names:
+                failing.append(island_group(r["part"], names))
         parts = []
         for i, r in results:
             ordered = sorted(
@@ -216,6 +228,7 @@ def cards(doc: dict, src: str) -> list[dict]:
                 "fix": worst["fix"] if status in (FAIL, INFO) else None,
                 "part": worst["part"],
                 "failing": failing,
+                "failing_count": sum(g["count"] for g in failing),
                 "parts": parts,
                 "several_parts": len(parts) > 1,
             }
@@ -232,7 +245,10 @@ def compat_table(doc: dict, row: dict, src: str) -> dict | None:
     labels = doc.get("part_labels") or []
 
     def part_name(k):
-        return labels[k] if isinstance(k, int) and 0 <= k < len(labels) else f"part {k}"
+        if len(labels) == 1 and k == 0:
+            return ""  # one part: the island says where
+        name = labels[k] if isinstance(k, int) and 0 <= k < len(labels) else f"part {k}"
+        return name + ": "
 
     rows = []
     for name, r in compat["renderers"].items():
@@ -240,7 +256,7 @@ def compat_table(doc: dict, row: dict, src: str) -> dict | None:
         worst = r.get("worst")
         islands = [
             {
-                "where": f"{part_name(i['part'])}: {island_name(i['island'], i['mirrored'])}",
+                "where": f"{part_name(i['part'])}{island_name(i['island'], i['mirrored'])}",
                 "p99": figure(
                     i["p99"], src, pointer("compatibility", "renderers", name, "islands", j, "p99")
                 ),
@@ -264,7 +280,7 @@ def compat_table(doc: dict, row: dict, src: str) -> dict | None:
                     unit="°",
                     step=0.01,
                 ),
-                "worst": f"{part_name(worst['part'])}: "
+                "worst": f"{part_name(worst['part'])}"
                 f"{island_name(worst['island'], worst['mirrored'])}"
                 if worst
                 else "-",
@@ -324,15 +340,23 @@ def map_sections(doc: dict) -> list[dict]:
                 "shown": shown,
                 "normal": entry.get("normal"),
                 "skipped": entry.get("skipped"),
-                "failing": [
-                    f"{f['part']}: {island_name(f['island'], f['mirrored'])} "
-                    f"({', '.join(f['checks'])})"
-                    for f in entry.get("failing") or []
-                ],
+                "failing": failing_by_checks(entry.get("failing") or []),
                 "shared": len(entry.get("parts") or []) > 1,
             }
         )
     return out
+
+
+def failing_by_checks(failing: list[dict]) -> list[dict]:
+    """A UV picture's failing islands grouped by part and by the checks they fail."""
+    groups: dict[tuple[str, tuple[str, ...]], list[str]] = {}
+    for f in failing:
+        key = (f["part"], tuple(f["checks"]))
+        groups.setdefault(key, []).append(island_name(f["island"], f["mirrored"]))
+    return [
+        {**island_group(part, names), "checks": list(checks)}
+        for (part, checks), names in groups.items()
+    ]
 
 
 def worst_of(statuses) -> str:
@@ -377,6 +401,7 @@ def asset_report(doc: dict, file: str, name: str, viewers: list[dict]) -> dict:
             step=1,
         ),
         "cards": cards(doc, src),
+        "one_part": len(doc.get("part_labels") or []) == 1,
         "compat": compat_table(doc, row, src),
         "maps": map_sections(doc),
         "maps_not_drawn": pictures.get("maps_not_drawn") or [],
