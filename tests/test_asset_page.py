@@ -168,7 +168,8 @@ def test_library_page_thumbnails_width_links_and_sorting(browser, outputs):
             thumbs.nth(k).scroll_into_view_if_needed()
         tab.wait_for_function(
             "() => [...document.querySelectorAll('#assets-table td.thumb img')]"
-            ".every(i => i.complete && i.naturalWidth > 0)"
+            ".every(i => i.complete && i.naturalWidth > 0)",
+            timeout=10_000,
         )
         assert tab.evaluate("document.documentElement.scrollWidth") <= 1400
         links = tab.eval_on_selector_all(
@@ -202,6 +203,15 @@ def test_library_page_thumbnails_width_links_and_sorting(browser, outputs):
         assert problems == []
     finally:
         context.close()
+
+
+def test_a_second_report_replaces_the_library_and_asset_pages(outputs):
+    library = outputs["library"]
+    page = library / "bad_gltf" / "index.html"
+    page.write_text("an earlier page")
+    assert main(["report", str(library)]) == 0
+    assert '<section id="asset-bad-gltf"' in page.read_text()
+    assert not [p for p in library.rglob("*") if p.name.endswith((".bak", ".tmp"))]
 
 
 def test_library_page_units_are_the_terminals(outputs):

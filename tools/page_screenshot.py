@@ -44,9 +44,9 @@ def asset_shot(tab, image: str) -> None:
     tab.wait_for_function(
         "() => [...document.querySelectorAll('[data-uvmap] img')].every(i => i.complete)"
     )
+    tab.evaluate("window.scrollTo(0, 0)")  # boxes are in the viewport's coordinates
     top = section.bounding_box()
     bottom = uvmap.bounding_box()
-    tab.evaluate("window.scrollTo(0, 0)")
     clip = {
         "x": top["x"] - 8,
         "y": top["y"] - 8,

@@ -192,7 +192,9 @@ class OutputSet:
         outs.commit()
 
     Leaving the block without `commit` (an exception, a signal) removes the temporaries
-    and leaves the folder as it was. `committed` says whether the new set is in place.
+    and leaves the folder as it was. `committed` says whether the new set is in place. A
+    name may lie in an existing subfolder (`report` writes a library's asset pages as
+    `<asset-id>/index.html`); its temporary is staged in `out_dir`, on the same file system.
     """
 
     def __init__(self, out_dir: str | Path):
@@ -276,7 +278,8 @@ class OutputSet:
         return [self.path(name) for name in names]
 
     def _backup(self, name: str) -> str:
-        backup = self.path(f".{name}.{os.getpid()}.bak")
+        target = self.path(name)  # a name may lie in a subfolder: the backup goes beside it
+        backup = target.with_name(f".{target.name}.{os.getpid()}.bak")
         with contextlib.suppress(FileNotFoundError):
             os.unlink(backup)
         try:

@@ -428,10 +428,12 @@ def verdict_line(row: dict) -> str:
         f"{check} on {n} island{'s' * (n != 1)}" if n else check for check, n in failed.items()
     ]
     for name in row.get("renderers_off") or []:
-        r = (row.get("renderers") or {}).get(name, {})
-        parts.append(f"{name}: {r.get('islands_visibly_off', '?')} islands visibly off")
+        n = (row.get("renderers") or {}).get(name, {}).get("islands_visibly_off", 0)
+        parts.append(f"{name}: {n} island{'s' * (n != 1)} visibly off")
     if not parts:
-        return "right: every check passes"
+        counted = [k for k, r in (row.get("renderers") or {}).items() if r.get("counts")]
+        shades = f"; {', '.join(counted)} shade{'s' * (len(counted) == 1)} it as intended"
+        return "right: every check passes" + (shades if counted else "")
     return f"{row.get('verdict')}: " + "; ".join(parts)
 
 

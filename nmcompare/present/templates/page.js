@@ -236,6 +236,9 @@ for (const map of document.querySelectorAll("[data-uvmap]")) {
       img.src = button.dataset.file;
       img.dataset.layer = button.dataset.layer;
       map.querySelector(".shown-layer").textContent = button.textContent;
+      const n = Number(button.dataset.unlabelled);
+      map.querySelector(".unlabelled").textContent =
+        n ? ` (${n} smaller failing islands not numbered)` : "";
       for (const b of map.querySelectorAll("button.layer")) {
         b.setAttribute("aria-pressed", b === button ? "true" : "false");
       }
