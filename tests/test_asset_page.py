@@ -253,10 +253,13 @@ def test_views_exr_holds_each_modes_radiance_and_angles(outputs):
         for mode in ("mitsuba", "tbn"):
             rgb = exr.stack(channels, f"view{k}.{mode}", "RGB")
             angle = channels[f"view{k}.{mode}.angle.Y"]
+            compared = channels[f"view{k}.compared.Y"] > 0
             assert rgb.shape == (48, 48, 3) and rgb.dtype == np.float32
-            assert np.isfinite(rgb).all() and rgb.max() > 0
-            compared = np.isfinite(angle)
+            assert np.isfinite(rgb).all() and rgb.max() > 0 and np.isfinite(angle).all()
             assert 0 < compared.mean() < 1  # the panel, not the background
+            assert (angle[~compared] == 0).all()
+            if mode == "tbn":  # reads the file's tangents, as the raster does
+                assert np.percentile(angle[compared], 99) < 0.5
     assert int(meta["spp"]) > 0 and json.loads(meta["views"])[0]["view"] == [1.0, 1.0, 1.0]
 
 

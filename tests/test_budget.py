@@ -96,9 +96,9 @@ def test_splitting_is_deterministic_and_uses_several_passes(flat_scene, monkeypa
     calls = []
     real = mi.render
 
-    def spy(scene_, spp, seed):
+    def spy(scene_, spp, seed, integrator=None):
         calls.append((spp, seed))
-        return real(scene_, spp=spp, seed=seed)
+        return real(scene_, spp=spp, seed=seed, integrator=integrator)
 
     monkeypatch.setattr(mi, "render", spy)
     first = render_passes(mi, scene, 10, seed=1, max_pass_samples=SIZE * SIZE * 3)

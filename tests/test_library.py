@@ -387,17 +387,20 @@ def test_a_worker_killed_mid_write_leaves_the_earlier_outputs(boxes, tmp_path):
     args = (boxes / "plain.glb", boxes / "broken.glb", "--out", tmp_path, *ASSET_FLAGS)
     assert nmcompare(*args).returncode == 1
     earlier = (tmp_path / "plain_glb" / "plain.glb.asset.json").read_bytes()
+    files = sorted(p.name for p in (tmp_path / "plain_glb").iterdir())  # the JSON, pictures
     proc = nmcompare(*args, env={"NMCOMPARE_TEST_SIGNAL_AT": "stage:plain.glb.asset.json:SIGKILL"})
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
     plain = read_rows(tmp_path)[1]
     assert plain["verdict"] == "error" and "SIGKILL" in plain["error"]
     assert (tmp_path / "plain_glb" / "plain.glb.asset.json").read_bytes() == earlier
-    assert sorted(p.name for p in (tmp_path / "plain_glb").iterdir()) == ["plain.glb.asset.json"]
+    assert "plain.glb.asset.json" in files and len(files) > 1
+    assert sorted(p.name for p in (tmp_path / "plain_glb").iterdir()) == files
 
 
 def test_the_report_links_every_asset_row_to_the_folder_the_library_wrote(tmp_path):
     """Names with spaces or a leading dot are sanitised into the folder name; the page's
-    links must point at the folders that exist (one naming function for both)."""
+    links must point at the pages report built in the folders that exist (one naming
+    function for both), never at a folder."""
     from nmcompare.cli import main
 
     root = tmp_path / "lib"
@@ -409,6 +412,8 @@ def test_the_report_links_every_asset_row_to_the_folder_the_library_wrote(tmp_pa
     assert proc.returncode == 0, proc.stderr
     assert main(["report", str(out)]) == 0
     html = (out / "index.html").read_text()
-    links = sorted(set(re.findall(r'<a href="([^"#]+)/">', html)))
+    links = sorted(set(re.findall(r'<a href="([^"#]+)/index.html">', html)))
     made = sorted(p.name for p in out.iterdir() if p.is_dir())
     assert links == made and len(made) == 2, (links, made)
+    assert all((out / link / "index.html").is_file() for link in links)
+    assert not re.findall(r'<a href="[^"#]+/">', html)  # no link to a folder listing

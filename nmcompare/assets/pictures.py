@@ -3,7 +3,8 @@ output set (`nmcompare.io.outputs`), for the report page and for a person browsi
 
     <name>.views.exr          per picture view: each mode's radiance (`view<k>.<mode>.R/G/B`)
                               and its angle to the raster reference (`view<k>.<mode>.angle.Y`,
-                              degrees, NaN where no pixel was compared), float32
+                              degrees), float32; `view<k>.compared.Y` is 1 where a pixel was
+                              compared, 0 where not (the angle is 0 there: no NaN in an EXR)
     <name>.thumb.png          the first view in the last mode (the library's thumbnail), or,
                               without views, the first UV picture
     <name>.uv<m>.<layer>.png  UV layout m with each island filled by its status, one layer
@@ -123,7 +124,8 @@ class Pictures:
         sampler = {"type": "independent", "sample_count": self.spp}
         sensor = mi.load_dict(sensor_dict(mi, config, sampler))
         seed = config.scene.render.seed
-        view = {"view": list(direction), "radiance": {}, "angle": {}, "seconds": {}}
+        view = {"view": list(direction), "radiance": {}, "angle": {}, "seconds": {},
+                "compared": report.compared.astype(np.float32)}  # fmt: skip
         for mode in modes:
             clock = time.perf_counter()
             job.use(mode)
@@ -131,7 +133,7 @@ class Pictures:
             image = render_passes(mi, job.scene, self.spp, seed, integrator=integrator,
                                   sensor=sensor)  # fmt: skip
             view["radiance"][mode] = np.ascontiguousarray(image[..., :3], np.float32)
-            angle = np.where(report.compared, report.angle_images[mode], np.nan)
+            angle = np.where(report.compared, report.angle_images[mode], 0.0)
             view["angle"][mode] = angle.astype(np.float32)
             view["seconds"][mode] = time.perf_counter() - clock
         self._rendered.append(view)
@@ -149,6 +151,7 @@ class Pictures:
                                          strict=True):  # fmt: skip
                         channels[f"view{k}.{mode}.{c}"] = values
                     channels[f"view{k}.{mode}.angle.Y"] = view["angle"][mode]
+                channels[f"view{k}.compared.Y"] = view["compared"]
                 listed.append(
                     {
                         "view": view["view"],
@@ -163,7 +166,7 @@ class Pictures:
                 "spp": int(self.spp),
                 "heat_max_deg": float(HEAT_MAX_DEG),
                 "angles": "degrees between each mode's mapped normal and the raster "
-                "reference's; NaN where no pixel was compared",
+                "reference's; 0 where no pixel was compared (view<k>.compared.Y is 0 there)",
                 **self.header,
             }
             self.files[file] = lambda temp: exr.save(temp, channels, meta)

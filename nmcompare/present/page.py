@@ -672,7 +672,11 @@ def asset_viewers(folder: Path, doc: dict, name: str) -> tuple[list[dict], dict]
     for k, view in enumerate(views["views"]):
         try:
             radiance = {m: stack(channels, f"view{k}.{m}", "RGB") for m in modes}
-            angle = {m: stack(channels, f"view{k}.{m}.angle", "Y") for m in modes}
+            compared = stack(channels, f"view{k}.compared", "Y") > 0
+            angle = {  # NaN in the page: the viewer paints it as "not compared"
+                m: np.where(compared, stack(channels, f"view{k}.{m}.angle", "Y"), np.nan)
+                for m in modes
+            }
         except KeyError as err:
             raise bad_file(path, f"lacks the channel {err}") from None
         h, w = radiance[modes[0]].shape[:2]

@@ -189,15 +189,15 @@ def render_passes(
     """
     import drjit as dr
 
-    sensor = scene.sensors()[0] if sensor is None else sensor
-    size = sensor.film().crop_size()
+    size = (scene.sensors()[0] if sensor is None else sensor).film().crop_size()
+    view = {} if sensor is None else {"sensor": sensor}
     pixels = int(size[0]) * int(size[1])
     limit = budget.MAX_PASS_SAMPLES if max_pass_samples is None else max_pass_samples
     plan = budget.plan_passes(pixels, spp, limit)
     total = None
     for k, n in enumerate(plan):
-        image = mi.render(scene, sensor=sensor, spp=n, seed=budget.pass_seed(seed, k),
-                          integrator=integrator)  # fmt: skip
+        image = mi.render(scene, spp=n, seed=budget.pass_seed(seed, k), integrator=integrator,
+                          **view)  # fmt: skip
         dr.eval(image)
         dr.sync_thread()
         if len(plan) == 1:
