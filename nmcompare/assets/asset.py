@@ -51,7 +51,7 @@ from nmcompare.scene.config import (
     TANGENT_METHODS,
     SceneConfig,
     load_config,
-    parse_config,
+    scene_from_dict,
 )
 from nmcompare.scene.framing import framed, view_directions
 from nmcompare.scene.prepare import prepare_objects
@@ -158,9 +158,6 @@ def config_for_asset(path: Path, options: AssetOptions = AssetOptions()) -> Scen
     parts = materials.read_parts(path, str(path))
     if not parts:
         raise UserError(f"{path}: the file has no triangles to validate; export its faces.")
-    tangents = options.tangents or (
-        "supplied" if all(p.has_tangents for p in parts) else "mikktspace"
-    )
     objects = []
     for p in parts:
         obj = {"mesh": path.name, "part": p.part}
@@ -171,7 +168,8 @@ def config_for_asset(path: Path, options: AssetOptions = AssetOptions()) -> Scen
         if p.normal_texture:
             obj.update(normal_map=MATERIAL, normal_scale=p.normal_scale)
             obj["normal_convention"] = options.normal_convention or p.convention
-        obj["tangents"] = tangents
+        # The intended frame: the part's own TANGENT, or MikkTSpace where it has none.
+        obj["tangents"] = options.tangents or ("supplied" if p.has_tangents else "mikktspace")
         if options.material == "principled":
             obj.update(_principled_keys(p))
         objects.append(obj)
@@ -185,9 +183,9 @@ def config_for_asset(path: Path, options: AssetOptions = AssetOptions()) -> Scen
         "objects": objects,
         "lights": [dict(light) for light in DEFAULT_LIGHTS],
     }
-    body = yaml.safe_dump(scene, sort_keys=False, default_flow_style=None)
-    text = f"# scene nmcompare made for {path.name}\n" + body
-    return parse_config(text, path)
+    dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)  # libyaml's, where PyYAML has it
+    body = yaml.dump(scene, Dumper=dumper, sort_keys=False, default_flow_style=None)
+    return scene_from_dict(scene, path, f"# scene nmcompare made for {path.name}\n" + body)
 
 
 def _principled_keys(p) -> dict:

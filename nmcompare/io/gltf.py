@@ -214,13 +214,13 @@ def triangle_parts(doc: dict) -> list[Part]:
     (`LoadedMesh.parts`): a pre-order walk of the scene's nodes, primitives in order;
     points and lines are skipped. Types are checked on the way."""
     out = []
-    for node, mi, world in _mesh_instances(doc):
-        mesh = J.item(doc, "meshes", mi)
-        prims = J.field(mesh, "primitives", f"meshes[{mi}]", J.arr)
+    for node, mesh_index, world in _mesh_instances(doc):
+        mesh = J.item(doc, "meshes", mesh_index)
+        prims = J.field(mesh, "primitives", f"meshes[{mesh_index}]", J.arr)
         if not prims:
-            raise BadFile(f"meshes[{mi}] has no primitives (glTF requires at least one)")
+            raise BadFile(f"meshes[{mesh_index}] has no primitives (glTF requires at least one)")
         for pi, prim in enumerate(prims):
-            label = f"meshes[{mi}].primitives[{pi}]"
+            label = f"meshes[{mesh_index}].primitives[{pi}]"
             prim = J.obj(prim, label)
             if J.integer(prim.get("mode", 4), f"{label}.mode", 6) not in (4, 5, 6):
                 continue  # points and lines carry no surface
@@ -236,7 +236,7 @@ def triangle_parts(doc: dict) -> list[Part]:
                 normal = _texture_ref(doc, material, "normalTexture", where)
                 pbr = J.field(material, "pbrMetallicRoughness", where, J.obj, {})
                 base = _texture_ref(doc, pbr, "baseColorTexture", f"{where}.pbrMetallicRoughness")
-            out.append(Part(mi, pi, node, world, prim, label, m, normal, base))
+            out.append(Part(mesh_index, pi, node, world, prim, label, m, normal, base))
     return out
 
 
@@ -357,7 +357,9 @@ class _Attributes:
     """A primitive's vertex data, from its accessors or its Draco-compressed bufferView."""
 
     def __init__(self, doc, bufs, part: Part, decoded: dict):
-        self.doc, self.bufs, self.part = doc, bufs, part
+        """`decoded` is shared by the primitives of one read: Draco meshes by primitive and
+        accessor arrays by index (instances of a mesh read each accessor once)."""
+        self.doc, self.bufs, self.part, self.decoded = doc, bufs, part, decoded
         self.attrs = part.data["attributes"]
         self.mesh = None
         exts = J.field(part.data, "extensions", part.label, J.obj, {})
@@ -388,7 +390,7 @@ class _Attributes:
         where = f"{self.part.label}.attributes.{name}"
         i = J.index(self.attrs[name], where, self.doc, "accessors")
         if self.mesh is None or name not in self.ids:
-            return _accessor(self.doc, self.bufs, i)
+            return self._accessor(i)
         uid = J.integer(self.ids[name], f"{self.part.label}.extensions.{draco.EXTENSION}.{name}")
         data = draco.attribute(self.mesh, uid, where)
         acc = J.item(self.doc, "accessors", i)
@@ -396,6 +398,12 @@ class _Attributes:
         if len(data) != count:
             raise BadFile(f"{where} decodes to {len(data)} values, but accessors[{i}] has {count}")
         ctype = _component(acc, f"accessors[{i}]")
+        width = _width(acc, f"accessors[{i}]")
+        if data.shape[1] != width:
+            raise BadFile(
+                f"{where} decodes to {data.shape[1]} components, but accessors[{i}] is "
+                f"{acc.get('type')}"
+            )
         out = data.astype(np.float64)
         if acc.get("normalized") is True and data.dtype.kind in "iu":
             out = _normalized(out, ctype)
@@ -408,8 +416,19 @@ class _Attributes:
             i = J.index(
                 self.part.data["indices"], f"{self.part.label}.indices", self.doc, "accessors"
             )
-            return _accessor(self.doc, self.bufs, i)[:, 0].astype(np.int64)
+            return self._accessor(i)[:, 0].astype(np.int64)
         return np.arange(nverts, dtype=np.int64)
+
+    def _accessor(self, i: int) -> np.ndarray:
+        """Accessor i, kept for the read when several primitive instances use it."""
+        key = ("accessor", i)
+        if key in self.decoded:
+            return self.decoded[key]
+        values = _accessor(self.doc, self.bufs, i)
+        if self.decoded["uses"].get(i, 0) > 1:
+            values.flags.writeable = False  # shared by instances
+            self.decoded[key] = values
+        return values
 
     @property
     def mode(self) -> int:
@@ -419,9 +438,24 @@ class _Attributes:
 def _view_bytes(doc: dict, bufs: list[Buffer], value, where: str) -> bytes:
     """The whole bufferView `value` (an image, a Draco mesh) that `where` names."""
     vi = J.index(value, f"{where}.bufferView", doc, "bufferViews")
-    length = J.integer(J.item(doc, "bufferViews", vi).get("byteLength"), f"bufferViews[{vi}]")
+    length = J.integer(
+        J.item(doc, "bufferViews", vi).get("byteLength"), f"bufferViews[{vi}].byteLength"
+    )
     view = {"bufferView": vi}
     return _view_elements(doc, bufs, view, where, "u1", 1, length).tobytes()
+
+
+def _mesh_uv_transform(ref: TextureRef | None, label: str) -> np.ndarray | None:
+    """The KHR_texture_transform the mesh's UVs are read through (None: none)."""
+    if ref is None or ref.transform is None:
+        return None
+    if not tt.invertible(ref.transform):
+        raise Unsupported(
+            f"has a {tt.EXTENSION} on {ref.where} whose scale has a 0, which collapses the "
+            f"UVs of {label} onto a line (no tangent frame)",
+            "give it a non-zero scale",
+        )
+    return ref.transform
 
 
 def _triangles(idx: np.ndarray, mode: int) -> np.ndarray:
@@ -514,11 +548,16 @@ def _world_linear(part: Part) -> tuple[np.ndarray, float]:
 
 
 def _read_parts(doc: dict, bufs: list[Buffer], parts: list[Part]) -> RawMesh:
-    pos, nrm, hasn, uvs, hasuv, tan, faces, origin = [], [], [], [], [], [], [], []
+    pos, nrm, hasn, uvs, hasuv, tan, hast, faces, origin = [], [], [], [], [], [], [], [], []
     part_index, part_info, seen_labels = [], [], set()
     gap = None
     offset = 0
-    decoded: dict = {}
+    uses: dict[int, int] = {}  # accessor -> primitive instances that read it
+    for part in parts:
+        for i in (*part.data["attributes"].values(), part.data.get("indices")):
+            if isinstance(i, int):
+                uses[i] = uses.get(i, 0) + 1
+    decoded: dict = {"uses": uses}
     for part in parts:
         label = part.label
         attrs = _Attributes(doc, bufs, part, decoded)
@@ -558,14 +597,9 @@ def _read_parts(doc: dict, bufs: list[Buffer], parts: list[Part]) -> RawMesh:
         key = f"TEXCOORD_{tex_set}"
         if key in attrs:
             uv = attrs.get(key)[:, :2]
-            if ref is not None and ref.transform is not None:
-                if not tt.invertible(ref.transform):
-                    raise Unsupported(
-                        f"has a {tt.EXTENSION} on {ref.where} whose scale has a 0, which "
-                        f"collapses the UVs of {label} onto a line (no tangent frame)",
-                        "give it a non-zero scale",
-                    )
-                uv = tt.apply(ref.transform, uv)
+            transform = _mesh_uv_transform(ref, label)
+            if transform is not None:
+                uv = tt.apply(transform, uv)
             uv = np.stack([uv[:, 0], 1.0 - uv[:, 1]], axis=1)  # glTF top-left -> bottom-left
             uvs.append(uv)
             hasuv.append(np.ones(nv, bool))
@@ -577,8 +611,10 @@ def _read_parts(doc: dict, bufs: list[Buffer], parts: list[Part]) -> RawMesh:
             if t.shape[1] != 4:
                 raise BadFile(f"{label}.attributes.TANGENT is not VEC4")
             tan.append(transformed_tangents(t, part.world))
+            hast.append(np.ones(nv, bool))
         else:
-            tan.append(None)
+            tan.append(np.tile([1.0, 0.0, 0.0, 1.0], (nv, 1)))
+            hast.append(np.zeros(nv, bool))
             if "TANGENT" in attrs:
                 gap = gap or (
                     f"a TANGENT on {label} that does not follow its UVs ({ref.where} has a "
@@ -606,7 +642,10 @@ def _read_parts(doc: dict, bufs: list[Buffer], parts: list[Part]) -> RawMesh:
             "no TANGENT", np.zeros(0, np.int64), describe,
         )  # fmt: skip
     has_uv = np.concatenate(hasuv)
-    tangents = None if gap else np.concatenate(tan)
+    has_tangent = np.concatenate(hast)
+    # Parts without TANGENT keep (1, 0, 0, 1) rows, marked in `has_tangent`: a file of parts
+    # with and without it gives each part what it has.
+    tangents = np.concatenate(tan) if has_tangent.any() else None
     return RawMesh(
         positions=np.concatenate(pos),
         normals=np.concatenate(nrm),
@@ -620,6 +659,7 @@ def _read_parts(doc: dict, bufs: list[Buffer], parts: list[Part]) -> RawMesh:
         describe=describe,
         part=np.concatenate(part_index),
         part_info=tuple(part_info),
+        has_tangent=None if has_tangent.all() else has_tangent,
     )
 
 
@@ -635,11 +675,10 @@ def gltf_doc(path: Path) -> tuple[dict, Buffer | None]:
 
 
 def gltf_parts(doc: dict) -> list[PartMaterial]:
-    out = []
+    out, seen = [], set()
     for k, part in enumerate(triangle_parts(doc)):
-        shown = part.label
-        if any(p.label == part.label for p in out):
-            shown = f"{part.label} (instance {k})"
+        shown = part.label if part.label not in seen else f"{part.label} (instance {k})"
+        seen.add(part.label)
         has_tangents = _supplies_tangents(part)
         if part.material is None:  # the spec's default material: white, metallic 1, roughness 1
             fields = (k, shown, "(none)", GLTF_DEFAULT_ALBEDO, False, False, 1.0)
@@ -764,8 +803,14 @@ def gltf_texture(path: Path, part: int, which: str, cache: dict):
         raise BadMaterial(f"part {part} ({found.label}) has no {key}")
     if which == "normal":  # the textureInfo is checked whole, as `gltf_parts` reads it
         J.field(ref.info, "scale", ref.where, J.number, 1.0)
-    uv_ref = found.uv_ref
-    uv_map = tt.relative(ref.transform, None if uv_ref is None else uv_ref.transform)
+    try:
+        uv_map = tt.relative(ref.transform, _mesh_uv_transform(found.uv_ref, found.label))
+    except ArithmeticError:
+        raise Unsupported(
+            f"has {tt.EXTENSION} values on {ref.where} and {found.uv_ref.where} whose relative "
+            "map overflows",
+            "bring the transforms' offsets and scales toward 1",
+        ) from None
     t = J.index(ref.texture, f"{ref.where}.index", doc, "textures")
     texture = J.item(doc, "textures", t)
     if "source" not in texture:
