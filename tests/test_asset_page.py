@@ -214,6 +214,19 @@ def test_a_second_report_replaces_the_library_and_asset_pages(outputs):
     assert not [p for p in library.rglob("*") if p.name.endswith((".bak", ".tmp"))]
 
 
+def test_a_missing_picture_is_one_sentence_and_no_page(outputs, tmp_path, capsys):
+    import shutil
+
+    folder = tmp_path / "one"
+    shutil.copytree(outputs["one"], folder)
+    (folder / "index.html").unlink()
+    (folder / "bad.gltf.uv0.handedness.png").unlink()
+    assert main(["report", str(folder)]) == 2
+    err = capsys.readouterr().err
+    assert "bad.gltf.uv0.handedness.png, which is not there" in err and "Traceback" not in err
+    assert not (folder / "index.html").exists()
+
+
 def test_library_page_units_are_the_terminals(outputs):
     """'triangles checked' and seconds as the terminal's library table prints them."""
     from nmcompare.cli.validate import _coverage

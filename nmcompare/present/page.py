@@ -649,6 +649,11 @@ def asset_sections(folder: Path) -> list[dict]:
             section = asset_page.asset_report(doc, path.name, name, viewers)
         except (KeyError, TypeError, ValueError, AttributeError, IndexError) as err:
             raise bad_file(path, f"is not an asset report ({cut(err, 80)})") from None
+        named = [layer["file"] for m in section["maps"] for layer in m["layers"]]
+        named += [m["normal"] for m in section["maps"] if m["normal"]]
+        for file in named:  # the page would show a broken image: one sentence instead
+            if Path(file).name != file or not (folder / file).is_file():
+                raise bad_file(path, f"names the picture {cut(file, 60)}, which is not there")
         section["versions"] = versions_of(meta)
         section["machine"] = machine_of(meta)
         section["library"] = "../" + PAGE_NAME if (folder.parent / JSONL_NAME).is_file() else None
