@@ -31,7 +31,7 @@ from nmcompare.core import budget
 from nmcompare.core.backend import load_mitsuba
 from nmcompare.core.conventions import NORMAL_CONVENTIONS
 from nmcompare.core.errors import UserError
-from nmcompare.io import materials, outputs
+from nmcompare.io import inputs, materials, outputs
 from nmcompare.io.materials import ASSET_SUFFIXES, read_parts
 from nmcompare.modes import TANGENT_MODES
 from nmcompare.scene.config import MATERIAL, TANGENT_METHODS, SceneConfig, load_config, parse_config
@@ -108,8 +108,13 @@ def config_for_asset(path: Path, options: AssetOptions = AssetOptions()) -> Scen
             f"{path}: not a mesh file nmcompare reads materials from; use "
             f"{', '.join(ASSET_SUFFIXES)}."
         )
-    if not path.is_file():
-        raise UserError(f"{path}: no such mesh file (resolved to {path.resolve()}); fix the path.")
+    what = inputs.describe_path(path)
+    if what == "missing":
+        raise UserError(
+            f"{path}: no such mesh file (resolved to {inputs.resolve(path)}); fix the path."
+        )
+    if what is not None:
+        raise UserError(f"{path}: the mesh file is {what}, not a regular file; fix the path.")
     parts = materials.read_parts(path, str(path))
     if not parts:
         raise UserError(f"{path}: the file has no triangles to validate; export its faces.")

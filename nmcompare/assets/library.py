@@ -48,7 +48,7 @@ from pathlib import Path
 
 from nmcompare.core.backend import THREADS_ENV
 from nmcompare.core.errors import UserError, cut
-from nmcompare.io import outputs
+from nmcompare.io import inputs, outputs
 from nmcompare.io.materials import ASSET_SUFFIXES
 
 DEFAULT_WORKER = "nmcompare.assets.asset:validate_asset"
@@ -119,7 +119,7 @@ def discover(paths: Iterable[str | Path]) -> list[Asset]:
     found: dict[Path, Asset] = {}
     for given in paths:
         for asset in _expand(given, prefix=len(paths) > 1):
-            found.setdefault(asset.path.resolve(), asset)
+            found.setdefault(inputs.resolve(asset.path), asset)
     assets = sorted(found.values(), key=lambda a: a.name)
     ids: dict[str, Asset] = {}
     for asset in assets:
@@ -161,6 +161,9 @@ def _expand(given: Path, prefix: bool) -> list[Asset]:
         # as in a folder, links to folders are not followed (Python's `**` follows them)
         files = [f for f in files if not _through_link(f, base)]
         return [Asset(f.absolute(), _glob_name(f, base)) for f in files]
+    what = inputs.describe_path(given)
+    if what not in (None, "missing"):  # a link loop, a FIFO, a device
+        raise UserError(f"'{cut(given)}' is {what}; name a mesh file, a folder or a glob.")
     raise UserError(f"'{cut(given)}' does not exist; name a mesh file, a folder or a glob.")
 
 
@@ -206,7 +209,7 @@ def _as_given(path: Path) -> str:
 
 
 def _walk(root: Path, prefix: str | None) -> list[Asset]:
-    base = root.resolve()
+    base = inputs.resolve(root)
     assets = []
     for folder, dirs, files in os.walk(root, followlinks=False):
         dirs.sort()
@@ -214,9 +217,9 @@ def _walk(root: Path, prefix: str | None) -> list[Asset]:
             path = Path(folder) / name
             if path.suffix.lower() not in ASSET_SUFFIXES:
                 continue
-            real = path.resolve()
-            if not real.is_file() or not real.is_relative_to(base):
-                continue  # a broken link, or one that leads out of the folder
+            real = inputs.resolve(path)
+            if inputs.describe_path(real) is not None or not real.is_relative_to(base):
+                continue  # a broken link, a link loop, a FIFO, or a link out of the folder
             name = path.relative_to(root).as_posix()
             assets.append(Asset(path.absolute(), f"{prefix}/{name}" if prefix else name))
     return assets
@@ -493,7 +496,12 @@ def validate_library(
         # The run's outputs are one set: every asset writes under a hidden staging folder,
         # and only when all are done are their folders and assets.jsonl moved into OUT
         # together; a failure or a signal before that leaves OUT as it was.
-        staging = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=out_dir))
+        try:
+            staging = Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{os.getpid()}-", dir=out_dir))
+        except OSError as err:
+            raise UserError(
+                f"Cannot create a staging folder in '{out_dir}' ({outputs.os_sentence(err)})."
+            ) from None
         try:
             job_list = [
                 Job(a.name, str(a.path), str(staging / a.id), options, worker, timeout_s,
@@ -506,14 +514,20 @@ def validate_library(
                 rows = _run_dask(job_list, backend, jobs, on_row)
             rows.sort(key=lambda row: row["asset"])
             text = "".join(json.dumps(row, sort_keys=True) + "\n" for row in rows)
-            (staging / JSONL_NAME).write_text(text)
+            try:
+                outputs.write_new(staging / JSONL_NAME, text.encode())
+            except OSError as err:
+                raise UserError(
+                    f"Cannot write {JSONL_NAME} in '{out_dir}' ({outputs.os_sentence(err)}); "
+                    "nothing was replaced."
+                ) from None
             _commit(staging, out_dir, [a.id for a in assets], on_commit)
         finally:
             shutil.rmtree(staging, ignore_errors=True)
     return rows
 
 
-STAGING_PREFIX = ".nmcompare-staging-"
+STAGING_PREFIX = outputs.STAGING_PREFIX
 
 
 def _commit(staging: Path, out_dir: Path, ids: list[str], on_commit=None) -> None:
@@ -528,7 +542,7 @@ def _commit(staging: Path, out_dir: Path, ids: list[str], on_commit=None) -> Non
                 if not new.is_dir() or not any(new.iterdir()):
                     continue
                 target, aside = out_dir / asset_id, None
-                if target.exists():
+                if target.exists() or target.is_symlink():  # a link is moved, never followed
                     aside = staging / f".earlier-{asset_id}"
                     target.rename(aside)
                 new.rename(target)
@@ -536,12 +550,17 @@ def _commit(staging: Path, out_dir: Path, ids: list[str], on_commit=None) -> Non
             os.replace(staging / JSONL_NAME, out_dir / JSONL_NAME)
             if on_commit is not None:  # before a held-back signal is raised
                 on_commit()
-        except BaseException:
+        except BaseException as err:
             for target, aside in reversed(moved):
                 with contextlib.suppress(OSError):
                     shutil.rmtree(target)
                     if aside is not None:
                         aside.rename(target)
+            if isinstance(err, OSError):
+                raise UserError(
+                    f"Could not move the outputs into '{out_dir}' ({outputs.os_sentence(err)}); "
+                    "the folder was left as it was."
+                ) from None
             raise
 
 

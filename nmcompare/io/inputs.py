@@ -1,8 +1,11 @@
 """Reading files that come from strangers: regular files only, bounded reads, and asset
-URIs kept inside the asset's own folder.
+URIs kept inside the asset's own folder. Every path nmcompare reads goes through here.
 
 A FIFO would block `open` forever and `/dev/zero` would fill memory, so a file is opened
 without blocking, checked with `fstat` to be a regular file, and read up to a limit. A
+reader that must open a file by name itself (OpenEXR, Pillow, numpy) first asks
+`check_regular`, which answers from `stat` alone (a FIFO's `stat` does not block). A
+symbolic link loop is a sentence, not the `RuntimeError` of `Path.resolve` (`resolve`). A
 glTF buffer URI such as `../../etc/passwd` or `file:///etc/passwd` would read a file the
 asset's author chose on the user's machine; `confined` refuses any URI that resolves
 (after percent-decoding, symlinks followed) outside the asset's folder, unless the
@@ -12,6 +15,7 @@ environment variable `NMCOMPARE_ALLOW_OUTSIDE_URIS=1` allows it explicitly.
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import stat
 import sys
@@ -37,6 +41,16 @@ class TooLarge(OSError):
         self.size, self.limit = size, limit
 
 
+def resolve(path: str | Path) -> Path:
+    """`Path(path).resolve()`, except that a symbolic link loop leaves the path absolute
+    but unresolved (`Path.resolve` raises RuntimeError): opening or `stat`ing it then says
+    ELOOP, which `describe_path` and `check_regular` put in words."""
+    try:
+        return Path(path).resolve()
+    except (RuntimeError, OSError):
+        return Path(os.path.abspath(path))
+
+
 def kind_of(mode: int) -> str:
     """What a non-regular file is, in words ('a directory', 'a FIFO', ...)."""
     for test, name in (
@@ -58,8 +72,24 @@ def describe_path(path: Path) -> str | None:
     except FileNotFoundError:
         return "missing"
     except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            return "a symbolic link loop"
         return f"unreadable ({exc.strerror})"
     return None if stat.S_ISREG(mode) else kind_of(mode)
+
+
+def check_regular(path: str | Path) -> None:
+    """Raise, from `stat` alone (never blocking), unless `path` is a regular file (links
+    followed): `NotRegular` for a folder, FIFO, device, socket or link loop, else the
+    `OSError` of `stat` (FileNotFoundError, PermissionError)."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise NotRegular("a symbolic link loop") from None
+        raise
+    if not stat.S_ISREG(mode):
+        raise NotRegular(kind_of(mode))
 
 
 def read_regular(path: str | Path, limit: int | None = None, length: int | None = None) -> bytes:
@@ -67,7 +97,12 @@ def read_regular(path: str | Path, limit: int | None = None, length: int | None 
     `TooLarge` past `limit` bytes (checked by `fstat` and by reading at most limit + 1),
     or another `OSError`. `length`: read only the first `length` bytes."""
     flags = os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0)
-    fd = os.open(path, flags)
+    try:
+        fd = os.open(path, flags)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise NotRegular("a symbolic link loop") from None
+        raise
     try:
         info = os.fstat(fd)
         if not stat.S_ISREG(info.st_mode):
@@ -118,11 +153,14 @@ def confined(folder: Path, uri: str) -> Path:
         decoded = urllib.parse.unquote(urllib.parse.urlsplit(uri).path)
     target = Path(decoded)
     if allowed:
-        return (folder / target).resolve()
+        return resolve(folder / target)
     if target.is_absolute() or decoded.startswith(("/", "\\")) or ":" in decoded[:3]:
         raise ValueError("it is an absolute path; asset URIs must be relative to the asset")
-    base = folder.resolve()
-    resolved = (base / target).resolve()
+    try:
+        base = folder.resolve()
+        resolved = (base / target).resolve()
+    except (RuntimeError, OSError):  # Path.resolve's word for a link loop
+        raise ValueError("it is a symbolic link loop") from None
     if not resolved.is_relative_to(base):
         raise ValueError(
             f"it resolves to '{resolved}', outside the asset's folder '{base}' "

@@ -17,6 +17,15 @@ takes a non-blocking `flock` on `OUT/.nmcompare.lock` and refuses a second run a
 naming the process that holds it (waiting would render for nothing behind a run that may
 take minutes, and would hide that two runs target the same folder). The lock file is
 removed when the run ends.
+
+The output folder may hold anything a stranger put there, so nothing in it is written
+through a link: every file nmcompare creates there is opened `O_CREAT | O_EXCL |
+O_NOFOLLOW` (`create_new`; `tempfile.mkstemp` does the same), and the lock is refused when
+it is a link, a folder or anything but a regular file. What a run killed outright (SIGKILL,
+a power cut) leaves behind, its lock, a library's staging folder, staged temporaries, is
+removed by the next run that takes the lock, since holding the `flock` proves that the
+process that made them is gone; the run says so in one line (`note`). Every `OSError` on
+the way is one sentence naming the file and the flag to change.
 """
 
 from __future__ import annotations
@@ -27,6 +36,8 @@ import fcntl
 import os
 import shutil
 import signal
+import stat
+import sys
 import tempfile
 import threading
 from collections.abc import Callable, Iterator
@@ -36,6 +47,10 @@ from nmcompare.core.errors import UserError
 
 DEFERRED_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 LOCK_NAME = ".nmcompare.lock"
+STAGING_PREFIX = ".nmcompare-staging-"
+"""A library run's staging folder in OUT: `.nmcompare-staging-<pid>-<random>`."""
+NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
+CLOEXEC = getattr(os, "O_CLOEXEC", 0)
 FULL_DISK = (errno.ENOSPC, errno.EDQUOT)
 TEST_HOOK = "NMCOMPARE_TEST_SIGNAL_AT"
 """Tests only: `<point>:<SIGNAL>` makes the process send itself SIGNAL at a named point
@@ -48,6 +63,31 @@ def signal_hook(point: str) -> None:
     hook = os.environ.get(TEST_HOOK)
     if hook and hook.rpartition(":")[0] == point:
         signal.raise_signal(getattr(signal, hook.rpartition(":")[2]))
+
+
+def note(text: str) -> None:
+    """One line for the user that is not an error (what a run cleaned up, say)."""
+    print(f"nmcompare: note: {text}", file=sys.stderr, flush=True)
+
+
+def create_new(path: str | Path, mode: int = 0o644) -> int:
+    """A descriptor of a new file at `path`, open for writing: `FileExistsError` if any
+    entry is there already (a link included, which is never followed)."""
+    return os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | NOFOLLOW | CLOEXEC, mode)
+
+
+def write_new(path: str | Path, data: bytes) -> None:
+    """Write `data` to a new file at `path` (`create_new`)."""
+    fd = create_new(path)
+    with os.fdopen(fd, "wb") as file:
+        file.write(data)
+
+
+def os_sentence(err: OSError, flag: str = "--out") -> str:
+    """The end of a sentence for an `OSError`: what failed and what to do."""
+    if err.errno in FULL_DISK:
+        return f"no space left ({err.strerror}); free some space or choose another {flag}"
+    return f"{err.strerror or type(err).__name__}; choose another {flag}"
 
 
 @contextlib.contextmanager
@@ -127,16 +167,23 @@ def remove_created_dirs() -> None:
 
 @contextlib.contextmanager
 def output_lock(out_dir: Path) -> Iterator[None]:
-    """Hold an exclusive lock on `out_dir` for the block; refuse if another run holds it."""
-    path = Path(out_dir) / LOCK_NAME
+    """Hold an exclusive lock on `out_dir` for the block; refuse if another run holds it.
+
+    The lock file is created new (`create_new`); one found there is opened without
+    following a link and must be a regular file. Getting the `flock` of a lock file that
+    was already there means the run that made it died without removing it: what that run
+    left (`clean_leftovers`) is removed and a note says so.
+    """
+    out_dir = Path(out_dir)
+    path = out_dir / LOCK_NAME
     while True:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        fd, created = _open_lock(path, out_dir)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            holder = os.read(fd, 32).decode(errors="replace").strip()
+            holder = _read_holder(fd)
             os.close(fd)
-            who = f" (process {holder})" if holder.isdigit() else ""
+            who = f" (process {holder})" if holder else ""
             raise UserError(
                 f"Another nmcompare run{who} is writing into '{out_dir}'; wait for it to "
                 "finish or choose another --out."
@@ -147,19 +194,114 @@ def output_lock(out_dir: Path) -> Iterator[None]:
             return
         # The holder before us may have removed the file after we opened it: lock the
         # file that is at `path` now, or try again.
-        with contextlib.suppress(FileNotFoundError):
-            if os.fstat(fd).st_ino == os.stat(path).st_ino:
+        with contextlib.suppress(OSError):
+            if os.fstat(fd).st_ino == os.lstat(path).st_ino:
                 break
         os.close(fd)
     try:
-        os.ftruncate(fd, 0)
-        os.write(fd, f"{os.getpid()}\n".encode())
+        dead = None if created else (_read_holder(fd) or "unknown")
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        except OSError as err:
+            raise UserError(f"Cannot write the lock file '{path}' ({os_sentence(err)}).") from None
+        removed = clean_leftovers(out_dir)
+        if dead is not None or removed:
+            what = ", ".join(["the lock", *removed] if dead is not None else removed)
+            whose = f"process {dead}" if dead != "unknown" else "a process"
+            note(
+                f"removed what an earlier run ({whose}, no longer running) left in "
+                f"'{out_dir}': {what}."
+            )
         yield
     finally:
         with deferred_signals():
-            with contextlib.suppress(FileNotFoundError):
+            with contextlib.suppress(OSError):
                 os.unlink(path)
             os.close(fd)
+
+
+def _open_lock(path: Path, out_dir: Path) -> tuple[int, bool]:
+    """(descriptor, created) of the lock file, opened read-write, never through a link."""
+    flags = os.O_RDWR | NOFOLLOW | CLOEXEC
+    while True:
+        try:
+            return os.open(path, flags | os.O_CREAT | os.O_EXCL, 0o644), True
+        except FileExistsError:
+            pass
+        except OSError as err:
+            raise UserError(f"Cannot create the lock file '{path}' ({os_sentence(err)}).") from None
+        try:  # O_NONBLOCK: a FIFO put there must not hang the open
+            fd = os.open(path, flags | os.O_NONBLOCK)
+        except FileNotFoundError:  # removed since: create it again
+            continue
+        except OSError as err:
+            raise _lock_problem(path, err.errno, err.strerror) from None
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            os.close(fd)
+            raise _lock_problem(path, None, _kind(mode))
+        return fd, False
+
+
+def _kind(mode: int) -> str:
+    if stat.S_ISDIR(mode):
+        return "a folder"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO (named pipe)"
+    return "not a regular file"
+
+
+def _lock_problem(path: Path, code: int | None, what: str | None) -> UserError:
+    extra = ""
+    if code == errno.ELOOP:  # O_NOFOLLOW on a link
+        what, extra = "a symbolic link", " (nothing was written through it)"
+    elif code == errno.EISDIR:
+        what = "a folder"
+    elif code is not None:
+        return UserError(f"Cannot open the lock file '{path}' ({what}); choose another --out.")
+    return UserError(
+        f"'{path}' is {what} where nmcompare keeps its lock file{extra}; remove it or choose "
+        "another --out."
+    )
+
+
+def _read_holder(fd: int) -> str:
+    """The process id written in a lock file, or ''."""
+    try:
+        text = os.pread(fd, 32, 0).decode(errors="replace").strip()
+    except OSError:
+        return ""
+    return text if text.isdigit() else ""
+
+
+def is_temporary(name: str) -> bool:
+    """Whether `name` is one of `OutputSet.stage`'s temporaries (`.<stem>.XXXX<suffix>.tmp`)."""
+    return name.startswith(".") and name.endswith(".tmp")
+
+
+def clean_leftovers(out_dir: Path) -> list[str]:
+    """Remove the staging folders and staged temporaries in `out_dir`; only called with the
+    lock held, when no live run can own them. Links are left alone. Returns what went, in
+    words."""
+    removed = {"staging folder": 0, "temporary file": 0}
+    try:
+        entries = list(os.scandir(out_dir))
+    except OSError:
+        return []
+    for entry in entries:
+        try:
+            if entry.is_symlink():
+                continue
+            if entry.name.startswith(STAGING_PREFIX) and entry.is_dir():
+                shutil.rmtree(entry.path)
+                removed["staging folder"] += 1
+            elif is_temporary(entry.name) and entry.is_file():
+                os.unlink(entry.path)
+                removed["temporary file"] += 1
+        except OSError:
+            continue  # not ours to fight over: it stays, and the run goes on
+    return [f"{n} {what}{'s' * (n != 1)}" for what, n in removed.items() if n]
 
 
 def target_problem(target: Path) -> str | None:
@@ -195,8 +337,9 @@ class OutputSet:
     and leaves the folder as it was. `committed` says whether the new set is in place.
     """
 
-    def __init__(self, out_dir: str | Path):
+    def __init__(self, out_dir: str | Path, flag: str = "--out"):
         self.out_dir = Path(out_dir)
+        self.flag = flag  # the option that names the folder, for the error sentences
         self.staged: dict[str, str] = {}  # target name -> temporary path
         self.committed = False
 
@@ -237,10 +380,10 @@ class OutputSet:
         if code in FULL_DISK:
             return UserError(
                 f"No space left in '{self.out_dir}' while writing {name}; free some space "
-                "or choose another --out (nothing was replaced)."
+                f"or choose another {self.flag} (nothing was replaced)."
             )
         return UserError(
-            f"Cannot write {name} in '{self.out_dir}' ({reason}); choose another --out "
+            f"Cannot write {name} in '{self.out_dir}' ({reason}); choose another {self.flag} "
             "(nothing was replaced)."
         )
 
@@ -280,9 +423,10 @@ class OutputSet:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(backup)
         try:
-            os.link(self.path(name), backup)
+            os.link(self.path(name), backup, follow_symlinks=False)
         except OSError:  # no hard links here (or an immutable file): a copy does as well
-            shutil.copy2(self.path(name), backup)
+            with open(self.path(name), "rb") as source, os.fdopen(create_new(backup), "wb") as f:
+                shutil.copyfileobj(source, f)
         return str(backup)
 
     def _roll_back(self, replaced: list[str], backups: dict[str, str]) -> str:
@@ -315,10 +459,10 @@ def _disk_full(folder: Path) -> bool:
     return stats.f_bavail == 0
 
 
-def atomic_write(target: str | Path, write: Callable[[str], None]) -> Path:
+def atomic_write(target: str | Path, write: Callable[[str], None], flag: str = "--out") -> Path:
     """One file as a set of one: `write(temp_path)`, then a rename onto `target`."""
     target = Path(target)
-    with OutputSet(target.parent) as outs:
+    with OutputSet(target.parent, flag) as outs:
         outs.stage(target.name, write)
         (path,) = outs.commit()
     return path

@@ -42,8 +42,10 @@ from nmcompare import __version__
 from nmcompare.assets.library import asset_id as library_id
 from nmcompare.core import budget
 from nmcompare.core.errors import UserError, cut
-from nmcompare.io import exr, outputs
+from nmcompare.io import exr, inputs, outputs
 from nmcompare.io.exr import stack
+from nmcompare.present import headers
+from nmcompare.present.headers import Notes
 
 PAGE_NAME = "index.html"
 MAX_SIDE = 256
@@ -54,6 +56,9 @@ PAGE_LIMIT_BYTES = 4 * 2**20
 that does not compress, which bounds any image of that size."""
 HALF_MAX = 65504.0
 SIG = 4  # significant digits of the figures in the tables
+MAX_JSON_BYTES = 256 * 2**20
+"""Largest bench.json, stress.json, furnace.json or assets.jsonl read (a full bench's JSON
+is well under 1 MiB)."""
 
 
 # ---------------------------------------------------------------- packing pixel data
@@ -114,9 +119,12 @@ def fmt(value) -> str:
 
 
 def num(value, src: str, path: str, mark: str = "") -> dict:
-    """A table cell that holds a figure: its text, and where it came from."""
+    """A table cell that holds a figure: its text, and where it came from; TypeError for a
+    value that is not a number (the caller names the file)."""
     if value is None:
         return {"text": mark or "-"}
+    if not isinstance(value, int | float):
+        raise TypeError(f"{path} = {cut(repr(value), 30)}, not a number")
     shown = {"<=": "≤ "}.get(mark, mark)
     return {
         "text": shown + fmt(value),
@@ -139,11 +147,19 @@ def bad_file(path: Path, what: str) -> UserError:
     )
 
 
+def read_text(path: Path) -> str:
+    """A JSON output's text: a regular file (never a FIFO's wait), at most MAX_JSON_BYTES."""
+    try:
+        return inputs.read_regular(path, limit=MAX_JSON_BYTES).decode("utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise bad_file(path, str(err)) from None
+
+
 def read_json(path: Path):
     try:
-        return json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, ValueError) as err:
-        raise bad_file(path, str(err)) from None
+        return json.loads(read_text(path))
+    except (ValueError, RecursionError) as err:
+        raise bad_file(path, str(err) or type(err).__name__) from None
 
 
 def read_exr(path: Path):
@@ -152,6 +168,10 @@ def read_exr(path: Path):
     copied once: 8 bytes per channel and pixel). Files are read one at a time."""
     import OpenEXR
 
+    try:
+        inputs.check_regular(path)  # OpenEXR opens by name: a FIFO there would block it
+    except OSError as err:
+        raise bad_file(path, str(err)) from None
     try:
         with OpenEXR.File(str(path), header_only=True) as file:
             header = file.header()  # a view that the file's closing empties: use it here
@@ -173,47 +193,45 @@ def read_exr(path: Path):
         raise bad_file(path, str(err) or type(err).__name__) from None
 
 
-def machine_of(meta: dict) -> dict | None:
-    """The `machine` header (JSON) of a render or validate EXR; None where not recorded."""
-    try:
-        found = json.loads(str(meta["machine"]))
-    except (KeyError, ValueError):
-        return None
-    return found if isinstance(found, dict) else None
+def machine_of(meta: dict, file: str, notes: Notes) -> dict | None:
+    """The `machine` header (JSON) of a render or validate EXR, its fields' types checked;
+    None where not recorded or malformed (with a note)."""
+    found = headers.json_value(meta, "machine", file, notes)
+    return headers.machine(found, file, "machine", notes)
 
 
-def versions_of(meta: dict) -> dict[str, str]:
-    return {k[len("version.") :]: str(v) for k, v in meta.items() if k.startswith("version.")}
-
-
-def render_section(path: Path) -> dict | None:
+def render_section(path: Path, notes: Notes) -> dict | None:
     channels, meta = read_exr(path)
     if not meta:  # no nmcompare header: some other EXR (a texture, say), not an output
         return None
-    modes = [m for m in str(meta.get("modes", "")).split(",") if m]
-    if not modes or any(f"{m}.R" not in channels for m in modes):
+    file = path.name
+    modes = headers.mode_names(headers.text(meta, "modes", file, notes), file, "modes", notes)
+    modes = [m for m in modes if f"{m}.R" in channels]
+    if not modes:
         raise bad_file(path, "no radiance layers named in its nmcompare.modes header")
     h, w = channels[f"{modes[0]}.R"].shape
     factor = downsample_factor(h, w)
     layers = [layer(m, m, "radiance", stack(channels, m, "RGB"), factor) for m in modes]
     name = path.name[: -len(".exr")]
-    seconds = {m: float(meta.get(f"seconds.{m}", "nan")) for m in modes}
+    seconds = {m: headers.number(meta, f"seconds.{m}", file, notes) for m in modes}
     return {
         "id": "render-" + slug(name),
         "name": name,
         "file": path.name,
         "png": f"{name}.png" if (path.parent / f"{name}.png").is_file() else None,
-        "config_path": str(meta.get("config_path", "")),
-        "settings": {k: str(meta.get(k, "")) for k in ("spp", "seed", "max_depth", "variant")},
-        "plan": str(meta.get("plan", "")),
+        "config_path": headers.text(meta, "config_path", file, notes),
+        "settings": {
+            k: headers.text(meta, k, file, notes) for k in ("spp", "seed", "max_depth", "variant")
+        },
+        "plan": headers.text(meta, "plan", file, notes),
         "size": [int(w), int(h)],
         "factor": factor,
         "seconds": [
             {"mode": m, "cell": num(s, f"{path.name}#header", pointer(f"seconds.{m}"))}
             for m, s in seconds.items()
         ],
-        "versions": versions_of(meta),
-        "machine": machine_of(meta),
+        "versions": headers.versions(meta, file, notes),
+        "machine": machine_of(meta, file, notes),
         "viewer": {"id": "ab-" + slug(name), "layers": layers, "a": modes[0], "b": modes[-1]},
     }
 
@@ -221,15 +239,23 @@ def render_section(path: Path) -> dict | None:
 STAT_KEYS = ("pixels", "mean", "p95", "p99", "max", "over")
 
 
-def validate_section(path: Path) -> dict | None:
+def validate_section(path: Path, notes: Notes) -> dict | None:
     channels, meta = read_exr(path)
     if not meta:
         return None
     name = path.name[: -len(".validate.exr")]
     src = f"{path.name}#report"
+    section = "the file's section"
+    if "report" not in meta:
+        notes.skip(path.name, "report", "is missing", section)
+        return None
+    report = headers.json_value(meta, "report", path.name, notes, section)
+    if report is None:
+        return None
     try:
-        report = json.loads(meta["report"])
-        tolerance = float(report["tolerance_deg"])
+        tolerance = report["tolerance_deg"]
+        if isinstance(tolerance, bool) or not isinstance(tolerance, int | float):
+            raise TypeError(f"tolerance_deg = {cut(repr(tolerance), 30)}, not a number")
         modes = []
         for mode, r in report["modes"].items():
             base = ("modes", mode)
@@ -272,26 +298,29 @@ def validate_section(path: Path) -> dict | None:
             for n in names
             if f"{n}.normal.X" in channels
         ]
+        disagreeing = [str(m) for m in report.get("disagreeing", [])]
     except (KeyError, TypeError, ValueError, AttributeError) as err:
-        raise bad_file(path, f"its validation report lacks {err}") from None
+        what = f"lacks {err}" if isinstance(err, KeyError) else f"is malformed ({cut(err, 80)})"
+        notes.skip(path.name, "report", what, section)
+        return None
     return {
         "id": "validate-" + slug(name),
         "name": name,
         "file": path.name,
         "tolerance": tolerance,
-        "disagreeing": list(report.get("disagreeing", [])),
+        "disagreeing": disagreeing,
         "modes": modes,
         "shading": shading,
         "size": [int(w), int(h)],
         "factor": factor,
-        "config_path": str(meta.get("config_path", "")),
-        "versions": versions_of(meta),
-        "machine": machine_of(meta),
+        "config_path": headers.text(meta, "config_path", path.name, notes),
+        "versions": headers.versions(meta, path.name, notes),
+        "machine": machine_of(meta, path.name, notes),
         "viewer": {"id": "abn-" + slug(name), "layers": layers, "a": "raster", "b": names[-1]},
     }
 
 
-def bench_section(path: Path) -> dict:
+def bench_section(path: Path, notes: Notes) -> dict:
     data = read_json(path)
     src = path.name
     try:
@@ -336,8 +365,8 @@ def bench_section(path: Path) -> dict:
         scene = str(header["scene"])
         size = "x".join(str(s) for s in header["size"])
         spps = ", ".join(str(s) for s in header["spps"])
-        machine = dict(header.get("machine", {}))
-        versions = dict(header.get("versions", {}))
+        machine = headers.machine(header.get("machine"), src, "header.machine", notes)
+        versions = headers.versions(dict(header.get("versions", {})), src, notes, prefix="")
     except (KeyError, TypeError, ValueError, AttributeError) as err:
         raise bad_file(path, f"lacks {err}") from None
     return {
@@ -465,10 +494,7 @@ def furnace_section(path: Path) -> dict:
 
 def assets_section(path: Path) -> dict:
     rows = []
-    try:
-        lines = path.read_text().splitlines()
-    except (OSError, UnicodeDecodeError) as err:
-        raise bad_file(path, str(err)) from None
+    lines = read_text(path).splitlines()
     for n, line in enumerate(lines, 1):
         if not line.strip():
             continue
@@ -508,7 +534,7 @@ def assets_section(path: Path) -> dict:
                     "error": row.get("error"),
                 }
             )
-        except (ValueError, KeyError, TypeError, AttributeError) as err:
+        except (ValueError, KeyError, TypeError, AttributeError, RecursionError) as err:
             raise UserError(
                 f"{path} line {n} is not an asset row ({cut(err, 80)}); run nmcompare validate "
                 "on the folder again, or move the file away."
@@ -526,24 +552,40 @@ def slug(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_-]+", "-", name)
 
 
+KNOWN_FILES = ("bench.json", "stress.json", "furnace.json", "assets.jsonl")
+
+
+def readable(path: Path) -> bool:
+    """Whether an output file is there to read: False when missing; a folder, FIFO,
+    device or link loop in its place is one sentence (checked by `stat`, never opened)."""
+    what = inputs.describe_path(path)
+    if what == "missing":
+        return False
+    if what is not None:
+        raise UserError(f"{path} is {what}, not an nmcompare output; move it out of the folder.")
+    return True
+
+
 def collect(folder: Path) -> dict:
     """Everything the page shows, as plain data (the template's only input)."""
+    notes = Notes()
     renders, validates = [], []
     for path in sorted(folder.glob("*.exr")):
+        if not readable(path):
+            continue  # a link that went away since the listing
         if path.name.endswith(".validate.exr"):
-            validates.append(validate_section(path))
+            validates.append(validate_section(path, notes))
         else:
-            renders.append(render_section(path))
+            renders.append(render_section(path, notes))
     renders, validates = [r for r in renders if r], [v for v in validates if v]
-    bench = bench_section(folder / "bench.json") if (folder / "bench.json").is_file() else None
-    stress = stress_section(folder / "stress.json") if (folder / "stress.json").is_file() else None
-    furnace = (
-        furnace_section(folder / "furnace.json") if (folder / "furnace.json").is_file() else None
-    )
-    assets = (
-        assets_section(folder / "assets.jsonl") if (folder / "assets.jsonl").is_file() else None
-    )
+    found = {name: readable(folder / name) for name in KNOWN_FILES}
+    bench = bench_section(folder / "bench.json", notes) if found["bench.json"] else None
+    stress = stress_section(folder / "stress.json") if found["stress.json"] else None
+    furnace = furnace_section(folder / "furnace.json") if found["furnace.json"] else None
+    assets = assets_section(folder / "assets.jsonl") if found["assets.jsonl"] else None
     if not (renders or validates or bench or stress or furnace or assets):
+        if notes:
+            raise UserError(f"'{folder}' holds no readable nmcompare output: {notes[0]}")
         raise UserError(
             f"'{folder}' holds no nmcompare outputs (<scene>.exr, <scene>.validate.exr, "
             "bench.json, stress.json, furnace.json, assets.jsonl); run render, validate, bench, "
@@ -624,6 +666,7 @@ def collect(folder: Path) -> dict:
         "assets": assets,
         "viewers": viewers,
         "max_side": MAX_SIDE,
+        "notes": list(notes),
     }
 
 
@@ -642,6 +685,13 @@ def page_asset(name: str) -> str:
     )
 
 
+def script_json(value) -> str:
+    """JSON that is safe inside a <script> element: `<`, `>` and `&` as \\u escapes (the
+    standard rule), so no value can close the element or open a comment (`<!--`)."""
+    text = json.dumps(value, separators=(",", ":"))
+    return text.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
+
+
 def render_html(data: dict) -> str:
     import jinja2
 
@@ -649,7 +699,7 @@ def render_html(data: dict) -> str:
         autoescape=True, undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True
     )
     template = env.from_string(page_asset("index.html.j2"))
-    viewers = json.dumps(data["viewers"], separators=(",", ":")).replace("</", "<\\/")
+    viewers = script_json(data["viewers"])
     return template.render(
         **data, viewers_json=viewers, css=page_asset("page.css"), js=page_asset("page.js")
     )

@@ -344,7 +344,7 @@ class SceneConfig:
 
     def resolve(self, value: str) -> Path:
         """A path from the YAML, relative to the YAML file's folder."""
-        return (self.base_dir / Path(value).expanduser()).resolve()
+        return inputs.resolve(self.base_dir / Path(value).expanduser())
 
 
 def load_config(path: str | Path) -> SceneConfig:
@@ -360,7 +360,7 @@ def load_config(path: str | Path) -> SceneConfig:
         text = inputs.read_regular(path, limit=MAX_SCENE_BYTES).decode("utf-8")
     except FileNotFoundError:
         raise UserError(
-            f"{path}: no such scene file (resolved to {path.resolve()}); the packaged scenes "
+            f"{path}: no such scene file (resolved to {inputs.resolve(path)}); the packaged scenes "
             f"are {', '.join(example_names())}."
         ) from None
     except inputs.NotRegular as err:
@@ -404,7 +404,7 @@ def parse_config(text: str, path: str | Path = "<string>") -> SceneConfig:
         scene = Scene.model_validate(data)
     except ValidationError as err:
         raise UserError(_describe(err, path, root)) from None
-    config = SceneConfig(scene, path.resolve() if path.name != "<string>" else path, text)
+    config = SceneConfig(scene, inputs.resolve(path) if path.name != "<string>" else path, text)
     _merge_constant_lights(config)
     _check_files(config, root)
     return config
