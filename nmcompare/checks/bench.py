@@ -30,7 +30,6 @@ import csv
 import hashlib
 import json
 import math
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from nmcompare import modes as modes_registry
+from nmcompare.checks.reference_cache import ReferenceCache
 from nmcompare.core import meshes, metrics, provenance
 from nmcompare.core.backend import load_mitsuba
 from nmcompare.core.errors import UserError
@@ -45,7 +45,7 @@ from nmcompare.core.provenance import package_versions
 from nmcompare.core.tangents import METHODS, compute_tangents
 from nmcompare.data import MESHES, SCENES
 from nmcompare.io.mesh_files import load_mesh_file
-from nmcompare.io.outputs import atomic_write
+from nmcompare.io.outputs import deferred_signals
 from nmcompare.rendering.plan import make_plan
 from nmcompare.scene.build import build_scene
 from nmcompare.scene.config import load_config
@@ -114,9 +114,10 @@ def timed_render(mi, scene, spp: int, seeds: list[int]) -> tuple[np.ndarray, Tim
     total = None
     start = time.perf_counter()
     for seed in seeds:
-        image = mi.render(scene, spp=per, seed=seed)
-        dr.eval(image)
-        dr.sync_thread()
+        with deferred_signals():  # a signal lands between passes (renderer.first_hit)
+            image = mi.render(scene, spp=per, seed=seed)
+            dr.eval(image)
+            dr.sync_thread()
         part = np.array(image, dtype=np.float64)[..., :3]
         total = part if total is None else total + part
     wall = time.perf_counter() - start
@@ -158,63 +159,6 @@ def scene_hash(config, objects) -> str:
 
 
 # --------------------------------------------------------------------------- references
-
-
-def default_cache_dir() -> Path:
-    try:
-        import platformdirs
-
-        return Path(platformdirs.user_cache_dir("nmcompare"))
-    except ImportError:
-        return Path.home() / ".cache" / "nmcompare"
-
-
-class ReferenceCache:
-    """Converged images on disk, one `.npz` per key; `rendered` and `hits` count lookups."""
-
-    def __init__(self, folder: str | Path | None = None):
-        self.folder = Path(folder) if folder is not None else default_cache_dir()
-        self.folder = self.folder / "references"
-        self.rendered = 0
-        self.hits = 0
-
-    def check(self) -> None:
-        try:
-            self.folder.mkdir(parents=True, exist_ok=True)
-        except OSError as err:
-            raise UserError(
-                f"The reference cache folder '{self.folder}' cannot be created "
-                f"({err.strerror}); choose another with --cache DIR."
-            ) from None
-        if not os.access(self.folder, os.W_OK):
-            raise UserError(
-                f"The reference cache folder '{self.folder}' is not writable; choose another "
-                "with --cache DIR."
-            )
-
-    @staticmethod
-    def key(parts: dict) -> str:
-        return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:32]
-
-    def get(self, key: str, spp: int) -> tuple[np.ndarray, dict] | None:
-        """The cached image and its facts, if one of at least `spp` samples is there."""
-        path = self.folder / f"{key}.npz"
-        try:
-            with np.load(path) as data:
-                meta = json.loads(str(data["meta"]))
-                if meta["spp"] < spp:
-                    return None
-                self.hits += 1
-                return data["image"].astype(np.float32), meta
-        except (OSError, KeyError, ValueError):
-            return None
-
-    def put(self, key: str, image: np.ndarray, meta: dict) -> None:
-        def write(temp):
-            with open(temp, "wb") as f:
-                np.savez(f, image=image, meta=np.array(json.dumps(meta)))
-
-        atomic_write(self.folder / f"{key}.npz", write)
 
 
 @dataclass
@@ -333,23 +277,22 @@ def run_bench(
     vers = package_versions()
     s_hash = scene_hash(config, objects)
 
-    def ref_key(mode, plan):
-        return ReferenceCache.key(
-            {
-                "scene": s_hash,
-                "size": [cam.width, cam.height],
-                "mode": mode,
-                "plan": plan,
-                "variant": config.scene.render.variant,
-                "versions": {k: vers[k] for k in ("nmcompare", "mitsuba", "drjit")},
-            }
-        )
+    def ref_parts(mode, plan):
+        return {
+            "scene": s_hash,
+            "size": [cam.width, cam.height],
+            "mode": mode,
+            "plan": plan,
+            "variant": config.scene.render.variant,
+            "versions": {k: vers[k] for k in ("nmcompare", "mitsuba", "drjit")},
+        }
 
     def build(mode, plan_name):
         """Each mode gets the plan of its own scene (a geometry-changing mode elsewhere in
         the list must not take the analytic visibility from the others)."""
         plan = make_plan(config, objects, [mode], plan_name, command="bench")
-        return build_scene(mi, config, objects, mode, plan=plan)[0]
+        with deferred_signals():
+            return build_scene(mi, config, objects, mode, plan=plan)[0]
 
     def point_images(scene, spp, stream, label):
         per = pass_spp(spp, pixels)
@@ -363,8 +306,15 @@ def run_bench(
     def reference(mode, plan_name, scene, var1, smallest) -> Reference:
         per, n_passes = reference_spp(var1, smallest, pixels)
         spp = per * n_passes
-        key = ref_key(mode, plan_name)
-        found = cache.get(key, spp)
+        parts = ref_parts(mode, plan_name)
+        key = ReferenceCache.key(parts)
+        found = cache.get(key, spp, parts, (cam.height, cam.width, 3))
+        if isinstance(found, str):  # an entry that is not used: a miss that says why
+            progress.log(
+                f"reference {mode}/{plan_name}: the cached entry {cache.path(key)} is not used "
+                f"({found}); rendering it again"
+            )
+            found = None
         if found is not None:
             image, meta = found
             progress.log(
@@ -385,7 +335,7 @@ def run_bench(
             image = np.mean(np.stack(passes), axis=0, dtype=np.float64).astype(np.float32)
             own = math.sqrt(metrics.seed_variance(passes) / len(passes))
             predicted = math.sqrt(var1 / spp)
-            cache.put(key, image, {"spp": spp, "rmse": own, "predicted_rmse": predicted})
+            cache.put(key, image, {"spp": spp, "rmse": own, "predicted_rmse": predicted}, parts)
             cache.rendered += 1
             progress.log(
                 f"reference {mode}/{plan_name}: rendered {spp} spp in {seconds:.1f} s, "

@@ -35,6 +35,7 @@ import yaml
 from nmcompare.core.backend import load_mitsuba
 from nmcompare.core.conventions import encode_normals
 from nmcompare.data import SCENES, TEXTURES
+from nmcompare.io.outputs import deferred_signals
 from nmcompare.rendering.renderer import mode_normals
 from nmcompare.scene.build import build_scene
 from nmcompare.scene.config import parse_config
@@ -183,10 +184,13 @@ def run_furnace(
         integ = furnace_integrator_class(mi.variant())()
     else:
         integ = {"type": "path", "max_depth": 64}
-    scene, _ = build_scene(mi, config, objects, mode, integrator=integ)
-    images = np.stack(
-        [np.array(mi.render(scene, spp=spp, seed=s))[..., 0] for s in range(seeds)]
-    ).astype(np.float64)
+    with deferred_signals():  # a signal lands between passes (renderer.first_hit)
+        scene, _ = build_scene(mi, config, objects, mode, integrator=integ)
+    passes = []
+    for s in range(seeds):
+        with deferred_signals():
+            passes.append(np.array(mi.render(scene, spp=spp, seed=s))[..., 0])
+    images = np.stack(passes).astype(np.float64)
     hit, normals = mode_normals(config, objects, [mode])
     valid = hit.valid
     expected = expected_pixel(mode, normals[mode]["normal"], hit.geo_normal, shadowing)

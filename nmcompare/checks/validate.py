@@ -20,6 +20,7 @@ from nmcompare.checks import raster
 from nmcompare.checks.raster import rasterize
 from nmcompare.core.backend import load_mitsuba
 from nmcompare.core.conventions import uv_area_sign
+from nmcompare.io.outputs import deferred_signals
 from nmcompare.modes import TANGENT_MODES  # modes whose normal goes through a tangent frame
 from nmcompare.rendering.renderer import finite_normals, mode_normals
 from nmcompare.scene.build import build_scene
@@ -375,15 +376,16 @@ def check_shading(config, objects, ras, compared) -> ShadingCheck | None:
     traced = 0.0
     for light in lights:  # one light per render: light selection would add noise
         one = SceneConfig(config.scene.model_copy(update={"lights": [light]}), config.path, "")
-        scene, _ = build_scene(
-            mi,
-            one,
-            objects,
-            "tbn",
-            integrator={"type": "direct", "emitter_samples": 1, "bsdf_samples": 0},
-            sampler={"type": "stratified", "sample_count": 1, "jitter": False},
-        )
-        traced = traced + np.array(mi.render(scene, spp=1))[..., :3]
+        with deferred_signals():  # a signal lands between passes (renderer.first_hit)
+            scene, _ = build_scene(
+                mi,
+                one,
+                objects,
+                "tbn",
+                integrator={"type": "direct", "emitter_samples": 1, "bsdf_samples": 0},
+                sampler={"type": "stratified", "sample_count": 1, "jitter": False},
+            )
+            traced = traced + np.array(mi.render(scene, spp=1))[..., :3]
     inner = compared & _interior(compared)
     ref = ras.direct[inner]
     # Relative to the pixel's head-on value albedo / pi * sum(E): the error of the cosine

@@ -15,6 +15,7 @@ import sys
 
 from nmcompare.core.errors import UserError
 from nmcompare.core.llvm import check_drjit_backend, ensure_libllvm
+from nmcompare.core.signals import deferred_signals
 
 DEFAULT_VARIANT = "llvm_ad_rgb"
 SUPPORTED_VARIANTS = ("llvm_ad_rgb", "cuda_ad_rgb")
@@ -37,7 +38,14 @@ def _import_mitsuba():
 
 
 def load_mitsuba(variant: str = DEFAULT_VARIANT):
-    """Import mitsuba with `variant` active and return the module."""
+    """Import mitsuba with `variant` active and return the module. Signals are held back
+    meanwhile: one raised inside the extension's initialisation would come out as an
+    ImportError, which reads as "cannot start here"."""
+    with deferred_signals():
+        return _load(variant)
+
+
+def _load(variant: str):
     if variant not in SUPPORTED_VARIANTS:
         raise UserError(
             f"Variant '{variant}' is not supported; use one of {', '.join(SUPPORTED_VARIANTS)}."

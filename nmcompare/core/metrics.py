@@ -29,19 +29,31 @@ def relmse(image: np.ndarray, reference: np.ndarray, eps: float = RELMSE_EPS) ->
     return float(np.mean((image - ref) ** 2 / (ref + eps) ** 2))
 
 
-def flip_ready(image: np.ndarray) -> np.ndarray | None:
-    """The image as FLIP's HDR mode takes it (HxWx3, float32, finite, >= 0), or None."""
+FLIP_MIN_LUMINANCE = 1e-6
+"""FLIP's HDR mode derives its exposure range from the reference's largest luminance and
+calls `exit` ("Start exposure must be smaller than stop exposure!") when that is below
+about 1.2e-7 (float32 epsilon: all-black or nearly black images, measured with
+flip-evaluator 1.6). Below this bound (8x that) a reference gets no FLIP figure (NaN)."""
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722], np.float32)
+
+
+def flip_ready(image: np.ndarray, reference: bool = False) -> np.ndarray | None:
+    """The image as FLIP's HDR mode takes it (HxWx3, float32, finite, >= 0), or None; a
+    `reference` must also be bright enough for FLIP's exposure range."""
     if image.ndim != 3 or image.shape[2] != 3 or min(image.shape[:2]) < 1:
         return None
     if not np.isfinite(image).all() or (image < 0).any():
         return None
-    return np.ascontiguousarray(image, dtype=np.float32)
+    image = np.ascontiguousarray(image, dtype=np.float32)
+    if reference and float((image @ LUMINANCE).max()) < FLIP_MIN_LUMINANCE:
+        return None
+    return image
 
 
 def flip_parameters(reference: np.ndarray) -> dict | None:
     """FLIP's HDR exposure range for a reference, computed once so that every image
     measured against it uses the same exposures (and FLIP need not recompute them)."""
-    ref = flip_ready(reference)
+    ref = flip_ready(reference, reference=True)
     if ref is None:
         return None
     import flip_evaluator
@@ -52,7 +64,7 @@ def flip_parameters(reference: np.ndarray) -> dict | None:
 
 def flip_hdr(image: np.ndarray, reference: np.ndarray, parameters: dict | None = None) -> float:
     """Mean HDR-FLIP error; NaN where either image is not valid FLIP input."""
-    test, ref = flip_ready(image), flip_ready(reference)
+    test, ref = flip_ready(image), flip_ready(reference, reference=True)
     if test is None or ref is None or test.shape != ref.shape:
         return float("nan")
     import flip_evaluator

@@ -35,34 +35,26 @@ import errno
 import fcntl
 import os
 import shutil
-import signal
 import stat
 import sys
 import tempfile
-import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from nmcompare.core.errors import UserError
+from nmcompare.core.signals import (  # noqa: F401 (the API of this module too)
+    DEFERRED_SIGNALS,
+    TEST_HOOK,
+    deferred_signals,
+    signal_hook,
+)
 
-DEFERRED_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 LOCK_NAME = ".nmcompare.lock"
 STAGING_PREFIX = ".nmcompare-staging-"
 """A library run's staging folder in OUT: `.nmcompare-staging-<pid>-<random>`."""
 NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
 CLOEXEC = getattr(os, "O_CLOEXEC", 0)
 FULL_DISK = (errno.ENOSPC, errno.EDQUOT)
-TEST_HOOK = "NMCOMPARE_TEST_SIGNAL_AT"
-"""Tests only: `<point>:<SIGNAL>` makes the process send itself SIGNAL at a named point
-(`stage:<file name>` after that file is staged, `staged`, `renamed:<k>` after the k-th
-rename, `committed`), so signals are tested at fixed points, not by timing."""
-
-
-def signal_hook(point: str) -> None:
-    """Raise the signal that `NMCOMPARE_TEST_SIGNAL_AT` names for `point`, if any."""
-    hook = os.environ.get(TEST_HOOK)
-    if hook and hook.rpartition(":")[0] == point:
-        signal.raise_signal(getattr(signal, hook.rpartition(":")[2]))
 
 
 def note(text: str) -> None:
@@ -88,34 +80,6 @@ def os_sentence(err: OSError, flag: str = "--out") -> str:
     if err.errno in FULL_DISK:
         return f"no space left ({err.strerror}); free some space or choose another {flag}"
     return f"{err.strerror or type(err).__name__}; choose another {flag}"
-
-
-@contextlib.contextmanager
-def deferred_signals() -> Iterator[None]:
-    """Hold SIGINT/SIGTERM/SIGHUP back inside the block; one that came is raised after it.
-
-    Blocking with `pthread_sigmask` covers only the calling thread: a signal sent to the
-    process can land on one of Dr.Jit's threads, and Python would still run its handler in
-    the main thread mid-block. So the Python handlers are replaced too, by one that
-    records the signal, and the first recorded signal is raised again once the block ends.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    caught: list[int] = []
-    previous = {
-        signum: signal.signal(signum, lambda signum, frame: caught.append(signum))
-        for signum in DEFERRED_SIGNALS
-    }
-    mask = signal.pthread_sigmask(signal.SIG_BLOCK, DEFERRED_SIGNALS)
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a pending signal is recorded now
-        for signum, handler in previous.items():
-            signal.signal(signum, signal.SIG_DFL if handler is None else handler)
-        if caught:
-            signal.raise_signal(caught[0])
 
 
 def ensure_output_dir(path: str | Path) -> Path:

@@ -27,6 +27,7 @@ import functools
 from types import SimpleNamespace
 
 from nmcompare.core.backend import load_mitsuba
+from nmcompare.core.signals import signal_hook
 
 BEND_EPSILON = 1e-2
 
@@ -72,6 +73,7 @@ def classes(variant: str) -> SimpleNamespace:
 
         def shading_frame(self, si, active=True):
             """The world-space frame the nested BSDF is evaluated in (policies 0 and 1)."""
+            signal_hook("trace")  # tests: a signal while Dr.Jit traces this (core.signals)
             n, s_hint = self.world_normal(si, active)
             wi = si.to_world(si.wi)
             n = dr.select(dr.dot(si.n, wi) > 0, bend_toward(n, wi), si.sh_frame.n)

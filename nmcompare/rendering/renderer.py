@@ -20,6 +20,7 @@ from nmcompare.core.backend import load_mitsuba
 from nmcompare.core.conventions import uv_to_mitsuba
 from nmcompare.core.errors import UserError
 from nmcompare.core.provenance import package_versions
+from nmcompare.io.outputs import deferred_signals
 from nmcompare.rendering.plan import Plan, make_plan
 from nmcompare.scene.build import build_scene, sensor_dict, shading_for
 from nmcompare.scene.config import MAX_SPP, SceneConfig
@@ -112,6 +113,12 @@ def first_hit(mi, scene, parts, sensor=None) -> tuple[FirstHit, Callable]:
     mode-independent layers and a function giving the world-space shading normals of a
     mode's `parts` at those same hits.
 
+    Callers hold SIGINT/SIGTERM/SIGHUP back around this, as around every Mitsuba pass
+    (`outputs.deferred_signals`): the modes' shaders are Python, run by Dr.Jit while it
+    traces a kernel, and an exception raised there by a signal handler comes out of
+    `mi.render` as a RuntimeError (`drjit.custom(_RenderOp)`) and can leave Dr.Jit's
+    state half-recorded (a fatal error at interpreter exit), not as the interrupt it is.
+
     With several parts each part's shading runs on its own pixels only (their rays
     compacted and traced again: the same hits), so the work is the pixels', not parts x
     pixels: a 64-primitive asset evaluated 64 shadings, each over every pixel under a mask,
@@ -158,6 +165,11 @@ def mode_normals(
     """
 
     mi = load_mitsuba(config.scene.render.variant)
+    with deferred_signals():  # Python shaders run inside Dr.Jit's tracing (see `first_hit`)
+        return _mode_normals(mi, config, objects, modes, cache)
+
+
+def _mode_normals(mi, config, objects, modes, cache):
     shared = cache is not None
     cache = cache if shared else {}
     if "scene" not in cache:
@@ -193,9 +205,10 @@ def render_passes(mi, scene, spp: int, seed: int, max_pass_samples: int | None =
     plan = budget.pass_spp(pixels, spp, limit)
     total = None
     for k, n in enumerate(plan):
-        image = mi.render(scene, spp=n, seed=budget.pass_seed(seed, k))
-        dr.eval(image)
-        dr.sync_thread()
+        with deferred_signals():  # a signal lands between passes (see `first_hit`)
+            image = mi.render(scene, spp=n, seed=budget.pass_seed(seed, k))
+            dr.eval(image)
+            dr.sync_thread()
         if len(plan) == 1:
             return np.array(image, dtype=np.float32)
         weighted = np.array(image, dtype=np.float64)
@@ -279,15 +292,17 @@ def render(
             if on_mode_done:
                 on_mode_done(image)
             continue
-        scene, parts = build_scene(mi, config, objects, mode, plan=plan)
+        with deferred_signals():
+            scene, parts = build_scene(mi, config, objects, mode, plan=plan)
         own_geometry = modes_registry.get(mode).changes_geometry
         start = time.perf_counter()
         radiance = render_passes(mi, scene, spp, settings.seed, max_pass_samples)
         seconds = time.perf_counter() - start
-        mode_hit, normals = first_hit(mi, scene, parts)
+        with deferred_signals():
+            mode_hit, normals = first_hit(mi, scene, parts)
+            normal, bad = finite_normals(normals(parts))
         if not own_geometry:  # the shared layers (position, uv, ids) are the meshes' own
             hit = mode_hit
-        normal, bad = finite_normals(normals(parts))
         image = ModeImage(mode, np.ascontiguousarray(radiance[..., :3]), normal, seconds, bad)
         del radiance
         if own_geometry:
@@ -296,7 +311,8 @@ def render(
         if on_mode_done:
             on_mode_done(image)
     if hit is None:  # only modes with their own geometry: the meshes' layers, traced here
-        hit, _ = first_hit(mi, *build_scene(mi, config, objects, "flat"))
+        with deferred_signals():
+            hit, _ = first_hit(mi, *build_scene(mi, config, objects, "flat"))
     return RenderResult(
         config=config,
         objects=objects,
