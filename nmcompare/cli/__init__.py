@@ -13,9 +13,11 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
+import warnings
 from importlib import import_module
 
 from nmcompare import __version__
+from nmcompare.cli.arguments import Parser
 from nmcompare.cli.common import Interrupted, console, on_signal
 from nmcompare.core.errors import UserError
 
@@ -23,7 +25,7 @@ COMMANDS = ("render", "validate", "plan", "stress", "furnace", "bench", "report"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="nmcompare",
         description="Path-traced normal mapping with and without tangent space, side by side.",
     )
@@ -37,7 +39,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     from nmcompare.io import outputs  # deferred: loaded once a command runs
 
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except UserError as err:  # a bad command line: one sentence (`arguments.Parser`)
+        console.print(f"nmcompare: error: {err}", markup=False, soft_wrap=True)
+        return err.exit_code
     handled = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
     try:
         previous = {signum: signal.signal(signum, on_signal) for signum in handled}
@@ -45,7 +51,8 @@ def main(argv: list[str] | None = None) -> int:
         previous = {}
     outputs.forget_created_dirs()  # what an earlier in-process run created is not ours
     try:
-        code = args.run(args)
+        with quiet_numerics():
+            code = args.run(args)
     except UserError as err:
         outputs.remove_created_dirs()
         console.print(f"nmcompare: error: {err}", markup=False, soft_wrap=True)
@@ -69,10 +76,39 @@ def main(argv: list[str] | None = None) -> int:
                 soft_wrap=True,
             )
         return 128 + signum
+    except OSError as err:  # one the command did not foresee: still one sentence
+        outputs.remove_created_dirs()
+        where = f"{err.filename}: " if err.filename else ""
+        console.print(
+            f"nmcompare: error: {where}{err.strerror or type(err).__name__}; check the "
+            "path, its permissions and the free space, or choose another --out.",
+            markup=False,
+            soft_wrap=True,
+        )
+        return 2
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
     return code or 0
+
+
+class quiet_numerics:
+    """numpy's floating-point warnings ("invalid value encountered ...") stay off the
+    terminal: the code checks for non-finite values itself and says so in its sentences."""
+
+    def __enter__(self):
+        import numpy as np  # deferred: not needed for --help
+
+        self.errstate = np.errstate(all="ignore")
+        self.errstate.__enter__()
+        self.warnings = warnings.catch_warnings()
+        self.warnings.__enter__()
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return self
+
+    def __exit__(self, *exc):
+        self.warnings.__exit__(*exc)
+        self.errstate.__exit__(*exc)
 
 
 if __name__ == "__main__":

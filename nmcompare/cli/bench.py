@@ -10,6 +10,7 @@ from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainin
 from rich.progress import Progress as Bar
 from rich.table import Table
 
+from nmcompare.cli.arguments import MAX_SEEDS, whole
 from nmcompare.cli.common import add_command, add_modes_argument, console, out_console, parse_modes
 from nmcompare.core.errors import UserError
 
@@ -28,7 +29,18 @@ def add_parser(sub) -> None:
     p.add_argument("--plans", default="auto,full", help="comma-separated plans (default: both)")
     p.add_argument("--quick", action="store_true", help="spp to 64, image at most 128 px")
     p.add_argument("--cache", help="reference cache folder (default: the user's cache dir)")
-    p.add_argument("--seeds", type=int, default=4, help="independent seeds per point (>= 4)")
+    p.add_argument(
+        "--seeds",
+        type=whole(
+            "--seeds",
+            "independent seeds per point",
+            4,
+            MAX_SEEDS,
+            below="too few to estimate variance and bias",
+        ),  # fmt: skip
+        default=4,
+        help=f"independent seeds per point (4 to {MAX_SEEDS})",
+    )
 
 
 def run(args: argparse.Namespace) -> None:

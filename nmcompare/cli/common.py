@@ -14,6 +14,7 @@ from pathlib import Path
 
 from rich.console import Console
 
+from nmcompare.cli.arguments import whole
 from nmcompare.core.errors import UserError, cut
 
 console = Console(stderr=True, highlight=False)
@@ -88,6 +89,13 @@ def check_spp(spp) -> None:
         )
 
 
+def spp_type():
+    """`--spp`'s type: a whole number of samples per pixel in 1..MAX_SPP."""
+    from nmcompare.scene.config import MAX_SPP  # deferred: the schema imports pydantic
+
+    return whole("--spp", "samples per pixel", 1, MAX_SPP)
+
+
 def add_command(sub, name: str, run, help: str, description: str, paths: bool = False):
     """A subcommand taking a scene file (or, with `paths`, several) and an output folder."""
     p = sub.add_parser(name, help=help, description=description)
@@ -112,7 +120,7 @@ def add_asset_arguments(parser, views: bool) -> None:
     if views:
         parser.add_argument(
             "--views",
-            type=int,
+            type=whole("--views", "views", 1, 1000),
             help="mesh files: number of views (default 14: the 8 diagonals, then the 6 axes)",
         )
     from nmcompare.core.tangents import METHODS  # deferred: numpy, only for the help text
@@ -127,7 +135,10 @@ def add_asset_arguments(parser, views: bool) -> None:
         help="OBJ files: opengl|directx for norm/map_Bump maps (default opengl)",
     )
     parser.add_argument(
-        "--size", type=int, default=256, help="mesh files: pixels per side (default 256)"
+        "--size",
+        type=whole("--size", "pixels per side", 1, 16384),
+        default=256,
+        help="mesh files: pixels per side (default 256)",
     )
 
 

@@ -19,6 +19,7 @@ from nmcompare.cli.common import (
     out_console,
     parse_modes,
     print_notes,
+    spp_type,
     start_backend,
 )
 
@@ -32,7 +33,7 @@ def add_parser(sub) -> None:
         "Render every shading mode; write OUT/<name>.exr (all layers) and OUT/<name>.png "
         "(modes side by side).",
     )
-    p.add_argument("--spp", type=int, help="samples per pixel (overrides the YAML)")
+    p.add_argument("--spp", type=spp_type(), help="samples per pixel (overrides the YAML)")
     add_modes_argument(p)
     p.add_argument("--plan", **PLAN_OPTION)
     add_asset_arguments(p, views=False)

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 
 from rich.table import Table
 
+from nmcompare.cli.arguments import MAX_JOBS, real, whole
 from nmcompare.cli.common import (
     add_asset_arguments,
     add_command,
@@ -46,7 +47,7 @@ def add_parser(sub) -> None:
     add_library_arguments(p)
     p.add_argument(
         "--tolerance",
-        type=float,
+        type=real("--tolerance", "a positive angle in degrees below 180"),
         default=DEFAULT_TOLERANCE,
         help=f"degrees allowed on the 99th percentile (default: {DEFAULT_TOLERANCE})",
     )
@@ -60,19 +61,23 @@ def add_parser(sub) -> None:
 def add_library_arguments(parser) -> None:
     """validate's flags for a library (only used when it is given a folder, a glob, ...)."""
     group = parser.add_argument_group("a library (several paths, a folder or a glob)")
-    group.add_argument("--jobs", type=int, help="assets validated at once (default: cores)")
+    group.add_argument(
+        "--jobs",
+        type=whole("--jobs", "processes", 1, MAX_JOBS),
+        help=f"assets validated at once (default: cores; at most {MAX_JOBS})",
+    )
     group.add_argument(
         "--dask", metavar="ADDRESS", help="run on a Dask scheduler (tcp://host:8786, or local)"
     )
     group.add_argument(
         "--timeout",
-        type=float,
+        type=real("--timeout", "a positive number of seconds"),
         default=DEFAULT_TIMEOUT_S,
         help=f"seconds per asset before it is stopped (default: {DEFAULT_TIMEOUT_S:g})",
     )
     group.add_argument(
         "--memory-gib",
-        type=float,
+        type=real("--memory-gib", "a positive number of GiB"),
         help="resident memory per asset before it is stopped (default: 80%% of RAM / jobs)",
     )
 
