@@ -34,6 +34,13 @@ Texture origin (the ONE place it is handled)
                 w1 = p - floor(p), w0 = 1 - w1 (texel centres at (i + 0.5) / res).
     So with `nearest` the raster fetches the same texel as Mitsuba for the same surface point
     (up to float rounding when the point lies within ~1e-6 texel of a texel edge).
+    An OpenGL texture has at most GL_MAX_TEXTURE_SIZE texels per side (16384 on llvmpipe),
+    while a texture's pixel count is bounded only by `textures.MAX_TEXTURE_PIXELS`: an image
+    wider or taller than that (1 x 65536, say) is stored row after row, folded into rows of
+    that length (`fold_texels`), and the shader fetches texel (x, y) at index y * W + x of
+    the fold. Without it the upload fails silently and every lookup reads 0, which decodes
+    to the normal (-1, -1, -1) / sqrt(3): a uniform 1 x 65536 map disagreed at 125.7
+    degrees where its 1 x 1 twin agreed.
 
 Tangent frame
     The vertex shader follows the lab: T = normalize(model * T), N = normalize(normal_matrix
@@ -283,6 +290,8 @@ _FRAGMENT_SHADER = """
 #define MAX_LIGHTS @MAX_LIGHTS@
 uniform sampler2D albedo_tex;
 uniform sampler2D normal_tex;
+uniform ivec3 albedo_size;    // image width, height, and the fold's row length (0: not folded)
+uniform ivec3 normal_size;
 uniform int filter_mode;      // 0 nearest, 1 bilinear
 uniform float object_id;
 uniform vec3 camera_origin;
@@ -317,23 +326,30 @@ int wrap1(int p, int n) {
 
 ivec2 wrap(ivec2 p, ivec2 n) { return ivec2(wrap1(p.x, n.x), wrap1(p.y, n.y)); }
 
+// Texel p (already wrapped) of an image of `size` (see fold_texels in raster.py).
+vec3 fetch(sampler2D tex, ivec2 p, ivec3 size) {
+    if (size.z == 0) return texelFetch(tex, p, 0).rgb;
+    int i = p.y * size.x + p.x;
+    return texelFetch(tex, ivec2(i % size.z, i / size.z), 0).rgb;
+}
+
 // Mitsuba's bitmap lookup (Dr.Jit texture eval_nonaccel), st with row 0 = first image row.
-vec3 lookup(sampler2D tex, vec2 st) {
-    ivec2 res = textureSize(tex, 0);
+vec3 lookup(sampler2D tex, ivec3 size, vec2 st) {
+    ivec2 res = size.xy;
     vec2 resf = vec2(res);
     if (filter_mode == 0) {
         ivec2 p = wrap(ivec2(floor(st * resf)), res);
-        return texelFetch(tex, p, 0).rgb;
+        return fetch(tex, p, size);
     }
     vec2 p = st * resf - 0.5;
     vec2 pf = floor(p);
     ivec2 i0 = ivec2(pf);
     vec2 w1 = p - pf;
     vec2 w0 = 1.0 - w1;
-    vec3 f00 = texelFetch(tex, wrap(i0, res), 0).rgb;
-    vec3 f10 = texelFetch(tex, wrap(i0 + ivec2(1, 0), res), 0).rgb;
-    vec3 f01 = texelFetch(tex, wrap(i0 + ivec2(0, 1), res), 0).rgb;
-    vec3 f11 = texelFetch(tex, wrap(i0 + ivec2(1, 1), res), 0).rgb;
+    vec3 f00 = fetch(tex, wrap(i0, res), size);
+    vec3 f10 = fetch(tex, wrap(i0 + ivec2(1, 0), res), size);
+    vec3 f01 = fetch(tex, wrap(i0 + ivec2(0, 1), res), size);
+    vec3 f11 = fetch(tex, wrap(i0 + ivec2(1, 1), res), size);
     vec3 acc = f00 * (w0.x * w0.y);
     acc = f10 * (w1.x * w0.y) + acc;
     acc = f01 * (w0.x * w1.y) + acc;
@@ -352,10 +368,10 @@ void main() {
     mat3 TBN = mat3(T, B, N);
 
     // The lab's decode; texels are already OpenGL-green convention.
-    vec3 n_ts = normalize(lookup(normal_tex, v_st) * 2.0 - 1.0);
+    vec3 n_ts = normalize(lookup(normal_tex, normal_size, v_st) * 2.0 - 1.0);
     vec3 n = normalize(TBN * n_ts);
 
-    vec3 albedo = lookup(albedo_tex, v_st);
+    vec3 albedo = lookup(albedo_tex, albedo_size, v_st);
     vec3 ng = normalize(v_ng);
     vec3 irr = vec3(0.0);
     for (int k = 0; k < num_lights; ++k) {
@@ -403,6 +419,28 @@ def gl_context():
         program = ctx.program(vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER)
         _GL["ctx"], _GL["program"] = ctx, program
     return _GL["ctx"], _GL["program"]
+
+
+def max_texture_size(ctx) -> int:
+    """GL_MAX_TEXTURE_SIZE of the context: the most texels per side of a 2D texture."""
+    return int(ctx.info["GL_MAX_TEXTURE_SIZE"])
+
+
+def fold_texels(a: np.ndarray, limit: int) -> tuple[np.ndarray, int]:
+    """(storage, row length) of an (H, W, 3) image for a GL texture of at most `limit`
+    texels per side: the image itself and 0 when it fits, else its texels in row-major
+    order folded into rows of `limit` (the last one padded), which the shader's `fetch`
+    indexes as y * W + x. Any image of at most limit^2 texels fits folded."""
+    h, w = a.shape[:2]
+    if w <= limit and h <= limit:
+        return a, 0
+    n = h * w
+    if n > limit * limit:
+        raise ValueError(f"an image of {w}x{h} texels is more than {limit}^2")
+    rows = -(-n // limit)
+    folded = np.zeros((rows * limit, 3), np.float32)
+    folded[:n] = a.reshape(n, 3)
+    return folded.reshape(rows, limit, 3), limit
 
 
 def _mat_bytes(m: np.ndarray) -> bytes:
@@ -539,14 +577,18 @@ def rasterize(camera: RasterCamera, objects, lights=()) -> RasterResult:
                     textures.append(uploaded[id(img)])
                     continue
                 a = _image(img, name)
-                tex = ctx.texture((a.shape[1], a.shape[0]), 3, data=a, dtype="f4")
+                stored, row = fold_texels(a, max_texture_size(ctx))
+                tex = ctx.texture((stored.shape[1], stored.shape[0]), 3, data=stored, dtype="f4")
                 tex.filter = (moderngl.NEAREST, moderngl.NEAREST)  # unused: texelFetch
-                textures.append(tex)
+                size = (a.shape[1], a.shape[0], row)
+                textures.append((tex, size))
                 owned.append(tex)
                 if img is not None:
-                    uploaded[id(img)] = tex
-            textures[0].use(location=0)
-            textures[1].use(location=1)
+                    uploaded[id(img)] = (tex, size)
+            textures[0][0].use(location=0)
+            textures[1][0].use(location=1)
+            prog["albedo_size"].value = textures[0][1]
+            prog["normal_size"].value = textures[1][1]
             prog["filter_mode"].value = 0 if obj.filter == "nearest" else 1
             prog["object_id"].value = float(oid)
             vbo = ctx.buffer(data)

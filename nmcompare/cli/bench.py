@@ -15,6 +15,9 @@ from nmcompare.cli.common import add_command, add_modes_argument, console, out_c
 from nmcompare.core.errors import UserError
 
 
+TOO_FEW_SEEDS = "too few to estimate variance and bias"
+
+
 def add_parser(sub) -> None:
     p = add_command(
         sub,
@@ -31,13 +34,7 @@ def add_parser(sub) -> None:
     p.add_argument("--cache", help="reference cache folder (default: the user's cache dir)")
     p.add_argument(
         "--seeds",
-        type=whole(
-            "--seeds",
-            "independent seeds per point",
-            4,
-            MAX_SEEDS,
-            below="too few to estimate variance and bias",
-        ),  # fmt: skip
+        type=whole("--seeds", "seeds per point", 4, MAX_SEEDS, below=TOO_FEW_SEEDS),
         default=4,
         help=f"independent seeds per point (4 to {MAX_SEEDS})",
     )
