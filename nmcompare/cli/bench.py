@@ -14,7 +14,6 @@ from nmcompare.cli.arguments import MAX_SEEDS, whole
 from nmcompare.cli.common import add_command, add_modes_argument, console, out_console, parse_modes
 from nmcompare.core.errors import UserError
 
-
 TOO_FEW_SEEDS = "too few to estimate variance and bias"
 
 
