@@ -162,6 +162,31 @@ def scene_hash(config, objects) -> str:
 # --------------------------------------------------------------------------- references
 
 
+def reference_parts(config, s_hash: str, mode: str, plan: str, versions: dict) -> dict:
+    """Everything that changes a reference image: its cache key's parts (the config as
+    benched, `bench_config`; `s_hash` its `scene_hash`)."""
+    cam = config.scene.camera
+    return {
+        "scene": s_hash,
+        "size": [cam.width, cam.height],
+        "mode": mode,
+        "plan": plan,
+        "variant": config.scene.render.variant,
+        "versions": {k: versions[k] for k in ("nmcompare", "mitsuba", "drjit")},
+    }
+
+
+def reference_entry(config, mode: str, plan: str, quick: bool) -> tuple[str, dict, tuple]:
+    """(cache key, key parts, image shape) of the reference `run_bench` looks up for a
+    mode and plan of `config` (tools/fuzz.py places entries there)."""
+    config = bench_config(config, quick)
+    parts = reference_parts(
+        config, scene_hash(config, prepare_objects(config)), mode, plan, package_versions()
+    )
+    cam = config.scene.camera
+    return ReferenceCache.key(parts), parts, (cam.height, cam.width, 3)
+
+
 @dataclass
 class Reference:
     mode: str
@@ -281,14 +306,7 @@ def run_bench(
     s_hash = scene_hash(config, objects)
 
     def ref_parts(mode, plan):
-        return {
-            "scene": s_hash,
-            "size": [cam.width, cam.height],
-            "mode": mode,
-            "plan": plan,
-            "variant": config.scene.render.variant,
-            "versions": {k: vers[k] for k in ("nmcompare", "mitsuba", "drjit")},
-        }
+        return reference_parts(config, s_hash, mode, plan, vers)
 
     def build(mode, plan_name):
         """Each mode gets the plan of its own scene (a geometry-changing mode elsewhere in

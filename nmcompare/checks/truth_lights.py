@@ -96,6 +96,11 @@ def compare(config, objects, quick: bool, modes=MODES, elevations=ELEVATIONS, lo
     spp = SPP[bool(quick)]
     camera = np.asarray(config.scene.camera.origin, float)
     faces = _faces(config, objects)
+    if not faces:  # a small image: an IndexError below before (bench at 16x16)
+        return {
+            "skipped": f"no face of the cube covers {MIN_PIXELS} interior pixels at "
+            f"{config.scene.camera.width}x{config.scene.camera.height}"
+        }
     setups = [
         (elevation, face, light_direction(normal, camera - centre, elevation))
         for elevation in elevations
