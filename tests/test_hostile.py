@@ -501,6 +501,20 @@ def test_an_empty_cache_flag_is_refused_and_a_full_cache_names_the_flag(
 # --- 4. the page: header values type-checked, JSON in <script> escaped ----------------------
 
 
+def test_a_corrupt_exr_is_one_sentence_with_what_openexr_said(rendered, tmp_path, capfd):
+    """Before: OpenEXR's C library printed its own lines around the sentence (found by the
+    fuzzer: a render EXR with a chunk offset zeroed)."""
+    folder = tmp_path / "out"
+    shutil.copytree(rendered, folder)
+    data = bytearray((folder / "test.exr").read_bytes())
+    data[-2000:] = bytes(2000)  # the last chunks' data and leaders
+    (folder / "test.exr").write_bytes(bytes(data))
+    assert cli.main(["report", str(folder)]) == 2
+    err = capfd.readouterr().err
+    assert "test.exr is not a readable nmcompare output" in one_error(err)
+    assert not (folder / "index.html").exists()
+
+
 def test_bad_header_values_are_left_out_with_a_note(rendered, tmp_path, capsys):
     """Before: `nmcompare.seconds.tbn = "fast"` was a ValueError, a `machine` header without
     `cores` a jinja2 UndefinedError (no page), and an EXR `nmcompare.modes` of
@@ -562,6 +576,20 @@ def test_a_signal_while_mitsuba_traces_a_shader_ends_the_run_cleanly(
     assert "Traceback" not in err and "RuntimeError" not in err
     assert err.strip().splitlines()[-1] == f"nmcompare: interrupted; {out} was left as it was."
     assert not out.exists()
+
+
+def test_a_signal_after_the_report_is_written_says_the_folder_was_updated(
+    rendered, tmp_path, monkeypatch, capsys
+):
+    """Before: `report` said 'left as it was' after its page was committed (found by the
+    fuzzer: SIGTERM at the `committed` point)."""
+    folder = tmp_path / "out"
+    shutil.copytree(rendered, folder)
+    monkeypatch.setenv(TEST_HOOK, "committed:SIGTERM")
+    code, _, err = run_main(["report", folder], capsys)
+    assert code == 143
+    assert err.strip().splitlines()[-1] == f"nmcompare: interrupted after {folder} was updated."
+    assert (folder / "index.html").is_file()
 
 
 def signal_after_lock(argv: list[str], out: Path, signum: int, delay: float):

@@ -10,11 +10,18 @@ How:
   embedded or external buffer, GLB; PNG 8- and 16-bit, JPEG, EXR).
 - A case is a seed choice plus 1-3 mutations, each drawn from its own integer seed, so a case
   is rebuilt exactly from its description (and shrunk by dropping mutations).
+- Beyond the scene's inputs (tools/fuzz_hostile.py): file-system placements (links out of
+  the output folder onto a victim file, link loops, FIFOs, folders and devices where files
+  go, read-only and full output folders, what a killed run left), bench cache entries
+  (through the cache API, and rarely through `bench`), `report` on every kind of output
+  mutated field by field, and signals at named points or random moments of a run.
 - A worker process imports nmcompare once and runs many cases in-process through
   `nmcompare.cli.main(argv)`; the parent enforces a per-case timeout and restarts the worker
   when it dies or hangs (faulthandler writes the stack it died or hung in).
 - Oracle per case: exit 0; exit 1 only from `validate`; or exit 2 whose stderr has exactly
   one `nmcompare: error:` line, as its last line, no `Traceback`, under 2,000 characters.
+  A signal the case sends itself may also end it with 128 + its number and the sentence
+  "nmcompare: interrupted ...", the folder as it was or wholly updated, as that says.
   Never a signal, a timeout, an exception out of `main`, a NaN/Inf in a written EXR image
   layer (validate's `angle_error` is NaN off the compared pixels by design), a temporary
   or hidden file left behind, an input file changed, a failed case that changed the output
@@ -50,6 +57,21 @@ import zlib
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def _load_tool(name: str):
+    spec = importlib.util.spec_from_file_location(
+        f"nmcompare_{name}", REPO / "tools" / f"{name}.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+hostile = _load_tool("fuzz_hostile")
+hostile.FUZZ = sys.modules[__name__]
+Special = hostile.Special
 SCENE_NAME = "fz"
 OLD_SET = {  # an earlier run's outputs, pre-placed in every output folder
     f"{SCENE_NAME}.exr": b"old exr\n",
@@ -161,6 +183,7 @@ def make_seeds() -> dict[str, dict[str, bytes]]:
     for kind in ("png8", "png16", "jpeg", "exr"):
         seeds[f"albedo:{kind}"] = {"albedo_" + SEED_FILES[kind]: _texture(kind, "albedo")}
         seeds[f"normal:{kind}"] = {"normal_" + SEED_FILES[kind]: _texture(kind, "normal")}
+    seeds["report"] = hostile.report_seeds()
     return seeds
 
 
@@ -373,7 +396,12 @@ def _png_mutate(data: bytes, rng: random.Random) -> tuple[bytes, str]:
     return bytes(out), what
 
 
+_GLTF_MUTATOR = hostile.gltf_mutator()  # tools/fuzz_gltf.py's generators, when it exists
+
+
 def _gltf_json_mutate(doc: dict, rng: random.Random) -> str:
+    if _GLTF_MUTATOR is not None and rng.random() < 0.5:  # field-level glTF generators
+        return "gltf generator: " + str(_GLTF_MUTATOR(doc, rng))
     extremes = [*EXTREMES, float("inf"), -1, 2**53, 1e20, "data:,", "missing.bin", {"uri": 1}]
     keys = ["count", "byteLength", "byteOffset", "byteStride", "componentType", "buffer"]
     paths = [p for p, _ in _paths(doc) if p[-1] in keys]
@@ -428,7 +456,56 @@ def mutate_file(name: str, data: bytes, rng: random.Random) -> tuple[bytes, str]
 
 
 def draw_case(rng: random.Random, index: int) -> dict:
-    """A case description: seeds, command, mutations (each with its own seed)."""
+    """A case description: seeds, command, mutations (each with its own seed), and where
+    drawn a file-system placement and a signal (tools/fuzz_hostile.py)."""
+    roll = rng.random()
+    if roll < 0.12:
+        return _draw_report_case(rng, index)
+    if roll < 0.22:
+        return _draw_cache_case(rng, index, "cache")
+    if roll < 0.225:
+        return _draw_cache_case(rng, index, "bench")
+    case = _draw_scene_case(rng, index)
+    if rng.random() < 0.15:
+        case["placement"] = rng.randrange(2**32)
+    if rng.random() < 0.1:
+        case["signal"] = hostile.draw_signal(rng, case["command"])
+    return case
+
+
+def _draw_report_case(rng: random.Random, index: int) -> dict:
+    names = rng.sample(hostile.REPORT_FILES, rng.randrange(1, len(hostile.REPORT_FILES) + 1))
+    case = {
+        "id": index,
+        "command": "report",
+        "outputs": sorted(names),
+        "mutations": [
+            {"target": "out/" + rng.choice(names), "seed": rng.randrange(2**32)}
+            for _ in range(rng.choice([0, 1, 1, 2, 3]))
+        ],
+    }
+    if rng.random() < 0.2:
+        case["placement"] = rng.randrange(2**32)
+    if rng.random() < 0.1:
+        case["signal"] = hostile.draw_signal(rng, "report")
+    return case
+
+
+def _draw_cache_case(rng: random.Random, index: int, command: str) -> dict:
+    case = {
+        "id": index,
+        "command": command,
+        "mutations": [],
+        "cache_mutations": [rng.randrange(2**32) for _ in range(rng.choice([0, 1, 1, 2]))],
+    }
+    if rng.random() < 0.15:
+        case["placement"] = rng.randrange(2**32)
+    if command == "bench" and rng.random() < 0.2:
+        case["signal"] = hostile.draw_signal(rng, "bench")
+    return case
+
+
+def _draw_scene_case(rng: random.Random, index: int) -> dict:
     mesh = rng.choice(MESH_SEEDS)
     albedo = rng.choice(ALBEDO_SEEDS)
     normal = rng.choice(NORMAL_SEEDS)
@@ -460,6 +537,56 @@ def draw_case(rng: random.Random, index: int) -> dict:
 
 def build_case(case: dict, seeds: dict) -> tuple[dict[str, bytes], list[str], list[str]]:
     """(files by name, argv, what each mutation did) of a case description."""
+    if case["command"] == "report":
+        files, argv, notes = _build_report_case(case, seeds)
+    elif case["command"] in ("cache", "bench"):
+        files, argv, notes = _build_cache_case(case)
+    else:
+        files, argv, notes = _build_scene_case(case, seeds)
+    files[hostile.VICTIM] = hostile.VICTIM_TEXT
+    if case.get("placement") is not None:
+        inputs = [
+            name for name in files
+            if not name.startswith("out/") and name not in ("scene.yaml", hostile.VICTIM)
+        ]  # fmt: skip
+        rng = random.Random(case["placement"])
+        notes.append(hostile.placement(files, rng, case["command"], inputs or ["scene.yaml"]))
+    if case.get("signal"):
+        notes.append(f"signal: {case['signal']}")
+    return files, argv, notes
+
+
+def _build_report_case(case: dict, seeds: dict):
+    files = {f"out/{name}": seeds["report"][f"out/{name}"] for name in case["outputs"]}
+    notes = []
+    for m in case["mutations"]:
+        if m["target"] in files and isinstance(files[m["target"]], bytes):
+            name = m["target"]
+            files[name], what = hostile.mutate_report_file(
+                name, files[name], random.Random(m["seed"])
+            )
+            notes.append(f"{name}: {what}")
+    return files, ["report", "out"], notes
+
+
+def _build_cache_case(case: dict):
+    files = {}
+    notes = [f"cache entry: {len(case['cache_mutations'])} mutation(s)"]
+    if case["command"] == "cache":
+        entry = hostile.cache_entry(case["cache_mutations"])
+        files[f"cache/references/{hostile.CACHE_KEY}.npz"] = entry
+        return files, ["cache"], notes
+    import yaml
+
+    scene = base_scene("cube", "list", "none")
+    scene["camera"].update(width=8, height=8)
+    scene["modes"] = ["flat"]
+    files["scene.yaml"] = yaml.safe_dump(scene, sort_keys=False).encode()
+    argv = ["bench", "scene.yaml", "--quick", "--plans", "auto", "--cache", "cache", "--out", "out"]
+    return files, argv, notes
+
+
+def _build_scene_case(case: dict, seeds: dict):
     import yaml
 
     files: dict[str, bytes] = {}
@@ -522,26 +649,56 @@ def build_case(case: dict, seeds: dict) -> tuple[dict[str, bytes], list[str], li
     return files, argv, notes
 
 
-def write_case_dir(folder: Path, files: dict[str, bytes]) -> None:
-    if folder.exists():
-        shutil.rmtree(folder)
-    (folder / "out").mkdir(parents=True)
+def write_case_dir(folder: Path, files: dict) -> None:
+    """The case's files (`Special` entries as what they name); an earlier run's set in
+    out/ unless the case brings its own outputs (report)."""
+    if folder.exists() or folder.is_symlink():
+        hostile.cleanup(folder)
+    out = folder / "out"
+    out.mkdir(parents=True)
+    special = files.get("out/")
+    if special == Special("full"):
+        hostile.full_mount(out)  # filled below, once the earlier set is in (root only)
+    if not any(name.startswith("out/") and name[4:] in hostile.REPORT_FILES for name in files):
+        for name, data in OLD_SET.items():
+            (out / name).write_bytes(data)
     for name, data in files.items():
-        (folder / name).write_bytes(data)
-    for name, data in OLD_SET.items():
-        (folder / "out" / name).write_bytes(data)
+        if name == "out/":
+            continue
+        path = folder / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if path.is_symlink() or path.exists():
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path)
+            else:
+                path.unlink()
+        if isinstance(data, Special):
+            hostile.write_special(path, data)
+        else:
+            path.write_bytes(data)
+    if special == Special("full") and os.path.ismount(out):
+        hostile.fill(out)
+    elif special == Special("readonly"):
+        os.chmod(out, 0o555)
 
 
 # ------------------------------------------------------------------------------ worker
 
 
 def _tree_hashes(folder: Path) -> dict[str, str]:
+    """sha256 of every regular file below `folder`; links, FIFOs and devices as what they
+    are (never opened), folders not followed through links."""
     out = {}
-    for path in sorted(folder.rglob("*")):
-        if path.is_file() and not path.is_symlink():
-            out[str(path.relative_to(folder))] = hashlib.sha256(path.read_bytes()).hexdigest()
-        elif not path.is_dir():
-            out[str(path.relative_to(folder))] = "special"
+    for root, dirs, names in os.walk(folder, followlinks=False):
+        for name in sorted(dirs + names):
+            path = Path(root) / name
+            key = str(path.relative_to(folder))
+            if path.is_symlink():
+                out[key] = "link -> " + os.readlink(path)
+            elif path.is_file():
+                out[key] = hashlib.sha256(path.read_bytes()).hexdigest()
+            elif not path.is_dir():
+                out[key] = "special"
     return out
 
 
@@ -572,12 +729,17 @@ def _location(tb) -> str:
     return f"{Path(frame.filename).name}:{frame.name}"
 
 
-def run_one(folder: Path, argv: list[str], command: str) -> dict:
+def run_one(folder: Path, argv: list[str], command: str, case: dict | None = None) -> dict:
     """Run the CLI in-process inside `folder`; the oracle's verdict as a dict."""
     import traceback
 
     from nmcompare import cli
 
+    case = case or {}
+    if command == "cache":
+        return _run_cache(folder)
+    if command == "bench":
+        hostile.prepare_bench(folder, case)
     before = _tree_hashes(folder)
     err_file = tempfile.TemporaryFile()
     saved = os.dup(1), os.dup(2)
@@ -591,7 +753,11 @@ def run_one(folder: Path, argv: list[str], command: str) -> dict:
         sys.stderr.flush()
         os.dup2(err_file.fileno(), 1)
         os.dup2(err_file.fileno(), 2)
-        with contextlib.redirect_stdout(py_out), contextlib.redirect_stderr(py_err):
+        with (
+            contextlib.redirect_stdout(py_out),
+            contextlib.redirect_stderr(py_err),
+            hostile.SignalPlan(case.get("signal")),
+        ):
             try:
                 code = cli.main(argv)
             except SystemExit as stop:
@@ -615,12 +781,30 @@ def run_one(folder: Path, argv: list[str], command: str) -> dict:
         verdict["key"] = f"exception {type(exc).__name__} @ {_location(exc.__traceback__)}"
         verdict["stderr"] = trace[-4000:]
         return verdict
-    problems = _check(folder, before, code, stderr, command)
+    problems = _check(folder, before, code, stderr, command, argv, case.get("signal"))
     if problems:
         verdict["symptom"] = problems[0][0]
         verdict["key"] = f"{problems[0][1]} @ {_context(stderr, problems[0][0])}"
         verdict["details"] = [p[1] for p in problems]
     return verdict
+
+
+def _run_cache(folder: Path) -> dict:
+    """A cache case: one lookup through the API (`fuzz_hostile.run_cache`)."""
+    try:
+        found = hostile.run_cache(folder)
+    except BaseException as error:  # the oracle classifies it
+        import traceback
+
+        return {
+            "code": None,
+            "symptom": "exception",
+            "key": f"exception {type(error).__name__} @ {_location(error.__traceback__)}",
+            "stderr": "".join(traceback.format_exception(error))[-4000:],
+        }
+    if found:
+        return {"code": 0, "symptom": found["symptom"], "key": f"{found['what']} @ cache"}
+    return {"code": 0}
 
 
 def _context(stderr: str, symptom: str) -> str:
@@ -643,10 +827,12 @@ def _context(stderr: str, symptom: str) -> str:
     return "no YAML key named"
 
 
-def _check(folder: Path, before: dict, code, stderr: str, command: str) -> list[tuple[str, str]]:
+def _check(
+    folder: Path, before: dict, code, stderr: str, command: str, argv=(), signal_spec=None
+) -> list[tuple[str, str]]:
     problems = []
     after = _tree_hashes(folder)
-    inputs = {k: v for k, v in before.items() if not k.startswith("out/")}
+    inputs = {k: v for k, v in before.items() if not k.startswith(("out/", "cache/"))}
     changed_inputs = [k for k, v in inputs.items() if after.get(k) != v]
     if changed_inputs:
         problems.append(("input-changed", f"input file changed: {changed_inputs[0]}"))
@@ -662,8 +848,31 @@ def _check(folder: Path, before: dict, code, stderr: str, command: str) -> list[
     if "Traceback" in stderr:
         problems.append(("traceback", f"Traceback on stderr (exit {code})"))
     ok_codes = (0, 1, 2) if command == "validate" else (0, 2)
-    if code not in ok_codes:
+    interrupted = hostile.interrupted_code(code, signal_spec)
+    if code not in ok_codes and not interrupted:
         problems.append(("exit-code", f"exit {code} from {command}"))
+    if interrupted:
+        last = lines[-1] if lines else ""
+        if "Traceback" not in stderr and not last.startswith("nmcompare: interrupted"):
+            problems.append(("signal-message", "a signal's exit without its sentence"))
+        if last.endswith("was left as it was.") and (
+            any(after.get(k) != v for k, v in before.items() if k.startswith("out/"))
+            or [k for k in after if k not in before and k.startswith("out/")]
+        ):
+            problems.append(("mixed-output", "interrupted run changed the output folder"))
+    out_arg = argv[argv.index("--out") + 1] if "--out" in argv[:-1] else None
+    if command == "report":
+        out_arg = argv[1]
+    locked = command != "validate" or str(argv[1]).endswith(".yaml")  # a mesh file: per asset
+    if code == 0 and out_arg == "out" and locked:
+        left = [k for k in after if hostile.leftover(k)]
+        if left:
+            problems.append(("stale-left", f"a killed run's {Path(left[0]).name} left"))
+    if code == 0 and command == "report":
+        why = hostile.page_problem(folder)
+        if why:
+            problems.append(("page", why))
+    before = {k: v for k, v in before.items() if not hostile.leftover(k)}  # cleaned, rightly
     if code == 2:
         if len(error_lines) != 1 or lines[-1] != error_lines[0]:
             problems.append(("error-format", "exit 2 without exactly one final error line"))
@@ -707,6 +916,7 @@ def worker_main() -> None:
     faulthandler.enable(file=stack_file, all_threads=False)
     import nmcompare.cli  # noqa: F401  (import once, before the first case)
 
+    hostile.ignore_stray_signals()
     timeout = float(os.environ.get("NMCOMPARE_FUZZ_TIMEOUT", "60"))
     for line in sys.stdin:
         request = json.loads(line)
@@ -714,7 +924,9 @@ def worker_main() -> None:
         stack_file.truncate()
         faulthandler.dump_traceback_later(max(1.0, timeout - 3), exit=False, file=stack_file)
         start = time.perf_counter()
-        verdict = run_one(Path(request["folder"]), request["argv"], request["command"])
+        verdict = run_one(
+            Path(request["folder"]), request["argv"], request["command"], request.get("case")
+        )
         faulthandler.cancel_dump_traceback_later()
         verdict["seconds"] = time.perf_counter() - start
         proto.write(json.dumps(verdict) + "\n")
@@ -763,12 +975,13 @@ class Worker:
             lines.put(line)
         lines.put(None)
 
-    def run(self, folder: Path, argv: list[str], command: str, timeout: float) -> dict:
+    def run(self, folder: Path, argv: list[str], command: str, timeout: float, case=None) -> dict:
         if self.proc is None or self.proc.poll() is not None or self.cases >= 400:
             self.stop()
             self._start()
         self.cases += 1
-        self.proc.stdin.write(json.dumps({"folder": str(folder), "argv": argv, "command": command}))
+        request = {"folder": str(folder), "argv": argv, "command": command, "case": case}
+        self.proc.stdin.write(json.dumps(request))
         self.proc.stdin.write("\n")
         self.proc.stdin.flush()
         try:
@@ -809,14 +1022,19 @@ def shrink(case: dict, verdict: dict, worker: Worker, seeds: dict, scratch: Path
     """Drop mutations one at a time while the failure keeps its class; the smallest case."""
     runs = 0
     changed = True
-    while changed and len(case["mutations"]) > 1 and runs < 8:
+    while changed and runs < 8:
         changed = False
-        for k in range(len(case["mutations"])):
-            trial = dict(case, mutations=case["mutations"][:k] + case["mutations"][k + 1 :])
+        trials = [
+            dict(case, mutations=case["mutations"][:k] + case["mutations"][k + 1 :])
+            for k in range(len(case["mutations"]))
+        ] if len(case["mutations"]) > 1 else []  # fmt: skip
+        trials += [{k: v for k, v in case.items() if k != extra}
+                   for extra in ("placement", "signal") if case.get(extra) is not None]  # fmt: skip
+        for trial in trials:
             files, argv, _ = build_case(trial, seeds)
             write_case_dir(scratch / "shrink", files)
             runs += 1
-            got = worker.run(scratch / "shrink", argv, trial["command"], timeout)
+            got = worker.run(scratch / "shrink", argv, trial["command"], timeout, trial)
             if got.get("key") == verdict["key"]:
                 case, verdict, changed = trial, got, True
                 break
@@ -829,11 +1047,20 @@ def save_reproducer(out: Path, key: str, case: dict, verdict: dict, seeds: dict)
     folder = out / slug
     files, argv, notes = build_case(case, seeds)
     write_case_dir(folder, files)
-    shutil.rmtree(folder / "out")
+    if case["command"] == "bench":
+        with contextlib.suppress(Exception):  # the entry at bench's own key (imports nmcompare)
+            hostile.prepare_bench(folder, case)
+    out_files = {k: v for k, v in files.items() if k.startswith("out/")}
+    hostile.release(folder)
+    if not out_files:  # the case's out/ is made again by repro.sh
+        shutil.rmtree(folder / "out", ignore_errors=True)
     (folder / "argv.json").write_text(json.dumps(argv) + "\n")
+    spec = case.get("signal") or {}
+    env = f"NMCOMPARE_TEST_SIGNAL_AT='{spec['point']}:{spec['name']}' " if spec.get("point") else ""
     (folder / "repro.sh").write_text(
         "#!/bin/sh\n# rerun this case in a fresh process (from this folder)\n"
-        f'cd "$(dirname "$0")" && mkdir -p out && PYTHONPATH="${{NMCOMPARE_REPO:-{REPO}}}" '
+        + (f"# signal: {spec}\n" if spec else "")
+        + f'cd "$(dirname "$0")" && mkdir -p out && {env}PYTHONPATH="${{NMCOMPARE_REPO:-{REPO}}}" '
         f"{sys.executable} -m nmcompare "
         + " ".join("'" + a.replace("'", "'\\''") + "'" for a in argv)
         + "\n"
@@ -851,7 +1078,7 @@ def fuzz(args) -> dict:
     for w in workers:
         w.scratch.mkdir()
     classes: dict[str, dict] = {}
-    counts = {"cases": 0, "shrink_runs": 0, "exit": {}}
+    counts = {"cases": 0, "shrink_runs": 0, "exit": {}, "kinds": {}}
     lock = threading.Lock()
     deadline = time.monotonic() + args.minutes * 60
     start = time.monotonic()
@@ -867,11 +1094,13 @@ def fuzz(args) -> dict:
             files, argv, _ = build_case(case, seeds)
             folder = worker.scratch / "case"
             write_case_dir(folder, files)
-            verdict = worker.run(folder, argv, case["command"], args.timeout)
+            verdict = worker.run(folder, argv, case["command"], args.timeout, case)
             with lock:
                 counts["cases"] += 1
                 code = str(verdict.get("code"))
                 counts["exit"][code] = counts["exit"].get(code, 0) + 1
+                for kind in (case["command"], *(k for k in ("placement", "signal") if case.get(k))):
+                    counts["kinds"][kind] = counts["kinds"].get(kind, 0) + 1
                 key = verdict.get("key")
                 if key is None:
                     continue
@@ -906,6 +1135,8 @@ def fuzz(args) -> dict:
         t.join()
     for w in workers:
         w.stop()
+    for case_dir in scratch.glob("w*/*"):
+        hostile.release(case_dir)
     shutil.rmtree(scratch, ignore_errors=True)
     counts["minutes"] = (time.monotonic() - start) / 60
     return {"counts": counts, "classes": classes}
@@ -915,9 +1146,11 @@ def summary(result: dict) -> str:
     c = result["counts"]
     rate = c["cases"] / c["minutes"] if c["minutes"] > 0 else math.nan
     exits = ", ".join(f"{k}: {v}" for k, v in sorted(c["exit"].items()))
+    kinds = ", ".join(f"{k} {v}" for k, v in sorted(c.get("kinds", {}).items()))
     lines = [
         f"cases {c['cases']} in {c['minutes']:.1f} min ({rate:.0f}/min), shrink runs "
         f"{c['shrink_runs']}; exit codes {exits}",
+        f"cases by kind: {kinds}",
         f"{len(result['classes'])} failure class(es)",
     ]
     if result["classes"]:

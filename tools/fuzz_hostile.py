@@ -36,12 +36,15 @@ from pathlib import Path
 import numpy as np
 
 TOOLS = Path(__file__).resolve().parent
+LOCK_NAME = ".nmcompare.lock"
 VICTIM = "victim.txt"
 VICTIM_TEXT = b"a file of the user's, outside the output folder\n"
 DEAD_PID = "4194303"  # above Linux's default pid_max: no such process
 SHAPE = (16, 16, 3)
-PARTS = {"scene": "0" * 64, "size": [16, 16], "mode": "flat", "plan": "auto",
-         "variant": "llvm_ad_rgb", "versions": {"nmcompare": "x", "mitsuba": "x", "drjit": "x"}}  # fmt: skip
+PARTS = {
+    "scene": "0" * 64, "size": [16, 16], "mode": "flat", "plan": "auto", "variant": "llvm_ad_rgb",
+    "versions": {"nmcompare": "x", "mitsuba": "x", "drjit": "x"},
+}  # fmt: skip
 CACHE_KEY = "0123456789abcdef0123456789abcdef"
 REPORT_FILES = ("fz.exr", "fz.validate.exr", "bench.json", "stress.json", "furnace.json",
                 "assets.jsonl")  # fmt: skip
@@ -165,7 +168,7 @@ def cache_entry(rng_seeds: list[int], parts=PARTS, shape=SHAPE) -> bytes:
         rng = random.Random(seed)
         op = rng.randrange(7)
         if op == 0:  # a value of the meta record
-            from_fuzz._tree_mutate(meta, rng, from_fuzz.EXTREMES + [1e9, 2**41, "k"])
+            from_fuzz._tree_mutate(meta, rng, [*from_fuzz.EXTREMES, 1e9, 2**41, "k"])
             members["meta.npy"] = npy(np.array(json.dumps(meta)))
         elif op == 1:  # the image's .npy header: shape, dtype, order
             header = {"descr": "<f4", "fortran_order": False, "shape": shape}
@@ -216,7 +219,7 @@ def run_cache(folder: Path) -> dict:
         if isinstance(found, str) and (len(found) > 300 or "\n" in found):
             return {"symptom": "long-message", "what": "a cache miss's reason is not short"}
         return {}
-    image, meta = found
+    image, _ = found
     if image.shape != SHAPE or image.dtype != np.float32 or not np.isfinite(image).all():
         return {"symptom": "bad-hit", "what": "a cache hit with a bad image"}
     return {}
@@ -234,7 +237,7 @@ def prepare_bench(folder: Path, case: dict) -> None:
     placed = folder / "cache" / "references" / f"{CACHE_KEY}.npz"
     if placed.exists() or placed.is_symlink():  # a placement: move it to the real key
         placed.rename(target)
-    elif seeds is not None:
+    else:
         target.parent.mkdir(parents=True, exist_ok=True)
         target.write_bytes(cache_entry(seeds, parts, shape))
 
@@ -264,6 +267,10 @@ def _exr_parts(data: bytes) -> tuple[dict, dict] | None:
     import OpenEXR
 
     fd, temp = tempfile.mkstemp(suffix=".exr")
+    saved = os.dup(2)  # OpenEXR's C library prints its complaints about a mutated file
+    null = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, 2)
+    os.close(null)
     try:
         os.write(fd, data)
         os.close(fd)
@@ -277,6 +284,8 @@ def _exr_parts(data: bytes) -> tuple[dict, dict] | None:
     except Exception:
         return None
     finally:
+        os.dup2(saved, 2)
+        os.close(saved)
         os.unlink(temp)
 
 
@@ -312,8 +321,10 @@ def validate_exr() -> bytes:
         "shading_check": {"lights": "directional", "agrees": True, "pixels": 10,
                           "max_relative": 1e-7, "p99_relative": 1e-7},
     }  # fmt: skip
-    header = {"tolerance_deg": 0.5, "report": json.dumps(report), "angles": "degrees",
-              "config_path": "../scene.yaml", "machine": json.dumps(MACHINE), **VERSIONS}  # fmt: skip
+    header = {
+        "tolerance_deg": 0.5, "report": json.dumps(report), "angles": "degrees",
+        "config_path": "../scene.yaml", "machine": json.dumps(MACHINE), **VERSIONS,
+    }  # fmt: skip
     return _exr_bytes(channels, header)
 
 
@@ -323,7 +334,9 @@ def report_seeds() -> dict[str, bytes]:
         "header": {"scene": "fz.yaml", "size": [8, 8], "spps": [1, 4], "seeds": 4, "quick": True,
                    "machine": MACHINE, "versions": {"nmcompare": "0.1"}},
         "tables": {
-            "equal_time": {"seconds": [0.1, 1.0], "errors": {"flat/auto": [[0.1, ""], [0.05, "~"]]}},
+            "equal_time": {
+                "seconds": [0.1, 1.0], "errors": {"flat/auto": [[0.1, ""], [0.05, "~"]]}
+            },
             "equal_error": {"targets": [0.1], "seconds": {"flat/auto": [[0.2, ""]]}},
         },
         "references": [{"mode": "flat", "plan": "auto", "spp": 64, "rmse": 0.001,
@@ -504,10 +517,22 @@ def gltf_mutator():
     return None
 
 
-def _fuzz():
-    import sys
+FUZZ = None
+"""tools/fuzz.py, set by it when it loads this module (its tree and byte mutations)."""
 
-    return sys.modules.get("nmcompare_fuzz") or sys.modules["__main__"]
+
+def _fuzz():
+    return FUZZ
+
+
+def leftover(key: str) -> bool:
+    """Whether a path (relative to the case folder) is what a killed run leaves in out/."""
+    name = Path(key).name
+    return key.startswith("out/") and (
+        key == f"out/{LOCK_NAME}"
+        or key.startswith("out/.nmcompare-staging-")
+        or (name.startswith(".") and name.endswith(".tmp"))
+    )
 
 
 def cleanup(folder: Path) -> None:

@@ -138,8 +138,10 @@ def read_entry(path: Path, shape: tuple | None) -> tuple[np.ndarray, dict]:
             meta_array = _read_npy(archive, members["meta.npy"], None, (), MAX_META_BYTES)
     except BadEntry:
         raise
-    except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, OSError, ValueError) as err:
-        raise BadEntry(f"it is not a readable .npz archive ({cut(err, 60)})") from None
+    except Exception as err:  # zipfile's many ways to refuse an archive (BadZipFile, an
+        # unknown compression's NotImplementedError, struct.error, ...): all one miss
+        what = f"{type(err).__name__}: {err}"
+        raise BadEntry(f"it is not a readable .npz archive ({cut(what, 60)})") from None
     if meta_array.dtype.kind != "U":
         raise BadEntry("its meta is not text")
     try:

@@ -27,7 +27,7 @@ def run(args: argparse.Namespace) -> None:
 
     from nmcompare.present import page  # deferred: loaded when the command runs
 
-    path = page.build(args.dir)
+    path = page.build(args.dir, holder=args)
     out_console.print(f"wrote {path} ({path.stat().st_size / 2**20:.2f} MiB)")
     if args.open and not webbrowser.open(path.resolve().as_uri()):
         console.print(f"nmcompare: no browser found; open {path.resolve().as_uri()}")

@@ -173,7 +173,7 @@ def read_exr(path: Path):
     except OSError as err:
         raise bad_file(path, str(err)) from None
     try:
-        with OpenEXR.File(str(path), header_only=True) as file:
+        with inputs.quiet(), OpenEXR.File(str(path), header_only=True) as file:
             header = file.header()  # a view that the file's closing empties: use it here
             (x0, y0), (x1, y1) = header["dataWindow"]
             pixels = (int(x1) - int(x0) + 1) * (int(y1) - int(y0) + 1)
@@ -188,9 +188,11 @@ def read_exr(path: Path):
             "of the folder."
         )
     try:
-        return exr.read_layers(path)
+        with inputs.quiet() as printed:  # OpenEXR's C library prints its own complaints
+            return exr.read_layers(path)
     except Exception as err:
-        raise bad_file(path, str(err) or type(err).__name__) from None
+        what = printed.first_line or str(err) or type(err).__name__
+        raise bad_file(path, what) from None
 
 
 def machine_of(meta: dict, file: str, notes: Notes) -> dict | None:
@@ -705,8 +707,9 @@ def render_html(data: dict) -> str:
     )
 
 
-def build(folder: str | Path) -> Path:
-    """Write FOLDER/index.html from the outputs in FOLDER; returns its path."""
+def build(folder: str | Path, holder=None) -> Path:
+    """Write FOLDER/index.html from the outputs in FOLDER; returns its path. `holder.outputs`
+    is set to the OutputSet (the CLI tells from it whether a signal came after the commit)."""
     folder = Path(folder)
     if not folder.is_dir():
         raise UserError(
@@ -715,6 +718,8 @@ def build(folder: str | Path) -> Path:
         )
     outputs.ensure_output_dir(folder)  # writable, or one sentence
     with outputs.output_lock(folder), outputs.OutputSet(folder) as outs:
+        if holder is not None:
+            holder.outputs = outs
         html = render_html(collect(folder))
         outs.stage(PAGE_NAME, lambda temp: Path(temp).write_text(html, encoding="utf-8"))
         (path,) = outs.commit()
