@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import os
 import sys
 from pathlib import Path
 
@@ -36,6 +37,9 @@ KNOWN = {
     "a message of the OpenEXR C library": "NEW: textures._read_exr lets OpenEXR print",
     "hidden output file written": "issue 7 s3: name '.' or '..' writes hidden files",
     "timeout @ render.py:render": "large but valid work (spp 1048577 at 16x16), 60 s limit",
+    # Found by the hostile generators (tools/fuzz_hostile.py, seed 12, 700 cases) and fixed:
+    "NotImplementedError @ reference_cache.py": "a cache .npz of an unknown zip compression",
+    "interrupted run changed the output folder": "report's page committed, then 'left as it was'",
 }
 
 
@@ -80,6 +84,89 @@ def test_oracle_flags_a_failed_run_that_changed_the_output_folder(tmp_path):
     error = "nmcompare: error: out/fz.png: cannot be replaced.\n"
     assert "mixed-output" in [s for s, _ in fuzz._check(folder, before, 2, error, "render")]
     assert "partial-set" in [s for s, _ in fuzz._check(folder, before, 0, "", "render")]
+
+
+def test_oracle_holds_a_signal_to_its_sentence_and_its_folder(tmp_path):
+    folder = _case_folder(tmp_path)
+    before = fuzz._tree_hashes(folder)
+    spec = {"how": "hook", "point": "committed", "name": "SIGTERM"}
+    left = "nmcompare: interrupted; out was left as it was.\n"
+    assert fuzz._check(folder, before, 143, left, "render", [], spec) == []
+    assert [s for s, _ in fuzz._check(folder, before, 143, "", "render", [], spec)] == [
+        "signal-message"
+    ]
+    assert [s for s, _ in fuzz._check(folder, before, 143, left, "render", [], None)] == [
+        "exit-code"  # no signal was sent: 143 is not an outcome
+    ]
+    (folder / "out" / "fz.exr").write_bytes(b"new exr")
+    found = [s for s, _ in fuzz._check(folder, before, 143, left, "render", [], spec)]
+    assert found == ["mixed-output"]
+
+
+def test_oracle_flags_what_a_killed_run_left_after_a_successful_one(tmp_path):
+    files = {"scene.yaml": b"name: fz\n", "out/.nmcompare.lock": b"4194303\n"}
+    fuzz.write_case_dir(tmp_path / "case", files)
+    folder = tmp_path / "case"
+    before = fuzz._tree_hashes(folder)
+    argv = ["render", "scene.yaml", "--out", "out"]
+    assert [s for s, _ in fuzz._check(folder, before, 0, "", "render", argv)] == ["stale-left"]
+    (folder / "out" / ".nmcompare.lock").unlink()  # cleaned, as it should be, on exit 0
+    assert fuzz._check(folder, before, 0, "", "render", argv) == []
+    assert fuzz._check(folder, before, 2, "nmcompare: error: x.\n", "render", argv) == []
+
+
+def test_oracle_flags_a_raw_angle_bracket_in_the_page_data(tmp_path):
+    folder = _case_folder(tmp_path)
+    before = fuzz._tree_hashes(folder)
+    page = '<script type="application/json" id="nm-data">[{"key":"%s"}]</script>'
+    (folder / "out" / "index.html").write_text(page % "\\u003c!--")
+    assert fuzz._check(folder, before, 0, "", "report", ["report", "out"]) == []
+    (folder / "out" / "index.html").write_text(page % "<!--")
+    assert [s for s, _ in fuzz._check(folder, before, 0, "", "report", ["report", "out"])] == [
+        "page"
+    ]
+
+
+def test_the_hostile_seeds_are_valid_and_every_kind_is_drawn(tmp_path):
+    """The report outputs build a page (exit 0), the cache entry is a hit, placements
+    become what they name on disk, and seed 0 draws every kind: a generator that never
+    reaches nmcompare's checks cannot pass for one that found nothing."""
+    seeds = fuzz.make_seeds()
+    report = {"id": 0, "command": "report", "outputs": list(fuzz.hostile.REPORT_FILES),
+              "mutations": []}  # fmt: skip
+    files, argv, _ = fuzz.build_case(report, seeds)
+    fuzz.write_case_dir(tmp_path / "r", files)
+    verdict = fuzz.run_one(tmp_path / "r", argv, "report", report)
+    assert verdict["code"] == 0 and "key" not in verdict, verdict
+    html = (tmp_path / "r" / "out" / "index.html").read_text()
+    for section in ("render-fz", "validate-fz", "bench", "stress", "furnace", "assets"):
+        assert f'id="{section}"' in html, section
+
+    cache = {"id": 1, "command": "cache", "mutations": [], "cache_mutations": []}
+    files, _, _ = fuzz.build_case(cache, seeds)
+    fuzz.write_case_dir(tmp_path / "c", files)
+    from nmcompare.checks.reference_cache import ReferenceCache
+
+    found = ReferenceCache(tmp_path / "c" / "cache").get(
+        fuzz.hostile.CACHE_KEY, 16, fuzz.hostile.PARTS, fuzz.hostile.SHAPE
+    )
+    assert isinstance(found, tuple), found
+
+    special = {"a": fuzz.Special("fifo"), "b": fuzz.Special("loop"), "c": fuzz.Special("folder"),
+               "d": fuzz.Special("link:/dev/zero"), "scene.yaml": b"x"}  # fmt: skip
+    fuzz.write_case_dir(tmp_path / "s", special)
+    import stat
+
+    assert stat.S_ISFIFO(os.lstat(tmp_path / "s" / "a").st_mode)
+    assert os.readlink(tmp_path / "s" / "b") == "b" and (tmp_path / "s" / "c").is_dir()
+    assert os.readlink(tmp_path / "s" / "d") == "/dev/zero"
+
+    rng = fuzz.random.Random(SEED)
+    drawn = [fuzz.draw_case(rng, i) for i in range(CASES)]
+    kinds = {c["command"] for c in drawn}
+    assert {"render", "validate", "report", "cache"} <= kinds
+    assert sum(c.get("placement") is not None for c in drawn) > 20
+    assert sum(bool(c.get("signal")) for c in drawn) > 20
 
 
 def test_a_case_is_rebuilt_byte_for_byte_from_its_description():

@@ -30,13 +30,14 @@ from PIL import Image
 
 from nmcompare import cli
 from nmcompare.assets import library
-from nmcompare.checks import raster
+from nmcompare.checks import bench, raster
 from nmcompare.checks.reference_cache import CACHE_FORMAT, ReferenceCache
 from nmcompare.core.errors import UserError
 from nmcompare.data import ROOT as DATA
 from nmcompare.io import exr, outputs
 from nmcompare.io.outputs import LOCK_NAME, TEST_HOOK, OutputSet, output_lock
 from nmcompare.present import page
+from nmcompare.scene.config import load_config
 
 MESHES = DATA / "meshes"
 QUAD = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nf 1/1 2/2 3/3 4/4\n"
@@ -430,6 +431,8 @@ def test_a_cache_entry_of_the_wrong_shape_is_rendered_again(bench_scene, tmp_pat
     first = subprocess.run(bench_argv(bench_scene, out, cache), capture_output=True, text=True)
     assert first.returncode == 0, first.stderr
     (path,) = (cache / "references").glob("*.npz")
+    config = load_config(bench_scene)  # the key the fuzzer places its entries at, too
+    assert bench.reference_entry(config, "flat", "auto", quick=True)[0] == path.stem
     with np.load(path) as data:
         meta = json.loads(str(data["meta"]))
     meta["spp"] = 1e9
@@ -541,6 +544,23 @@ def test_bad_header_values_are_left_out_with_a_note(rendered, tmp_path, capsys):
     assert 'id="render-test"' in html and "The outputs here record no machine." in html
     script = html[html.index('id="nm-data">') : html.index("</script>", html.index("nm-data"))]
     assert "<" not in script[len('id="nm-data">') :] and '"key":"tbn"' in script
+
+
+def test_a_layer_missing_a_channel_is_left_out_with_a_note(rendered, tmp_path, capsys):
+    """Before: KeyError from exr.stack (found by the fuzzer: a render EXR without flat.B)."""
+    folder = tmp_path / "out"
+    shutil.copytree(rendered, folder)
+    channels, meta = exr.read_layers(folder / "test.exr")
+    for c in "RGB":
+        channels[f"flat.{c}"] = channels[f"tbn.{c}"]
+    del channels["flat.B"]
+    meta["modes"] = "flat,tbn"
+    exr.save(folder / "test.exr", channels, meta)
+    code, _, err = run_main(["report", folder], capsys)
+    assert code == 0, err
+    html = (folder / "index.html").read_text()
+    assert "test.exr: layer flat lacks one of its channels R, G, B" in html
+    assert '"key":"tbn"' in html and '"key":"flat"' not in html
 
 
 def test_script_json_escapes_every_angle_bracket_and_ampersand():

@@ -267,8 +267,9 @@ def _exr_parts(data: bytes) -> tuple[dict, dict] | None:
     import OpenEXR
 
     fd, temp = tempfile.mkstemp(suffix=".exr")
-    saved = os.dup(2)  # OpenEXR's C library prints its complaints about a mutated file
+    saved = [os.dup(1), os.dup(2)]  # OpenEXR prints its complaints about a mutated file
     null = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, 1)
     os.dup2(null, 2)
     os.close(null)
     try:
@@ -284,8 +285,9 @@ def _exr_parts(data: bytes) -> tuple[dict, dict] | None:
     except Exception:
         return None
     finally:
-        os.dup2(saved, 2)
-        os.close(saved)
+        for fd_number, fd_saved in enumerate(saved, 1):
+            os.dup2(fd_saved, fd_number)
+            os.close(fd_saved)
         os.unlink(temp)
 
 
@@ -418,11 +420,11 @@ def mutate_report_file(name: str, data: bytes, rng: random.Random) -> tuple[byte
             except Exception:  # OpenEXR refused what we made: fall back to bytes
                 pass
     if name.endswith((".json", ".jsonl")) and roll < 0.8:
-        lines = data.decode().splitlines() or ["{}"]
-        k = rng.randrange(len(lines))
         try:
+            lines = data.decode().splitlines() or ["{}"]
+            k = rng.randrange(len(lines))
             tree = json.loads(lines[k])
-        except ValueError:
+        except (ValueError, RecursionError):  # an earlier mutation broke it: bytes, then
             return fuzz._bytes_mutate(data, rng)
         if isinstance(tree, dict | list) and tree:
             what = fuzz._tree_mutate(tree, rng, [*fuzz.EXTREMES, "<!--<script>"])

@@ -24,8 +24,9 @@ MACHINE_OPTIONAL = {"drjit_threads": int}
 class Notes(list):
     """One sentence per value left out of the page."""
 
-    def skip(self, file: str, key: str, why: str, left: str = "it") -> None:
-        self.append(f"{file}: {cut(label(file, key), 60)} {why}; {left} is left out.")
+    def skip(self, file: str, key: str, why: str, left: str = "it", header: bool = True) -> None:
+        what = label(file, key) if header else key
+        self.append(f"{file}: {cut(what, 60)} {why}; {left} is left out.")
 
 
 def label(file: str, key: str) -> str:

@@ -195,6 +195,20 @@ def read_exr(path: Path):
         raise bad_file(path, what) from None
 
 
+def image_of(channels: dict, prefix: str, names: str, file: str, notes: Notes):
+    """(H, W, len(names)) float32 of the channels `prefix.<c>`, or None (and a note) when
+    one is missing or they differ in size (an EXR may subsample a channel)."""
+    found = [channels.get(f"{prefix}.{c}") for c in names]
+    if all(a is None for a in found):
+        return None
+    shapes = {getattr(a, "shape", None) for a in found}
+    if None in shapes or len(shapes) != 1 or len(next(iter(shapes))) != 2:
+        why = f"lacks one of its channels {', '.join(names)} or they differ in size"
+        notes.skip(file, f"layer {prefix}", why, "the layer", header=False)
+        return None
+    return stack(channels, prefix, names).astype(np.float32)
+
+
 def machine_of(meta: dict, file: str, notes: Notes) -> dict | None:
     """The `machine` header (JSON) of a render or validate EXR, its fields' types checked;
     None where not recorded or malformed (with a note)."""
@@ -208,12 +222,14 @@ def render_section(path: Path, notes: Notes) -> dict | None:
         return None
     file = path.name
     modes = headers.mode_names(headers.text(meta, "modes", file, notes), file, "modes", notes)
-    modes = [m for m in modes if f"{m}.R" in channels]
-    if not modes:
+    images = {m: image_of(channels, m, "RGB", file, notes) for m in modes}
+    images = {m: im for m, im in images.items() if im is not None}
+    if not images:
         raise bad_file(path, "no radiance layers named in its nmcompare.modes header")
-    h, w = channels[f"{modes[0]}.R"].shape
+    modes = list(images)
+    h, w = images[modes[0]].shape[:2]
     factor = downsample_factor(h, w)
-    layers = [layer(m, m, "radiance", stack(channels, m, "RGB"), factor) for m in modes]
+    layers = [layer(m, m, "radiance", images[m], factor) for m in modes]
     name = path.name[: -len(".exr")]
     seconds = {m: headers.number(meta, f"seconds.{m}", file, notes) for m in modes}
     return {
@@ -293,12 +309,15 @@ def validate_section(path: Path, notes: Notes) -> dict | None:
                 ],
             }
         names = ["raster", *(m["mode"] for m in modes)]
-        h, w = channels["raster.normal.X"].shape
+        normals = {n: image_of(channels, f"{n}.normal", "XYZ", path.name, notes) for n in names}
+        if normals["raster"] is None:
+            raise KeyError("raster.normal")
+        h, w = normals["raster"].shape[:2]
         factor = downsample_factor(h, w)
         layers = [
-            layer(n, f"{n} normal", "normal", stack(channels, f"{n}.normal", "XYZ"), factor)
+            layer(n, f"{n} normal", "normal", normals[n], factor)
             for n in names
-            if f"{n}.normal.X" in channels
+            if normals[n] is not None and normals[n].shape[:2] == (h, w)
         ]
         disagreeing = [str(m) for m in report.get("disagreeing", [])]
     except (KeyError, TypeError, ValueError, AttributeError) as err:
