@@ -645,6 +645,36 @@ def test_a_real_signal_during_a_run_gives_its_exit_status(argv, signum, delay, t
     assert err.strip().splitlines()[-1] == f"nmcompare: interrupted; {out} was left as it was."
 
 
+def loaded(pid: int, library: str) -> bool:
+    """Whether the process has mapped a shared library whose path contains `library`."""
+    with contextlib.suppress(OSError):
+        return library in Path(f"/proc/{pid}/maps").read_text()
+    return False
+
+
+@pytest.mark.parametrize("library", ["_multiarray_umath", "_pydantic_core"])
+def test_a_signal_while_nmcompare_starts_gives_its_exit_status_and_sentence(tmp_path, library):
+    """Before: SIGINT while the CLI imported its modules was a KeyboardInterrupt traceback,
+    or pydantic's SchemaError when it landed while the scene schema was built (found by the
+    fuzzer's timed signals). Sent as soon as numpy (loaded while the parser is built) or
+    pydantic's core (the schema) is in the process's memory map."""
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "nmcompare", "render", "cube", "--spp", "1", "--out", out],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 120
+    while not loaded(proc.pid, library):
+        assert time.monotonic() < deadline and proc.poll() is None, proc.communicate()
+        time.sleep(0.002)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err[-2000:]
+    assert "Traceback" not in err and "Error" not in err, err[-2000:]
+    assert err.strip().splitlines()[-1].startswith("nmcompare: interrupted"), err
+    assert not out.exists()
+
+
 # --- 6. the command line: one sentence per mistake, numbers bounded, no numpy warnings -----
 
 

@@ -851,8 +851,9 @@ def _check(
     interrupted = hostile.interrupted_code(code, signal_spec)
     if code not in ok_codes and not interrupted:
         problems.append(("exit-code", f"exit {code} from {command}"))
-    if interrupted:
-        last = lines[-1] if lines else ""
+    if interrupted:  # native lines (Mitsuba's "winding down") may follow: ours come first here
+        ours = [line for line in lines if line.startswith("nmcompare:")]
+        last = ours[-1] if ours else ""
         if "Traceback" not in stderr and not last.startswith("nmcompare: interrupted"):
             problems.append(("signal-message", "a signal's exit without its sentence"))
         if last.endswith("was left as it was.") and (

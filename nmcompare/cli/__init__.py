@@ -22,6 +22,20 @@ from nmcompare.cli.common import Interrupted, console, on_signal
 from nmcompare.core.errors import UserError
 
 COMMANDS = ("render", "validate", "plan", "stress", "furnace", "bench", "report")
+PRELOAD = {
+    "render": ("nmcompare.assets.asset", "nmcompare.rendering.renderer",
+               "nmcompare.present.render_files"),
+    "validate": ("nmcompare.assets.library", "nmcompare.assets.asset",
+                 "nmcompare.checks.validate", "nmcompare.present.validation"),
+    "plan": ("nmcompare.assets.asset", "nmcompare.rendering.plan"),
+    "stress": ("nmcompare.checks.stress",),
+    "furnace": ("nmcompare.checks.furnace",),
+    "bench": ("nmcompare.checks.bench",),
+    "report": ("nmcompare.present.page", "jinja2"),
+}  # fmt: skip
+"""What each command imports, loaded before it starts with signals held back: a signal
+while pydantic builds the scene schema came out as pydantic's SchemaError, and one during
+the imports before the handlers were set as a KeyboardInterrupt traceback."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -36,19 +50,37 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, early: list[int] | None = None) -> int:
+    """Run one command; `early`: signals recorded before this was called (`__main__`)."""
+    from nmcompare.core.signals import deferred_signals  # deferred: light, as below
     from nmcompare.io import outputs  # deferred: loaded once a command runs
 
-    try:
-        args = build_parser().parse_args(argv)
-    except UserError as err:  # a bad command line: one sentence (`arguments.Parser`)
-        console.print(f"nmcompare: error: {err}", markup=False, soft_wrap=True)
-        return err.exit_code
     handled = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
     try:
         previous = {signum: signal.signal(signum, on_signal) for signum in handled}
     except ValueError:  # not the main thread: leave signals to the caller
         previous = {}
+    try:
+        try:
+            if early:
+                raise Interrupted(early[0])
+            with deferred_signals():
+                args = build_parser().parse_args(argv)
+                for name in PRELOAD.get(args.command, ()):
+                    import_module(name)
+        except UserError as err:  # a bad command line: one sentence (`arguments.Parser`)
+            console.print(f"nmcompare: error: {err}", markup=False, soft_wrap=True)
+            return err.exit_code
+        except (Interrupted, KeyboardInterrupt) as stop:
+            console.print("nmcompare: interrupted.", markup=False, soft_wrap=True)
+            return 128 + getattr(stop, "signum", signal.SIGINT)
+        return _run(args, outputs)
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
+def _run(args, outputs) -> int:
     outputs.forget_created_dirs()  # what an earlier in-process run created is not ours
     try:
         with quiet_numerics():
@@ -86,9 +118,6 @@ def main(argv: list[str] | None = None) -> int:
             soft_wrap=True,
         )
         return 2
-    finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
     return code or 0
 
 

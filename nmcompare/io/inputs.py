@@ -24,6 +24,8 @@ import urllib.parse
 from collections.abc import Iterator
 from pathlib import Path
 
+from nmcompare.core.signals import deferred_signals
+
 ALLOW_OUTSIDE_ENV = "NMCOMPARE_ALLOW_OUTSIDE_URIS"
 
 
@@ -192,20 +194,24 @@ def quiet() -> Iterator[CapturedOutput]:
     for stream in (sys.stdout, sys.stderr):
         with contextlib.suppress(Exception):
             stream.flush()
-    try:
-        saved = [os.dup(1), os.dup(2)]
-    except OSError:  # no such descriptors (an embedding host): nothing to capture
-        yield captured
-        return
-    with tempfile.TemporaryFile() as sink:
-        os.dup2(sink.fileno(), 1)
-        os.dup2(sink.fileno(), 2)
+    # Signals wait until the descriptors are back: an interrupt raised between the two
+    # dup2 calls that restore them left stderr pointing at the sink, and the run's last
+    # sentence was lost (found by the fuzzer: SIGINT while a PNG was read).
+    with deferred_signals():
         try:
+            saved = [os.dup(1), os.dup(2)]
+        except OSError:  # no such descriptors (an embedding host): nothing to capture
             yield captured
-        finally:
-            os.dup2(saved[0], 1)
-            os.dup2(saved[1], 2)
-            for fd in saved:
-                os.close(fd)
-            sink.seek(0)
-            captured.text = sink.read(4096).decode("utf-8", errors="replace")
+            return
+        with tempfile.TemporaryFile() as sink:
+            os.dup2(sink.fileno(), 1)
+            os.dup2(sink.fileno(), 2)
+            try:
+                yield captured
+            finally:
+                os.dup2(saved[0], 1)
+                os.dup2(saved[1], 2)
+                for fd in saved:
+                    os.close(fd)
+                sink.seek(0)
+                captured.text = sink.read(4096).decode("utf-8", errors="replace")
