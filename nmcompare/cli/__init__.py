@@ -23,11 +23,11 @@ from nmcompare.core.errors import UserError
 
 COMMANDS = ("render", "validate", "plan", "stress", "furnace", "bench", "report")
 PRELOAD = {
-    "render": ("nmcompare.assets.asset", "nmcompare.rendering.renderer",
+    "render": ("nmcompare.scene.config", "nmcompare.rendering.renderer",
                "nmcompare.present.render_files"),
     "validate": ("nmcompare.assets.library", "nmcompare.assets.asset",
                  "nmcompare.checks.validate", "nmcompare.present.validation"),
-    "plan": ("nmcompare.assets.asset", "nmcompare.rendering.plan"),
+    "plan": ("nmcompare.scene.config", "nmcompare.rendering.plan"),
     "stress": ("nmcompare.checks.stress",),
     "furnace": ("nmcompare.checks.furnace",),
     "bench": ("nmcompare.checks.bench",),

@@ -31,19 +31,20 @@ class Parser(argparse.ArgumentParser):
         )
 
 
-def whole(flag: str, what: str, low: int, high: int, below: str = "out of range"):
-    """A type for argparse: a whole number from `low` to `high` of `what`; `below` says
-    what a smaller value is."""
+def whole(flag: str, what: str, low: int, high, below: str = "out of range"):
+    """A type for argparse: a whole number from `low` to `high` of `what` (`high` may be a
+    function, asked only when the flag is given); `below` says what a smaller value is."""
 
     def parse(text: str) -> int:
-        use = f"use a whole number of {what} from {low} to {high}"
+        top = high() if callable(high) else high
+        use = f"use a whole number of {what} from {low} to {top}"
         try:
             value = int(text.strip(), 10)
         except ValueError:
             raise argparse.ArgumentTypeError(
                 f"{flag} {cut(repr(text), 40)} is not a whole number; {use}."
             ) from None
-        if not low <= value <= high:
+        if not low <= value <= top:
             why = below if value < low else "out of range"
             raise argparse.ArgumentTypeError(f"{flag} {cut(value, 40)} is {why}; {use}.")
         return value

@@ -12,14 +12,32 @@ import math
 import shutil
 from pathlib import Path
 
-from rich.console import Console
-
 from nmcompare.cli.arguments import whole
 from nmcompare.core.errors import UserError, cut
 
-console = Console(stderr=True, highlight=False)
+
+class LazyConsole:
+    """A rich Console made on first use: importing rich costs more than `nmcompare --help`
+    needs, and a command that fails on its arguments prints one line."""
+
+    def __init__(self, **options):
+        self.options = options
+        self.made = None
+
+    def __getattr__(self, name):
+        if self.made is None:
+            from rich.console import Console
+
+            options = dict(self.options)
+            if options.pop("wide", False):
+                options["width"] = max(120, shutil.get_terminal_size().columns)
+            self.made = Console(**options)
+        return getattr(self.made, name)
+
+
+console = LazyConsole(stderr=True, highlight=False)
 # Tables are read in logs too: never narrower than they need, even when not on a terminal.
-out_console = Console(highlight=False, width=max(120, shutil.get_terminal_size().columns))
+out_console = LazyConsole(highlight=False, wide=True)
 
 PLAN_OPTION = {
     "choices": ("auto", "full"),
@@ -78,6 +96,20 @@ def check_tolerance(tolerance: float) -> None:
         )
 
 
+def load_scene(args):
+    """The command's scene: a YAML file or a packaged scene's name, or a mesh file (then
+    with the asset flags); the asset modules load only for a mesh file."""
+    from nmcompare.io.materials import ASSET_SUFFIXES  # deferred: as the module says
+
+    if Path(args.config).suffix.lower() in ASSET_SUFFIXES:
+        from nmcompare.assets.asset import config_for_asset  # deferred: mesh files only
+
+        return config_for_asset(Path(args.config), options_from(args))
+    from nmcompare.scene.config import load_config  # deferred: the schema imports pydantic
+
+    return load_config(args.config)
+
+
 def check_spp(spp) -> None:
     """`--spp`: a whole number of samples per pixel in 1..MAX_SPP."""
     from nmcompare.scene.config import MAX_SPP  # deferred: the schema imports pydantic
@@ -90,10 +122,15 @@ def check_spp(spp) -> None:
 
 
 def spp_type():
-    """`--spp`'s type: a whole number of samples per pixel in 1..MAX_SPP."""
-    from nmcompare.scene.config import MAX_SPP  # deferred: the schema imports pydantic
+    """`--spp`'s type: a whole number of samples per pixel in 1..MAX_SPP (the schema, and
+    pydantic with it, is imported only when --spp is given)."""
 
-    return whole("--spp", "samples per pixel", 1, MAX_SPP)
+    def most() -> int:
+        from nmcompare.scene.config import MAX_SPP  # deferred: the schema imports pydantic
+
+        return MAX_SPP
+
+    return whole("--spp", "samples per pixel", 1, most)
 
 
 def add_command(sub, name: str, run, help: str, description: str, paths: bool = False):
@@ -147,10 +184,21 @@ def options_from(args):
     from nmcompare.assets.asset import AssetOptions  # deferred: only mesh files need it
     from nmcompare.checks.validate import DEFAULT_TOLERANCE  # deferred: as above
 
+    renderers = getattr(args, "renderer", None)
     return AssetOptions(
         views=getattr(args, "views", None),
         tangents=getattr(args, "tangents", None),
         normal_convention=getattr(args, "normal_convention", None),
         tolerance=getattr(args, "tolerance", DEFAULT_TOLERANCE),
         size=getattr(args, "size", AssetOptions.size),
+        renderers=() if renderers is None else parse_renderers(renderers),
+        renderer_tolerance=getattr(args, "renderer_tolerance", None)
+        or AssetOptions.renderer_tolerance,
     )
+
+
+def parse_renderers(text: str) -> tuple[str, ...]:
+    """`--renderer a,b`: renderers of the compatibility table, each once."""
+    from nmcompare.checks.compat import parse_renderers as parse  # deferred: as above
+
+    return parse(text)
