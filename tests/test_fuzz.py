@@ -167,12 +167,13 @@ def test_the_hostile_seeds_are_valid_and_every_kind_is_drawn(tmp_path):
     assert {"render", "validate", "report", "cache"} <= kinds
     assert sum(c.get("placement") is not None for c in drawn) > 20
     assert sum(bool(c.get("signal")) for c in drawn) > 20
+    assert {c["gltf"][0] for c in drawn if c.get("gltf")} == set(fuzz.gltf_cases.FAMILIES)
 
 
 def test_a_case_is_rebuilt_byte_for_byte_from_its_description():
     seeds = fuzz.make_seeds()
     rng = fuzz.random.Random(7)
-    for index in range(40):
+    for index in range(300):  # every kind: scene, glTF, report, cache, placements, signals
         case = fuzz.draw_case(rng, index)
         assert fuzz.build_case(case, seeds) == fuzz.build_case(case, seeds)
 

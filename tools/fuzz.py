@@ -14,7 +14,9 @@ How:
   the output folder onto a victim file, link loops, FIFOs, folders and devices where files
   go, read-only and full output folders, what a killed run left), bench cache entries
   (through the cache API, and rarely through `bench`), `report` on every kind of output
-  mutated field by field, and signals at named points or random moments of a run.
+  mutated field by field, and signals at named points or random moments of a run; and the
+  glTF reader's own field-level families (tools/fuzz_gltf.py: node graphs, accessors,
+  images, materials, extensions, buffers, deep JSON), validated or rendered.
 - A worker process imports nmcompare once and runs many cases in-process through
   `nmcompare.cli.main(argv)`; the parent enforces a per-case timeout and restarts the worker
   when it dies or hangs (faulthandler writes the stack it died or hung in).
@@ -396,12 +398,10 @@ def _png_mutate(data: bytes, rng: random.Random) -> tuple[bytes, str]:
     return bytes(out), what
 
 
-_GLTF_MUTATOR = hostile.gltf_mutator()  # tools/fuzz_gltf.py's generators, when it exists
+gltf_cases = _load_tool("fuzz_gltf")  # field-level glTF generators: make(family, seed)
 
 
 def _gltf_json_mutate(doc: dict, rng: random.Random) -> str:
-    if _GLTF_MUTATOR is not None and rng.random() < 0.5:  # field-level glTF generators
-        return "gltf generator: " + str(_GLTF_MUTATOR(doc, rng))
     extremes = [*EXTREMES, float("inf"), -1, 2**53, 1e20, "data:,", "missing.bin", {"uri": 1}]
     keys = ["count", "byteLength", "byteOffset", "byteStride", "componentType", "buffer"]
     paths = [p for p, _ in _paths(doc) if p[-1] in keys]
@@ -459,13 +459,21 @@ def draw_case(rng: random.Random, index: int) -> dict:
     """A case description: seeds, command, mutations (each with its own seed), and where
     drawn a file-system placement and a signal (tools/fuzz_hostile.py)."""
     roll = rng.random()
-    if roll < 0.12:
+    if roll < 0.10:
         return _draw_report_case(rng, index)
-    if roll < 0.22:
+    if roll < 0.18:
         return _draw_cache_case(rng, index, "cache")
-    if roll < 0.225:
+    if roll < 0.185:
         return _draw_cache_case(rng, index, "bench")
-    case = _draw_scene_case(rng, index)
+    if roll < 0.30:  # tools/fuzz_gltf.py: node graphs, accessors, images, materials, ...
+        case = {
+            "id": index,
+            "command": "validate" if rng.random() < 0.5 else "render",
+            "gltf": [rng.choice(gltf_cases.FAMILIES), rng.randrange(2**32)],
+            "mutations": [],
+        }
+    else:
+        case = _draw_scene_case(rng, index)
     if rng.random() < 0.15:
         case["placement"] = rng.randrange(2**32)
     if rng.random() < 0.1:
@@ -537,7 +545,9 @@ def _draw_scene_case(rng: random.Random, index: int) -> dict:
 
 def build_case(case: dict, seeds: dict) -> tuple[dict[str, bytes], list[str], list[str]]:
     """(files by name, argv, what each mutation did) of a case description."""
-    if case["command"] == "report":
+    if case.get("gltf"):
+        files, argv, notes = _build_gltf_case(case)
+    elif case["command"] == "report":
         files, argv, notes = _build_report_case(case, seeds)
     elif case["command"] in ("cache", "bench"):
         files, argv, notes = _build_cache_case(case)
@@ -554,6 +564,22 @@ def build_case(case: dict, seeds: dict) -> tuple[dict[str, bytes], list[str], li
     if case.get("signal"):
         notes.append(f"signal: {case['signal']}")
     return files, argv, notes
+
+
+def _build_gltf_case(case: dict):
+    """One case of tools/fuzz_gltf.py's families: the asset validated on its own at one
+    view, or rendered as a scene's mesh with its own materials."""
+    family, seed = case["gltf"]
+    files, notes = gltf_cases.make(family, seed)
+    files = dict(files)
+    asset = gltf_cases.asset_name(files)
+    notes = [f"gltf {family} {seed}: {'; '.join(notes)}"]
+    if case["command"] == "validate":
+        return files, ["validate", asset, "--out", "out", "--size", "16", "--views", "1"], notes
+    scene = base_scene("glb", "list", "none")
+    scene["objects"][0].update(mesh=asset, normal_map="material", albedo="material")
+    files["scene.yaml"] = json.dumps(scene).encode()
+    return files, ["render", "scene.yaml", "--out", "out"], notes
 
 
 def _build_report_case(case: dict, seeds: dict):

@@ -14,13 +14,12 @@
   the commit) or after a random delay.
 
 A case stays a description rebuilt exactly from its seeds (`Special` marks a file-system
-entry that is not a plain file). The glTF generators of tools/fuzz_gltf.py (when that
-file exists) are reached through `gltf_mutator` (see tools/fuzz.py `_gltf_json_mutate`).
+entry that is not a plain file). The glTF reader's field-level generators live in
+tools/fuzz_gltf.py (`make(family, seed)`), drawn by tools/fuzz.py as cases of their own.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import io
 import json
 import os
@@ -161,6 +160,7 @@ def cache_entry(rng_seeds: list[int], parts=PARTS, shape=SHAPE) -> bytes:
     are given (a miss must say why, never raise, abort or allocate what a header claims)."""
     from_fuzz = _fuzz()
     image = np.full(shape, 0.25, np.float32)
+    parts = json.loads(json.dumps(parts))  # a copy: mutations must not reach PARTS itself
     meta = {"spp": 4096, "rmse": 0.001, "predicted_rmse": 0.001, "format": 2, "parts": parts}
     members = {"image.npy": npy(image), "meta.npy": npy(np.array(json.dumps(meta)))}
     whole_bytes = []
@@ -201,8 +201,8 @@ def cache_entry(rng_seeds: list[int], parts=PARTS, shape=SHAPE) -> bytes:
     buffer = io.BytesIO()
     compression = zipfile.ZIP_STORED
     with zipfile.ZipFile(buffer, "w", compression) as archive:
-        for name, data in members.items():
-            archive.writestr(name, data)
+        for name, data in members.items():  # a fixed date: a case is rebuilt byte for byte
+            archive.writestr(zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0)), data)
     data = buffer.getvalue()
     for rng in whole_bytes:
         data, _ = _fuzz()._bytes_mutate(data, rng)
@@ -493,30 +493,6 @@ def ignore_stray_signals() -> None:
 
 def interrupted_code(code, spec) -> bool:
     return spec is not None and code == 128 + getattr(signal, spec["name"])
-
-
-# ------------------------------------------------------------------------ glTF generators
-
-
-def gltf_mutator():
-    """`mutate(doc: dict, rng) -> str` from tools/fuzz_gltf.py when that file exists (the
-    glTF reader's own field-level generators), else None.
-
-    HOOK: tools/fuzz_gltf.py is written alongside the glTF reader's fixes. Expected API:
-    `mutate_gltf(doc, rng) -> str` (edits the JSON document in place, returns what it did);
-    an optional `GENERATORS` list of such functions is used the same way."""
-    path = TOOLS / "fuzz_gltf.py"
-    if not path.is_file():
-        return None
-    spec = importlib.util.spec_from_file_location("nmcompare_fuzz_gltf", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    if hasattr(module, "mutate_gltf"):
-        return module.mutate_gltf
-    generators = getattr(module, "GENERATORS", None)
-    if generators:
-        return lambda doc, rng: rng.choice(generators)(doc, rng)
-    return None
 
 
 FUZZ = None
