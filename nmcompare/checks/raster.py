@@ -404,8 +404,9 @@ void main() {
 LOOKUP_GLSL = _FRAGMENT_SHADER[
     _FRAGMENT_SHADER.index("// Integer repeat") : _FRAGMENT_SHADER.index("void main() {")
 ]
-"""GLSL `wrap` and `lookup(tex, st)` of the fragment shader above (Mitsuba's bitmap lookup,
-Dr.Jit's texture arithmetic with repeat wrap, by texelFetch; the program needs an `int
+"""GLSL `wrap`, `fetch` and `lookup(tex, size, st)` of the fragment shader above (Mitsuba's
+bitmap lookup, Dr.Jit's texture arithmetic with repeat wrap, by texelFetch; `size` is the
+image's (width, height, fold row length) of `fold_texels`; the program needs an `int
 filter_mode` uniform, 0 nearest, 1 bilinear), for other shaders that must fetch exactly
 what Mitsuba fetches (`uv_raster`)."""
 

@@ -48,7 +48,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from nmcompare.checks.raster import LOOKUP_GLSL, RasterObject, gl_context
+from nmcompare.checks.raster import (
+    LOOKUP_GLSL,
+    RasterObject,
+    fold_texels,
+    gl_context,
+    max_texture_size,
+)
 from nmcompare.checks.validate import uv_islands
 from nmcompare.core.conventions import uv_to_mitsuba
 
@@ -164,6 +170,7 @@ void main() {
 _FRAGMENT_SHADER = """
 #version 330 core
 uniform sampler2D normal_tex;
+uniform ivec3 normal_size;  // width, height, fold row length (raster.fold_texels; 0: none)
 uniform int filter_mode;  // 0 nearest, 1 bilinear
 
 in vec3 v_N;
@@ -185,7 +192,7 @@ void main() {
     float s = v_sign >= 0.0 ? 1.0 : -1.0;
     vec3 B = s * cross(N, T);
     mat3 TBN = mat3(T, B, N);
-    vec3 n_ts = normalize(lookup(normal_tex, v_st) * 2.0 - 1.0);
+    vec3 n_ts = normalize(lookup(normal_tex, normal_size, v_st) * 2.0 - 1.0);
     out_normal = vec4(normalize(TBN * n_ts), v_face + 1.0);
     out_texel = vec4(n_ts, 0.0);
     out_bary = v_bary;
@@ -375,13 +382,15 @@ def rasterize_uv(
     owned = []
     grid: dict[str, list[np.ndarray]] = {k: [] for k in _FIELDS}
     try:
-        tex = ctx.texture((width, height), 3, data=texels, dtype="f4")
+        stored, row = fold_texels(texels, max_texture_size(ctx))  # a side over GL's limit
+        tex = ctx.texture((stored.shape[1], stored.shape[0]), 3, data=stored, dtype="f4")
         owned.append(tex)
         tex.filter = (moderngl.NEAREST, moderngl.NEAREST)  # unused: texelFetch
         tex.use(location=0)
         filter_mode = 0 if obj.filter == "nearest" else 1
         for prog in (tri_prog, point_prog):
             prog["normal_tex"].value = 0
+            prog["normal_size"].value = (width, height, row)
             prog["filter_mode"].value = filter_mode
         size = (TILE, TILE)
         targets = [

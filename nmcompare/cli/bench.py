@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> None:
     start = time.perf_counter()
     with outputs.output_lock(out_dir), outputs.OutputSet(out_dir) as outs:
         args.outputs = outs
-        with RichProgress(console) as progress:
+        with RichProgress(console.get()) as progress:
             result = bench.run_bench(
                 cfg, mode_list, plans, args.quick, args.seeds, cache, progress, objects=objects
             )

@@ -24,7 +24,9 @@ class LazyConsole:
         self.options = options
         self.made = None
 
-    def __getattr__(self, name):
+    def get(self):
+        """The Console itself: what rich's Progress and Live need (they use it as a context
+        manager, which attribute lookup cannot forward: `with` looks dunders up on the type)."""
         if self.made is None:
             from rich.console import Console
 
@@ -32,7 +34,10 @@ class LazyConsole:
             if options.pop("wide", False):
                 options["width"] = max(120, shutil.get_terminal_size().columns)
             self.made = Console(**options)
-        return getattr(self.made, name)
+        return self.made
+
+    def __getattr__(self, name):
+        return getattr(self.get(), name)
 
 
 console = LazyConsole(stderr=True, highlight=False)
