@@ -241,9 +241,10 @@ def test_a_stale_lock_and_temporaries_are_removed_with_a_note(tiny, tmp_path, ca
     out = tmp_path / "out"
     out.mkdir()
     (out / LOCK_NAME).write_text("4194303\n")  # above pid_max's default: no such process
-    (out / ".test.abcd.exr.tmp").write_bytes(b"half an exr")
+    (out / ".test.abcd1234.exr.tmp").write_bytes(b"half an exr")  # as OutputSet names them
     (out / ".nmcompare-staging-4194303-x").mkdir()
     (out / "keep.txt").write_text("the user's")
+    (out / ".notes.tmp").write_text("the user's own hidden file")
     code, _, err = run_main(["render", tiny, "--out", out], capsys)
     assert code == 0, err
     notes = [line for line in err.splitlines() if line.startswith("nmcompare: note: removed")]
@@ -251,7 +252,12 @@ def test_a_stale_lock_and_temporaries_are_removed_with_a_note(tiny, tmp_path, ca
         "nmcompare: note: removed what an earlier run (process 4194303, no longer running) "
         f"left in '{out}': the lock, 1 staging folder, 1 temporary file."
     ]
-    assert sorted(p.name for p in out.iterdir()) == ["keep.txt", "test.exr", "test.png"]
+    assert sorted(p.name for p in out.iterdir()) == [
+        ".notes.tmp",
+        "keep.txt",
+        "test.exr",
+        "test.png",
+    ]
 
 
 # --- 2. every path read: link loops, FIFOs, devices and folders, before any blocking call ---

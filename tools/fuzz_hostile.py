@@ -87,7 +87,7 @@ def placement(files: dict, rng: random.Random, command: str, inputs: list[str]) 
     if kind == "stale":
         files["out/.nmcompare.lock"] = f"{DEAD_PID}\n".encode()
         files[f"out/.nmcompare-staging-{DEAD_PID}-ab12/x/part.json"] = b"{}"
-        files["out/.fz.ab12cd.exr.tmp"] = b"half an exr"
+        files["out/.fz.ab12cd34.exr.tmp"] = b"half an exr"
         return "placement: a killed run's lock, staging folder and temporary"
     target = rng.choice(outputs + [name for name in inputs if name in files] * 2)
     if kind == "link-out":

@@ -34,6 +34,7 @@ import contextlib
 import errno
 import fcntl
 import os
+import re
 import shutil
 import stat
 import sys
@@ -239,9 +240,13 @@ def _read_holder(fd: int) -> str:
     return text if text.isdigit() else ""
 
 
+TEMPORARY = re.compile(r"\..+\.[a-z0-9_]{8}(\.[^.]+)?\.tmp")
+"""`OutputSet.stage`'s temporaries: `.<stem>.` + mkstemp's 8 characters + `<suffix>.tmp`."""
+
+
 def is_temporary(name: str) -> bool:
-    """Whether `name` is one of `OutputSet.stage`'s temporaries (`.<stem>.XXXX<suffix>.tmp`)."""
-    return name.startswith(".") and name.endswith(".tmp")
+    """Whether `name` is one of `OutputSet.stage`'s temporaries (not a user's own file)."""
+    return TEMPORARY.fullmatch(name) is not None
 
 
 def clean_leftovers(out_dir: Path) -> list[str]:
