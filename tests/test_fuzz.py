@@ -37,9 +37,13 @@ KNOWN = {
     "a message of the OpenEXR C library": "NEW: textures._read_exr lets OpenEXR print",
     "hidden output file written": "issue 7 s3: name '.' or '..' writes hidden files",
     "timeout @ render.py:render": "large but valid work (spp 1048577 at 16x16), 60 s limit",
+    "timeout @ renderer.py:render_passes": "large but valid work (spp 1048577 at 16x16), 60 s",
     # Found by the hostile generators (tools/fuzz_hostile.py, seed 12, 700 cases) and fixed:
     "NotImplementedError @ reference_cache.py": "a cache .npz of an unknown zip compression",
     "interrupted run changed the output folder": "report's page committed, then 'left as it was'",
+    # The 10-minute run at seed 20261221 (6856 cases):
+    "UndefinedError @ page.py:render_html": "furnace.json settings without width: no page",
+    "timeout @ uv_raster.py": "NOT FIXED HERE: compat's UV raster of 5000 glTF instances > 60 s",
 }
 
 

@@ -569,6 +569,22 @@ def test_a_layer_missing_a_channel_is_left_out_with_a_note(rendered, tmp_path, c
     assert '"key":"tbn"' in html and '"key":"flat"' not in html
 
 
+def test_json_outputs_missing_what_the_page_shows_are_one_sentence(tmp_path, capsys):
+    """Before: a furnace.json whose settings lacked `width` was a jinja2 UndefinedError and
+    no page (found by the fuzzer: one byte removed)."""
+    furnace = {"rows": [], "quick": True, "ok": True, "problems": [], "t": 4.0, "seconds": 1.0,
+               "settings": {"spp": 4, "seeds": 16}}  # fmt: skip
+    (tmp_path / "furnace.json").write_text(json.dumps(furnace))
+    code, _, err = run_main(["report", tmp_path], capsys)
+    assert code == 2 and "furnace.json is not a readable nmcompare output (lacks 'width')" in (
+        one_error(err)
+    )
+    furnace["settings"]["width"] = 32
+    (tmp_path / "furnace.json").write_text(json.dumps(furnace))
+    code, _, err = run_main(["report", tmp_path], capsys)
+    assert code == 0, err
+
+
 def test_script_json_escapes_every_angle_bracket_and_ampersand():
     text = page.script_json({"label": "</script><!--<script>&x"})
     assert "<" not in text and ">" not in text and "&" not in text

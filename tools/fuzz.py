@@ -765,7 +765,8 @@ def run_one(folder: Path, argv: list[str], command: str, case: dict | None = Non
     if command == "cache":
         return _run_cache(folder)
     if command == "bench":
-        hostile.prepare_bench(folder, case)
+        with contextlib.suppress(Exception):  # a scene the placement spoilt: bench says why
+            hostile.prepare_bench(folder, case)
     before = _tree_hashes(folder)
     err_file = tempfile.TemporaryFile()
     saved = os.dup(1), os.dup(2)

@@ -142,7 +142,7 @@ def output_lock(out_dir: Path) -> Iterator[None]:
     out_dir = Path(out_dir)
     path = out_dir / LOCK_NAME
     while True:
-        fd, created = _open_lock(path, out_dir)
+        fd, created = _open_lock(path)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -164,7 +164,10 @@ def output_lock(out_dir: Path) -> Iterator[None]:
                 break
         os.close(fd)
     try:
-        dead = None if created else (_read_holder(fd) or "unknown")
+        # A lock file we did not make whose flock we got: its maker is gone (an empty one
+        # may be a run that has just made it and not yet locked it: that run is refused).
+        dead = None if created else _read_holder(fd)
+        dead = dead if dead and not _alive(int(dead)) else None
         try:
             os.ftruncate(fd, 0)
             os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
@@ -173,7 +176,7 @@ def output_lock(out_dir: Path) -> Iterator[None]:
         removed = clean_leftovers(out_dir)
         if dead is not None or removed:
             what = ", ".join(["the lock", *removed] if dead is not None else removed)
-            whose = f"process {dead}" if dead != "unknown" else "a process"
+            whose = f"process {dead}" if dead is not None else "a process"
             note(
                 f"removed what an earlier run ({whose}, no longer running) left in "
                 f"'{out_dir}': {what}."
@@ -186,7 +189,7 @@ def output_lock(out_dir: Path) -> Iterator[None]:
             os.close(fd)
 
 
-def _open_lock(path: Path, out_dir: Path) -> tuple[int, bool]:
+def _open_lock(path: Path) -> tuple[int, bool]:
     """(descriptor, created) of the lock file, opened read-write, never through a link."""
     flags = os.O_RDWR | NOFOLLOW | CLOEXEC
     while True:
@@ -229,6 +232,16 @@ def _lock_problem(path: Path, code: int | None, what: str | None) -> UserError:
         f"'{path}' is {what} where nmcompare keeps its lock file{extra}; remove it or choose "
         "another --out."
     )
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except PermissionError:  # another user's process
+        return True
+    except (OSError, OverflowError, ValueError):  # none by that number
+        return False
+    return True
 
 
 def _read_holder(fd: int) -> str:

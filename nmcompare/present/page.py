@@ -503,7 +503,7 @@ def furnace_section(path: Path) -> dict:
             "quick": bool(data["quick"]),
             "ok": bool(data["ok"]),
             "problems": list(data["problems"]),
-            "settings": dict(data["settings"]),
+            "settings": {k: str(data["settings"][k]) for k in ("width", "spp", "seeds")},
             "t": fmt(float(data["t"])),
             "seconds": fmt(float(data["seconds"])),
             "rows": rows,
