@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> None:
     start = time.perf_counter()
     with outputs.output_lock(out_dir), outputs.OutputSet(out_dir) as outs:
         args.outputs = outs
-        with RichProgress(console.get()) as progress:
+        with RichProgress(console) as progress:
             result = bench.run_bench(
                 cfg, mode_list, plans, args.quick, args.seeds, cache, progress, objects=objects
             )
@@ -169,7 +169,7 @@ class RichProgress:
             TimeElapsedColumn(),
             TextColumn("left"),
             TimeRemainingColumn(),
-            console=console,
+            console=console.real() if hasattr(console, "real") else console,
             transient=True,
         )
         self.task = self.bar.add_task("bench", total=0)

@@ -24,9 +24,8 @@ class LazyConsole:
         self.options = options
         self.made = None
 
-    def get(self):
-        """The Console itself: what rich's Progress and Live need (they use it as a context
-        manager, which attribute lookup cannot forward: `with` looks dunders up on the type)."""
+    def real(self):
+        """The rich Console itself (what rich's own classes need)."""
         if self.made is None:
             from rich.console import Console
 
@@ -37,7 +36,7 @@ class LazyConsole:
         return self.made
 
     def __getattr__(self, name):
-        return getattr(self.get(), name)
+        return getattr(self.real(), name)
 
 
 console = LazyConsole(stderr=True, highlight=False)
@@ -162,7 +161,7 @@ def add_asset_arguments(parser, views: bool) -> None:
     if views:
         parser.add_argument(
             "--views",
-            type=whole("--views", "views", 1, 1000),
+            type=whole("--views", "views (0: none)", 0, 1000),
             help="mesh files: number of views (default 14: the 8 diagonals, then the 6 axes)",
         )
     from nmcompare.core.tangents import METHODS  # deferred: numpy, only for the help text
@@ -182,6 +181,12 @@ def add_asset_arguments(parser, views: bool) -> None:
         default=256,
         help="mesh files: pixels per side (default 256)",
     )
+    parser.add_argument(
+        "--material",
+        default="principled",
+        help="mesh files: principled (the file's metallic-roughness materials and emission) "
+        "or diffuse (the albedo alone, the lab's look) (default: principled)",
+    )
 
 
 def options_from(args):
@@ -196,6 +201,7 @@ def options_from(args):
         normal_convention=getattr(args, "normal_convention", None),
         tolerance=getattr(args, "tolerance", DEFAULT_TOLERANCE),
         size=getattr(args, "size", AssetOptions.size),
+        material=getattr(args, "material", AssetOptions.material),
         renderers=() if renderers is None else parse_renderers(renderers),
         renderer_tolerance=getattr(args, "renderer_tolerance", None)
         or AssetOptions.renderer_tolerance,

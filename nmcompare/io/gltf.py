@@ -438,7 +438,9 @@ class _Attributes:
 def _view_bytes(doc: dict, bufs: list[Buffer], value, where: str) -> bytes:
     """The whole bufferView `value` (an image, a Draco mesh) that `where` names."""
     vi = J.index(value, f"{where}.bufferView", doc, "bufferViews")
-    length = J.integer(J.item(doc, "bufferViews", vi).get("byteLength"), f"bufferViews[{vi}]")
+    length = J.integer(
+        J.item(doc, "bufferViews", vi).get("byteLength"), f"bufferViews[{vi}].byteLength"
+    )
     view = {"bufferView": vi}
     return _view_elements(doc, bufs, view, where, "u1", 1, length).tobytes()
 
@@ -546,7 +548,7 @@ def _world_linear(part: Part) -> tuple[np.ndarray, float]:
 
 
 def _read_parts(doc: dict, bufs: list[Buffer], parts: list[Part]) -> RawMesh:
-    pos, nrm, hasn, uvs, hasuv, tan, faces, origin = [], [], [], [], [], [], [], []
+    pos, nrm, hasn, uvs, hasuv, tan, hast, faces, origin = [], [], [], [], [], [], [], [], []
     part_index, part_info, seen_labels = [], [], set()
     gap = None
     offset = 0
@@ -609,8 +611,10 @@ def _read_parts(doc: dict, bufs: list[Buffer], parts: list[Part]) -> RawMesh:
             if t.shape[1] != 4:
                 raise BadFile(f"{label}.attributes.TANGENT is not VEC4")
             tan.append(transformed_tangents(t, part.world))
+            hast.append(np.ones(nv, bool))
         else:
-            tan.append(None)
+            tan.append(np.tile([1.0, 0.0, 0.0, 1.0], (nv, 1)))
+            hast.append(np.zeros(nv, bool))
             if "TANGENT" in attrs:
                 gap = gap or (
                     f"a TANGENT on {label} that does not follow its UVs ({ref.where} has a "
@@ -638,7 +642,10 @@ def _read_parts(doc: dict, bufs: list[Buffer], parts: list[Part]) -> RawMesh:
             "no TANGENT", np.zeros(0, np.int64), describe,
         )  # fmt: skip
     has_uv = np.concatenate(hasuv)
-    tangents = None if gap else np.concatenate(tan)
+    has_tangent = np.concatenate(hast)
+    # Parts without TANGENT keep (1, 0, 0, 1) rows, marked in `has_tangent`: a file of parts
+    # with and without it gives each part what it has.
+    tangents = np.concatenate(tan) if has_tangent.any() else None
     return RawMesh(
         positions=np.concatenate(pos),
         normals=np.concatenate(nrm),
@@ -652,6 +659,7 @@ def _read_parts(doc: dict, bufs: list[Buffer], parts: list[Part]) -> RawMesh:
         describe=describe,
         part=np.concatenate(part_index),
         part_info=tuple(part_info),
+        has_tangent=None if has_tangent.all() else has_tangent,
     )
 
 
@@ -672,9 +680,9 @@ def gltf_parts(doc: dict) -> list[PartMaterial]:
         shown = part.label if part.label not in seen else f"{part.label} (instance {k})"
         seen.add(part.label)
         has_tangents = _supplies_tangents(part)
-        if part.material is None:
+        if part.material is None:  # the spec's default material: white, metallic 1, roughness 1
             fields = (k, shown, "(none)", GLTF_DEFAULT_ALBEDO, False, False, 1.0)
-            out.append(PartMaterial(*fields, "opengl", has_tangents))
+            out.append(PartMaterial(*fields, "opengl", has_tangents, metallic=1.0))
             continue
         m = part.material
         where = f"materials[{m}]"
@@ -704,12 +712,85 @@ def gltf_parts(doc: dict) -> list[PartMaterial]:
         name = material.get("name", where)
         name = name if isinstance(name, str) else where
         fields = (k, shown, name, factor, base is not None, normal is not None, scale)
-        out.append(PartMaterial(*fields, "opengl", has_tangents))
+        rest = _metallic_roughness(doc, material, pbr, where)
+        out.append(PartMaterial(*fields, "opengl", has_tangents, **rest))
     return out
 
 
+def _metallic_roughness(doc: dict, material: dict, pbr: dict, where: str) -> dict:
+    """The rest of a glTF material as `PartMaterial` fields: metallicFactor and
+    roughnessFactor (default 1, spec section 3.9.2) and whether metallicRoughnessTexture
+    multiplies them; emissiveFactor (default black) times KHR_materials_emissive_strength's
+    emissiveStrength (default 1), and whether emissiveTexture multiplies it; whether an
+    occlusionTexture is there (not applied: `nmcompare.modes.material` says why)."""
+    at = f"{where}.pbrMetallicRoughness"
+
+    def unit(value, path):
+        return J.number(value, path, 0.0, 1.0)
+
+    emissive = J.field(
+        material, "emissiveFactor", where, lambda v, p: J.numbers(v, p, 3), [0.0, 0.0, 0.0]
+    )
+    if not all(0 <= c <= 1 for c in emissive):
+        raise BadMaterial(f"{where}.emissiveFactor is {emissive}, outside [0, 1]")
+    extensions = J.field(material, "extensions", where, J.obj, {})
+    strength = J.field(extensions, EMISSIVE_STRENGTH, f"{where}.extensions", J.obj, {})
+    strength = J.field(
+        strength,
+        "emissiveStrength",
+        f"{where}.extensions.{EMISSIVE_STRENGTH}",
+        lambda v, p: J.number(v, p, 0.0, MAX_EMISSIVE_STRENGTH),
+        1.0,
+    )
+    textured = _texture_ref(doc, pbr, "metallicRoughnessTexture", at) is not None
+    return {
+        "metallic": J.field(pbr, "metallicFactor", at, unit, 1.0),
+        "roughness": J.field(pbr, "roughnessFactor", at, unit, 1.0),
+        "metallic_texture": textured,
+        "roughness_texture": textured,
+        "emission": tuple(c * strength for c in emissive),
+        "emission_texture": _texture_ref(doc, material, "emissiveTexture", where) is not None,
+        "occlusion_texture": _texture_ref(doc, material, "occlusionTexture", where) is not None,
+    }
+
+
+EMISSIVE_STRENGTH = "KHR_materials_emissive_strength"
+MAX_EMISSIVE_STRENGTH = 1e6
+_MATERIAL_TEXTURES = {  # which -> (in pbrMetallicRoughness?, key)
+    "roughness": (True, "metallicRoughnessTexture"),
+    "metallic": (True, "metallicRoughnessTexture"),
+    "emission": (False, "emissiveTexture"),
+}
+
+
+def _material_texture(doc: dict, found: Part, which: str) -> tuple[TextureRef | None, str]:
+    """(the part's textureInfo for `which`, its key): the base colour and normal map from
+    the part, the metallic-roughness and emissive textures from its material, on the UV set
+    the mesh is read with (`Part.uv_ref`) or refused: another set would be looked up at the
+    wrong UVs."""
+    if which in ("albedo", "normal"):
+        key = "baseColorTexture" if which == "albedo" else "normalTexture"
+        return (found.base if which == "albedo" else found.normal), key
+    in_pbr, key = _MATERIAL_TEXTURES[which]
+    if found.material is None:
+        return None, key
+    where = f"materials[{found.material}]"
+    material = J.item(doc, "materials", found.material)
+    holder = J.field(material, "pbrMetallicRoughness", where, J.obj, {}) if in_pbr else material
+    ref = _texture_ref(doc, holder, key, f"{where}.pbrMetallicRoughness" if in_pbr else where)
+    uv_set = 0 if found.uv_ref is None else found.uv_ref.tex_coord
+    if ref is not None and ref.tex_coord != uv_set:
+        raise BadMaterial(
+            f"{ref.where} uses TEXCOORD_{ref.tex_coord} while the part's UVs are "
+            f"TEXCOORD_{uv_set}, and nmcompare reads one UV set per part; re-export it on one "
+            "UV set, or render with --material diffuse"
+        )
+    return ref, key
+
+
 def gltf_texture(path: Path, part: int, which: str, cache: dict):
-    """(file, label, blob, suffix, uv_map) of a part's `albedo` or `normal` image
+    """(file, label, blob, suffix, uv_map) of a part's `albedo`, `normal`, `roughness`,
+    `metallic` (both the metallicRoughnessTexture) or `emission` image
     (`TextureEntry`'s fields); `uv_map` is the texture's KHR_texture_transform relative
     to the one the mesh's UVs were read with (None when they agree)."""
     doc, glb_bin = cached(cache, ("gltf", str(path)), lambda: gltf_doc(path))
@@ -717,11 +798,10 @@ def gltf_texture(path: Path, part: int, which: str, cache: dict):
     if not 0 <= part < len(parts):
         raise BadMaterial(f"there is no part {part} (the file has {len(parts)})")
     found = parts[part]
-    ref = found.base if which == "albedo" else found.normal
-    key = "baseColorTexture" if which == "albedo" else "normalTexture"
+    ref, key = _material_texture(doc, found, which)
     if ref is None:
         raise BadMaterial(f"part {part} ({found.label}) has no {key}")
-    if which != "albedo":  # the textureInfo is checked whole, as `gltf_parts` reads it
+    if which == "normal":  # the textureInfo is checked whole, as `gltf_parts` reads it
         J.field(ref.info, "scale", ref.where, J.number, 1.0)
     try:
         uv_map = tt.relative(ref.transform, _mesh_uv_transform(found.uv_ref, found.label))

@@ -131,7 +131,11 @@ def texture_entry(
     except (BadMaterial, BadFile, Unsupported, OSError) as exc:
         raise _sentence(where, path, exc) from None
     if entry.uv_map is not None and not maps_uvs:
-        what = "base colour" if which == "albedo" else "normal map"
+        what = {
+            "albedo": "base colour",
+            "normal": "normal map",
+            "emission": "emissive texture",
+        }.get(which, "metallic-roughness texture")
         raise UserError(
             f"{_naming(where, path)}: the file is valid, but the {what} of part {part} has its "
             "own KHR_texture_transform, different from the one its mesh UVs are read with "
