@@ -7,8 +7,11 @@ import argparse
 import time
 from typing import TYPE_CHECKING
 
+from nmcompare.cli.arguments import MAX_SEEDS, whole
 from nmcompare.cli.common import add_command, add_modes_argument, console, out_console, parse_modes
 from nmcompare.core.errors import UserError
+
+TOO_FEW_SEEDS = "too few to estimate variance and bias"
 
 if TYPE_CHECKING:
     from rich.table import Table
@@ -28,7 +31,12 @@ def add_parser(sub) -> None:
     p.add_argument("--plans", default="auto,full", help="comma-separated plans (default: both)")
     p.add_argument("--quick", action="store_true", help="spp to 64, image at most 128 px")
     p.add_argument("--cache", help="reference cache folder (default: the user's cache dir)")
-    p.add_argument("--seeds", type=int, default=4, help="independent seeds per point (>= 4)")
+    p.add_argument(
+        "--seeds",
+        type=whole("--seeds", "seeds per point", 4, MAX_SEEDS, below=TOO_FEW_SEEDS),
+        default=4,
+        help=f"independent seeds per point (4 to {MAX_SEEDS})",
+    )
 
 
 def run(args: argparse.Namespace) -> None:

@@ -12,6 +12,7 @@ import math
 import shutil
 from pathlib import Path
 
+from nmcompare.cli.arguments import whole
 from nmcompare.core.errors import UserError, cut
 
 
@@ -124,6 +125,18 @@ def check_spp(spp) -> None:
         )
 
 
+def spp_type():
+    """`--spp`'s type: a whole number of samples per pixel in 1..MAX_SPP (the schema, and
+    pydantic with it, is imported only when --spp is given)."""
+
+    def most() -> int:
+        from nmcompare.scene.config import MAX_SPP  # deferred: the schema imports pydantic
+
+        return MAX_SPP
+
+    return whole("--spp", "samples per pixel", 1, most)
+
+
 def add_command(sub, name: str, run, help: str, description: str, paths: bool = False):
     """A subcommand taking a scene file (or, with `paths`, several) and an output folder."""
     p = sub.add_parser(name, help=help, description=description)
@@ -148,7 +161,7 @@ def add_asset_arguments(parser, views: bool) -> None:
     if views:
         parser.add_argument(
             "--views",
-            type=int,
+            type=whole("--views", "views (0: none)", 0, 1000),
             help="mesh files: number of views (default 14: the 8 diagonals, then the 6 axes); "
             "the first 4 are rendered as pictures, 0 writes no view pictures",
         )
@@ -164,7 +177,10 @@ def add_asset_arguments(parser, views: bool) -> None:
         help="OBJ files: opengl|directx for norm/map_Bump maps (default opengl)",
     )
     parser.add_argument(
-        "--size", type=int, default=256, help="mesh files: pixels per side (default 256)"
+        "--size",
+        type=whole("--size", "pixels per side", 1, 16384),
+        default=256,
+        help="mesh files: pixels per side (default 256)",
     )
     parser.add_argument(
         "--material",

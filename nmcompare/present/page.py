@@ -43,9 +43,10 @@ from nmcompare.assets.library import JSONL_NAME
 from nmcompare.assets.library import asset_id as library_id
 from nmcompare.core import budget
 from nmcompare.core.errors import UserError, cut
-from nmcompare.io import exr, outputs
+from nmcompare.io import exr, inputs, outputs
 from nmcompare.io.exr import stack
-from nmcompare.present import asset_page
+from nmcompare.present import asset_page, headers
+from nmcompare.present.headers import Notes
 
 PAGE_NAME = "index.html"
 MAX_SIDE = 256
@@ -56,6 +57,9 @@ PAGE_LIMIT_BYTES = 4 * 2**20
 that does not compress, which bounds any image of that size."""
 HALF_MAX = 65504.0
 SIG = 4  # significant digits of the figures in the tables
+MAX_JSON_BYTES = 256 * 2**20
+"""Largest bench.json, stress.json, furnace.json or assets.jsonl read (a full bench's JSON
+is well under 1 MiB)."""
 
 
 # ---------------------------------------------------------------- packing pixel data
@@ -116,9 +120,12 @@ def fmt(value) -> str:
 
 
 def num(value, src: str, path: str, mark: str = "") -> dict:
-    """A table cell that holds a figure: its text, and where it came from."""
+    """A table cell that holds a figure: its text, and where it came from; TypeError for a
+    value that is not a number (the caller names the file)."""
     if value is None:
         return {"text": mark or "-"}
+    if not isinstance(value, int | float):
+        raise TypeError(f"{path} = {cut(repr(value), 30)}, not a number")
     shown = {"<=": "≤ "}.get(mark, mark)
     return {
         "text": shown + fmt(value),
@@ -141,11 +148,19 @@ def bad_file(path: Path, what: str) -> UserError:
     )
 
 
+def read_text(path: Path) -> str:
+    """A JSON output's text: a regular file (never a FIFO's wait), at most MAX_JSON_BYTES."""
+    try:
+        return inputs.read_regular(path, limit=MAX_JSON_BYTES).decode("utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise bad_file(path, str(err)) from None
+
+
 def read_json(path: Path):
     try:
-        return json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, ValueError) as err:
-        raise bad_file(path, str(err)) from None
+        return json.loads(read_text(path))
+    except (ValueError, RecursionError) as err:
+        raise bad_file(path, str(err) or type(err).__name__) from None
 
 
 def read_exr(path: Path):
@@ -155,7 +170,11 @@ def read_exr(path: Path):
     import OpenEXR
 
     try:
-        with OpenEXR.File(str(path), header_only=True) as file:
+        inputs.check_regular(path)  # OpenEXR opens by name: a FIFO there would block it
+    except OSError as err:
+        raise bad_file(path, str(err)) from None
+    try:
+        with inputs.quiet(), OpenEXR.File(str(path), header_only=True) as file:
             header = file.header()  # a view that the file's closing empties: use it here
             (x0, y0), (x1, y1) = header["dataWindow"]
             pixels = (int(x1) - int(x0) + 1) * (int(y1) - int(y0) + 1)
@@ -170,52 +189,68 @@ def read_exr(path: Path):
             "of the folder."
         )
     try:
-        return exr.read_layers(path)
+        with inputs.quiet() as printed:  # OpenEXR's C library prints its own complaints
+            return exr.read_layers(path)
     except Exception as err:
-        raise bad_file(path, str(err) or type(err).__name__) from None
+        what = printed.first_line or str(err) or type(err).__name__
+        raise bad_file(path, what) from None
 
 
-def machine_of(meta: dict) -> dict | None:
-    """The `machine` header (JSON) of a render or validate EXR; None where not recorded."""
-    try:
-        found = json.loads(str(meta["machine"]))
-    except (KeyError, ValueError):
+def image_of(channels: dict, prefix: str, names: str, file: str, notes: Notes):
+    """(H, W, len(names)) float32 of the channels `prefix.<c>`, or None (and a note) when
+    one is missing or they differ in size (an EXR may subsample a channel)."""
+    found = [channels.get(f"{prefix}.{c}") for c in names]
+    if all(a is None for a in found):
         return None
-    return found if isinstance(found, dict) else None
+    shapes = {getattr(a, "shape", None) for a in found}
+    if None in shapes or len(shapes) != 1 or len(next(iter(shapes))) != 2:
+        why = f"lacks one of its channels {', '.join(names)} or they differ in size"
+        notes.skip(file, f"layer {prefix}", why, "the layer", header=False)
+        return None
+    return stack(channels, prefix, names).astype(np.float32)
 
 
-def versions_of(meta: dict) -> dict[str, str]:
-    return {k[len("version.") :]: str(v) for k, v in meta.items() if k.startswith("version.")}
+def machine_of(meta: dict, file: str, notes: Notes) -> dict | None:
+    """The `machine` header (JSON) of a render or validate EXR, its fields' types checked;
+    None where not recorded or malformed (with a note)."""
+    found = headers.json_value(meta, "machine", file, notes)
+    return headers.machine(found, file, "machine", notes)
 
 
-def render_section(path: Path) -> dict | None:
+def render_section(path: Path, notes: Notes) -> dict | None:
     channels, meta = read_exr(path)
     if not meta:  # no nmcompare header: some other EXR (a texture, say), not an output
         return None
-    modes = [m for m in str(meta.get("modes", "")).split(",") if m]
-    if not modes or any(f"{m}.R" not in channels for m in modes):
+    file = path.name
+    modes = headers.mode_names(headers.text(meta, "modes", file, notes), file, "modes", notes)
+    images = {m: image_of(channels, m, "RGB", file, notes) for m in modes}
+    images = {m: im for m, im in images.items() if im is not None}
+    if not images:
         raise bad_file(path, "no radiance layers named in its nmcompare.modes header")
-    h, w = channels[f"{modes[0]}.R"].shape
+    modes = list(images)
+    h, w = images[modes[0]].shape[:2]
     factor = downsample_factor(h, w)
-    layers = [layer(m, m, "radiance", stack(channels, m, "RGB"), factor) for m in modes]
+    layers = [layer(m, m, "radiance", images[m], factor) for m in modes]
     name = path.name[: -len(".exr")]
-    seconds = {m: float(meta.get(f"seconds.{m}", "nan")) for m in modes}
+    seconds = {m: headers.number(meta, f"seconds.{m}", file, notes) for m in modes}
     return {
         "id": "render-" + slug(name),
         "name": name,
         "file": path.name,
         "png": f"{name}.png" if (path.parent / f"{name}.png").is_file() else None,
-        "config_path": str(meta.get("config_path", "")),
-        "settings": {k: str(meta.get(k, "")) for k in ("spp", "seed", "max_depth", "variant")},
-        "plan": str(meta.get("plan", "")),
+        "config_path": headers.text(meta, "config_path", file, notes),
+        "settings": {
+            k: headers.text(meta, k, file, notes) for k in ("spp", "seed", "max_depth", "variant")
+        },
+        "plan": headers.text(meta, "plan", file, notes),
         "size": [int(w), int(h)],
         "factor": factor,
         "seconds": [
             {"mode": m, "cell": num(s, f"{path.name}#header", pointer(f"seconds.{m}"))}
             for m, s in seconds.items()
         ],
-        "versions": versions_of(meta),
-        "machine": machine_of(meta),
+        "versions": headers.versions(meta, file, notes),
+        "machine": machine_of(meta, file, notes),
         "viewer": {"id": "ab-" + slug(name), "layers": layers, "a": modes[0], "b": modes[-1]},
     }
 
@@ -223,15 +258,23 @@ def render_section(path: Path) -> dict | None:
 STAT_KEYS = ("pixels", "mean", "p95", "p99", "max", "over")
 
 
-def validate_section(path: Path) -> dict | None:
+def validate_section(path: Path, notes: Notes) -> dict | None:
     channels, meta = read_exr(path)
     if not meta:
         return None
     name = path.name[: -len(".validate.exr")]
     src = f"{path.name}#report"
+    section = "the file's section"
+    if "report" not in meta:
+        notes.skip(path.name, "report", "is missing", section)
+        return None
+    report = headers.json_value(meta, "report", path.name, notes, section)
+    if report is None:
+        return None
     try:
-        report = json.loads(meta["report"])
-        tolerance = float(report["tolerance_deg"])
+        tolerance = report["tolerance_deg"]
+        if isinstance(tolerance, bool) or not isinstance(tolerance, int | float):
+            raise TypeError(f"tolerance_deg = {cut(repr(tolerance), 30)}, not a number")
         modes = []
         for mode, r in report["modes"].items():
             base = ("modes", mode)
@@ -267,33 +310,39 @@ def validate_section(path: Path) -> dict | None:
                 ],
             }
         names = ["raster", *(m["mode"] for m in modes)]
-        h, w = channels["raster.normal.X"].shape
+        normals = {n: image_of(channels, f"{n}.normal", "XYZ", path.name, notes) for n in names}
+        if normals["raster"] is None:
+            raise KeyError("raster.normal")
+        h, w = normals["raster"].shape[:2]
         factor = downsample_factor(h, w)
         layers = [
-            layer(n, f"{n} normal", "normal", stack(channels, f"{n}.normal", "XYZ"), factor)
+            layer(n, f"{n} normal", "normal", normals[n], factor)
             for n in names
-            if f"{n}.normal.X" in channels
+            if normals[n] is not None and normals[n].shape[:2] == (h, w)
         ]
+        disagreeing = [str(m) for m in report.get("disagreeing", [])]
     except (KeyError, TypeError, ValueError, AttributeError) as err:
-        raise bad_file(path, f"its validation report lacks {err}") from None
+        what = f"lacks {err}" if isinstance(err, KeyError) else f"is malformed ({cut(err, 80)})"
+        notes.skip(path.name, "report", what, section)
+        return None
     return {
         "id": "validate-" + slug(name),
         "name": name,
         "file": path.name,
         "tolerance": tolerance,
-        "disagreeing": list(report.get("disagreeing", [])),
+        "disagreeing": disagreeing,
         "modes": modes,
         "shading": shading,
         "size": [int(w), int(h)],
         "factor": factor,
-        "config_path": str(meta.get("config_path", "")),
-        "versions": versions_of(meta),
-        "machine": machine_of(meta),
+        "config_path": headers.text(meta, "config_path", path.name, notes),
+        "versions": headers.versions(meta, path.name, notes),
+        "machine": machine_of(meta, path.name, notes),
         "viewer": {"id": "abn-" + slug(name), "layers": layers, "a": "raster", "b": names[-1]},
     }
 
 
-def bench_section(path: Path) -> dict:
+def bench_section(path: Path, notes: Notes) -> dict:
     data = read_json(path)
     src = path.name
     try:
@@ -338,8 +387,8 @@ def bench_section(path: Path) -> dict:
         scene = str(header["scene"])
         size = "x".join(str(s) for s in header["size"])
         spps = ", ".join(str(s) for s in header["spps"])
-        machine = dict(header.get("machine", {}))
-        versions = dict(header.get("versions", {}))
+        machine = headers.machine(header.get("machine"), src, "header.machine", notes)
+        versions = headers.versions(dict(header.get("versions", {})), src, notes, prefix="")
     except (KeyError, TypeError, ValueError, AttributeError) as err:
         raise bad_file(path, f"lacks {err}") from None
     return {
@@ -455,7 +504,7 @@ def furnace_section(path: Path) -> dict:
             "quick": bool(data["quick"]),
             "ok": bool(data["ok"]),
             "problems": list(data["problems"]),
-            "settings": dict(data["settings"]),
+            "settings": {k: str(data["settings"][k]) for k in ("width", "spp", "seeds")},
             "t": fmt(float(data["t"])),
             "seconds": fmt(float(data["seconds"])),
             "rows": rows,
@@ -475,27 +524,43 @@ def slug(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_-]+", "-", name)
 
 
+KNOWN_FILES = ("bench.json", "stress.json", "furnace.json", "assets.jsonl")
+
+
+def readable(path: Path) -> bool:
+    """Whether an output file is there to read: False when missing; a folder, FIFO,
+    device or link loop in its place is one sentence (checked by `stat`, never opened)."""
+    what = inputs.describe_path(path)
+    if what == "missing":
+        return False
+    if what is not None:
+        raise UserError(f"{path} is {what}, not an nmcompare output; move it out of the folder.")
+    return True
+
+
 def collect(folder: Path) -> dict:
     """Everything the page shows, as plain data (the template's only input)."""
+    notes = Notes()
     renders, validates = [], []
     for path in sorted(folder.glob("*.exr")):
+        if not readable(path):
+            continue  # a link that went away since the listing
         if path.name.endswith(VIEWS_SUFFIX):  # an asset's views: its section reads them
             continue
         if path.name.endswith(".validate.exr"):
-            validates.append(validate_section(path))
+            validates.append(validate_section(path, notes))
         else:
-            renders.append(render_section(path))
+            renders.append(render_section(path, notes))
     renders, validates = [r for r in renders if r], [v for v in validates if v]
-    bench = bench_section(folder / "bench.json") if (folder / "bench.json").is_file() else None
-    stress = stress_section(folder / "stress.json") if (folder / "stress.json").is_file() else None
-    furnace = (
-        furnace_section(folder / "furnace.json") if (folder / "furnace.json").is_file() else None
-    )
-    assets = (
-        library_section(folder / "assets.jsonl") if (folder / "assets.jsonl").is_file() else None
-    )
-    asset_reports = asset_sections(folder)
+    found = {name: readable(folder / name) for name in KNOWN_FILES}
+    bench = bench_section(folder / "bench.json", notes) if found["bench.json"] else None
+    stress = stress_section(folder / "stress.json") if found["stress.json"] else None
+    furnace = furnace_section(folder / "furnace.json") if found["furnace.json"] else None
+    assets = library_section(folder / "assets.jsonl") if found["assets.jsonl"] else None
+    asset_reports = asset_sections(folder, notes)
     if not (renders or validates or bench or stress or furnace or assets or asset_reports):
+        if notes:
+            raise UserError(f"'{folder}' holds no readable nmcompare output: {notes[0]}")
         raise UserError(
             f"'{folder}' holds no nmcompare outputs (<scene>.exr, <scene>.validate.exr, "
             "bench.json, stress.json, furnace.json, assets.jsonl); run render, validate, bench, "
@@ -582,6 +647,7 @@ def collect(folder: Path) -> dict:
         "asset_reports": asset_reports,
         "viewers": viewers,
         "max_side": MAX_SIDE,
+        "notes": list(notes),
     }
 
 
@@ -600,6 +666,13 @@ def page_asset(name: str) -> str:
     )
 
 
+def script_json(value) -> str:
+    """JSON that is safe inside a <script> element: `<`, `>` and `&` as \\u escapes (the
+    standard rule), so no value can close the element or open a comment (`<!--`)."""
+    text = json.dumps(value, separators=(",", ":"))
+    return text.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
+
+
 def render_html(data: dict) -> str:
     import jinja2
 
@@ -607,14 +680,15 @@ def render_html(data: dict) -> str:
         autoescape=True, undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True
     )
     template = env.from_string(page_asset("index.html.j2"))
-    viewers = json.dumps(data["viewers"], separators=(",", ":")).replace("</", "<\\/")
+    viewers = script_json(data["viewers"])
     return template.render(
         **data, viewers_json=viewers, css=page_asset("page.css"), js=page_asset("page.js")
     )
 
 
-def build(folder: str | Path) -> Path:
-    """Write FOLDER/index.html from the outputs in FOLDER; returns its path."""
+def build(folder: str | Path, holder=None) -> Path:
+    """Write FOLDER/index.html from the outputs in FOLDER; returns its path. `holder.outputs`
+    is set to the OutputSet (the CLI tells from it whether a signal came after the commit)."""
     folder = Path(folder)
     if not folder.is_dir():
         raise UserError(
@@ -623,6 +697,8 @@ def build(folder: str | Path) -> Path:
         )
     outputs.ensure_output_dir(folder)  # writable, or one sentence
     with outputs.output_lock(folder), outputs.OutputSet(folder) as outs:
+        if holder is not None:
+            holder.outputs = outs
         html = render_html(collect(folder))
         outs.stage(PAGE_NAME, lambda temp: Path(temp).write_text(html, encoding="utf-8"))
         stage_asset_pages(folder, outs)
@@ -635,11 +711,13 @@ ASSET_SUFFIX = ".asset.json"
 VIEWS_SUFFIX = ".views.exr"
 
 
-def asset_sections(folder: Path) -> list[dict]:
+def asset_sections(folder: Path, notes: Notes) -> list[dict]:
     """A section per `<name>.asset.json` in `folder` (`validate model.glb --out folder`),
     with its views' A/B viewers from `<name>.views.exr`."""
     out = []
     for path in sorted(folder.glob("*" + ASSET_SUFFIX)):
+        if not readable(path):
+            continue  # a link that went away since the listing
         doc = read_json(path)
         name = path.name[: -len(ASSET_SUFFIX)]
         try:
@@ -652,10 +730,11 @@ def asset_sections(folder: Path) -> list[dict]:
         named = [layer["file"] for m in section["maps"] for layer in m["layers"]]
         named += [m["normal"] for m in section["maps"] if m["normal"]]
         for file in named:  # the page would show a broken image: one sentence instead
-            if Path(file).name != file or not (folder / file).is_file():
+            if Path(file).name != file or not readable(folder / file):
                 raise bad_file(path, f"names the picture {cut(file, 60)}, which is not there")
-        section["versions"] = versions_of(meta)
-        section["machine"] = machine_of(meta)
+        source = str(doc["pictures"]["views"]["file"]) if viewers else path.name
+        section["versions"] = headers.versions(meta, source, notes)
+        section["machine"] = machine_of(meta, source, notes)
         section["library"] = "../" + PAGE_NAME if (folder.parent / JSONL_NAME).is_file() else None
         out.append(section)
     return out
@@ -668,7 +747,7 @@ def asset_viewers(folder: Path, doc: dict, name: str) -> tuple[list[dict], dict]
     if not views:
         return [], {}
     path = folder / str(views["file"])
-    if Path(views["file"]).name != views["file"] or not path.is_file():
+    if Path(views["file"]).name != views["file"] or not readable(path):
         raise bad_file(folder / f"{name}{ASSET_SUFFIX}", f"names a missing {views['file']}")
     channels, meta = read_exr(path)
     modes = [str(m) for m in views["modes"]]
@@ -718,10 +797,7 @@ def library_section(path: Path) -> dict:
     """The library table of `assets.jsonl` (`validate DIR --out OUT`): a row per asset
     with its thumbnail and a link to its own page (OUT/<asset-id>/index.html)."""
     rows = []
-    try:
-        lines = path.read_text().splitlines()
-    except (OSError, UnicodeDecodeError) as err:
-        raise bad_file(path, str(err)) from None
+    lines = read_text(path).splitlines()
     folders = {}
     for n, line in enumerate(lines, 1):
         if not line.strip():
@@ -731,7 +807,7 @@ def library_section(path: Path) -> dict:
             row["id"] = asset_id(str(row["asset"]))
             rows.append(row)
             folders[row["id"]] = asset_folder(path.parent / row["id"])
-        except (ValueError, KeyError, TypeError, AttributeError) as err:
+        except (ValueError, KeyError, TypeError, AttributeError, RecursionError) as err:
             raise UserError(
                 f"{path} line {n} is not an asset row ({cut(err, 80)}); run nmcompare validate "
                 "on the folder again, or move the file away."
@@ -749,13 +825,14 @@ def library_section(path: Path) -> dict:
 def asset_folder(folder: Path) -> dict:
     """What a library asset's folder offers the table: its page (built when it holds an
     asset report) and its thumbnail, as paths relative to the library's folder."""
-    reports = sorted(folder.glob("*" + ASSET_SUFFIX)) if folder.is_dir() else []
+    here = folder.is_dir() and not folder.is_symlink()
+    reports = [p for p in sorted(folder.glob("*" + ASSET_SUFFIX)) if readable(p)] if here else []
     if not reports:
         return {"page": None, "thumbnail": None}
     thumbnail = None
     doc = read_json(reports[0])
     found = (doc.get("pictures") or {}).get("thumbnail") if isinstance(doc, dict) else None
-    if isinstance(found, str) and Path(found).name == found and (folder / found).is_file():
+    if isinstance(found, str) and Path(found).name == found and readable(folder / found):
         thumbnail = f"{folder.name}/{found}"
     return {"page": f"{folder.name}/{PAGE_NAME}", "thumbnail": thumbnail}
 
