@@ -16,6 +16,7 @@ nav:
   - Materials: materials.md
   - Stability and energy: stability.md
   - The report page: report.md
+  - The asset's page and the library's page: asset-pages.md
   - Robustness: robustness.md
   - Architecture: architecture.md
   - Conventions: conventions.md

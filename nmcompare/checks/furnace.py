@@ -43,6 +43,7 @@ import yaml
 from nmcompare.core.backend import load_mitsuba
 from nmcompare.core.conventions import encode_normals
 from nmcompare.data import SCENES, TEXTURES
+from nmcompare.io.outputs import deferred_signals
 from nmcompare.rendering.convex_integrator import convex_integrator
 from nmcompare.rendering.plan import make_plan
 from nmcompare.rendering.renderer import mode_normals
@@ -221,23 +222,26 @@ def run_furnace(
     config = furnace_config(normal_map, width, spp, shadowing)
     mi = load_mitsuba(config.scene.render.variant)
     objects = prepare_objects(config)
-    if integrator in ("auto", "full"):
-        plan = make_plan(config, objects, [mode], integrator, command="furnace")
-        scene, _ = build_scene(mi, config, objects, mode, plan=plan)
-    elif integrator == "mis":  # the plan's convex integrator without its closed form
-        plan = make_plan(config, objects, [mode], "auto", command="furnace")
-        mis = convex_integrator(mi, None, plan.polytope)
-        scene, _ = build_scene(mi, config, objects, mode, integrator=mis, plan=plan)
-    else:
-        integ = {"furnace": furnace_integrator_class, "light": light_sampling_integrator_class}
-        if integrator not in integ:
-            raise ValueError(f"unknown furnace integrator {integrator!r}")
-        scene, _ = build_scene(
-            mi, config, objects, mode, integrator=integ[integrator](mi.variant())()
-        )
-    images = np.stack(
-        [np.array(mi.render(scene, spp=spp, seed=s))[..., 0] for s in range(seeds)]
-    ).astype(np.float64)
+    with deferred_signals():  # a signal lands between passes (renderer.first_hit)
+        if integrator in ("auto", "full"):
+            plan = make_plan(config, objects, [mode], integrator, command="furnace")
+            scene, _ = build_scene(mi, config, objects, mode, plan=plan)
+        elif integrator == "mis":  # the plan's convex integrator without its closed form
+            plan = make_plan(config, objects, [mode], "auto", command="furnace")
+            mis = convex_integrator(mi, None, plan.polytope)
+            scene, _ = build_scene(mi, config, objects, mode, integrator=mis, plan=plan)
+        else:
+            integ = {"furnace": furnace_integrator_class, "light": light_sampling_integrator_class}
+            if integrator not in integ:
+                raise ValueError(f"unknown furnace integrator {integrator!r}")
+            scene, _ = build_scene(
+                mi, config, objects, mode, integrator=integ[integrator](mi.variant())()
+            )
+    passes = []
+    for s in range(seeds):
+        with deferred_signals():
+            passes.append(np.array(mi.render(scene, spp=spp, seed=s))[..., 0])
+    images = np.stack(passes).astype(np.float64)
     hit, normals = mode_normals(config, objects, [mode])
     valid = hit.valid
     expected = expected_pixel(mode, normals[mode]["normal"], hit.geo_normal, shadowing)

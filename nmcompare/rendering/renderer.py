@@ -20,6 +20,7 @@ from nmcompare.core.backend import load_mitsuba
 from nmcompare.core.conventions import uv_to_mitsuba
 from nmcompare.core.errors import UserError
 from nmcompare.core.provenance import package_versions
+from nmcompare.io.outputs import deferred_signals
 from nmcompare.rendering.plan import Plan, make_plan
 from nmcompare.scene.build import JobScene, build_scene, sensor_dict
 from nmcompare.scene.config import MAX_SPP, SceneConfig
@@ -112,6 +113,12 @@ def first_hit(mi, scene, parts, sensor=None) -> tuple[FirstHit, Callable]:
     mode-independent layers and a function giving the world-space shading normals of a
     mode's `parts` at those same hits.
 
+    Callers hold SIGINT/SIGTERM/SIGHUP back around this, as around every Mitsuba pass
+    (`outputs.deferred_signals`): the modes' shaders are Python, run by Dr.Jit while it
+    traces a kernel, and an exception raised there by a signal handler comes out of
+    `mi.render` as a RuntimeError (`drjit.custom(_RenderOp)`) and can leave Dr.Jit's
+    state half-recorded (a fatal error at interpreter exit), not as the interrupt it is.
+
     With several parts each part's shading runs on its own pixels only (their rays
     compacted and traced again: the same hits), so the work is the pixels', not parts x
     pixels: a 64-primitive asset evaluated 64 shadings, each over every pixel under a mask,
@@ -158,6 +165,11 @@ def mode_normals(
     """
 
     mi = load_mitsuba(config.scene.render.variant)
+    with deferred_signals():  # Python shaders run inside Dr.Jit's tracing (see `first_hit`)
+        return _mode_normals(mi, config, objects, modes, cache)
+
+
+def _mode_normals(mi, config, objects, modes, cache):
     shared = cache is not None
     cache = cache if shared else {}
     if "job" not in cache:
@@ -173,24 +185,34 @@ def mode_normals(
 
 
 def render_passes(
-    mi, scene, spp: int, seed: int, max_pass_samples: int | None = None, integrator=None
+    mi,
+    scene,
+    spp: int,
+    seed: int,
+    max_pass_samples: int | None = None,
+    integrator=None,
+    sensor=None,
 ):
     """Radiance of `scene` at `spp`, rendered in the passes `budget.plan_passes` plans, as
     float32 (H, W, C). One pass is exactly `mi.render(scene, spp=spp, seed=seed)`; several
     are averaged in float64, weighted by their spp, each with its `budget.pass_seed`.
-    `integrator`: instead of the scene's own (a `JobScene` renders every mode in one scene).
+    `integrator`: instead of the scene's own (a `JobScene` renders every mode in one scene);
+    `sensor`: instead of the scene's camera (another view of the same scene).
     """
     import drjit as dr
 
-    size = scene.sensors()[0].film().crop_size()
+    size = (scene.sensors()[0] if sensor is None else sensor).film().crop_size()
+    view = {} if sensor is None else {"sensor": sensor}
     pixels = int(size[0]) * int(size[1])
     limit = budget.MAX_PASS_SAMPLES if max_pass_samples is None else max_pass_samples
     plan = budget.plan_passes(pixels, spp, limit)
     total = None
     for k, n in enumerate(plan):
-        image = mi.render(scene, spp=n, seed=budget.pass_seed(seed, k), integrator=integrator)
-        dr.eval(image)
-        dr.sync_thread()
+        with deferred_signals():  # a signal lands between passes (see `first_hit`)
+            image = mi.render(scene, spp=n, seed=budget.pass_seed(seed, k), integrator=integrator,
+                              **view)  # fmt: skip
+            dr.eval(image)
+            dr.sync_thread()
         if len(plan) == 1:
             return np.array(image, dtype=np.float32)
         weighted = np.array(image, dtype=np.float64)
@@ -276,23 +298,25 @@ def render(
             continue
         own_geometry = modes_registry.get(mode).changes_geometry
         integrator = None
-        if own_geometry:  # its own meshes: a scene of its own
-            scene, parts = build_scene(mi, config, objects, mode, plan=plan)
-        else:  # every other mode shares the job's one scene: only the BSDFs differ
-            if job is None:
-                job = JobScene(mi, config, objects, plan)
-            scene, parts = job.scene, job.use(mode)
-            integrator = job.integrator(mode)
+        with deferred_signals():  # Mitsuba builds Python plugins here (see `first_hit`)
+            if own_geometry:  # its own meshes: a scene of its own
+                scene, parts = build_scene(mi, config, objects, mode, plan=plan)
+            else:  # every other mode shares the job's one scene: only the BSDFs differ
+                if job is None:
+                    job = JobScene(mi, config, objects, plan)
+                scene, parts = job.scene, job.use(mode)
+                integrator = job.integrator(mode)
         start = time.perf_counter()
         radiance = render_passes(mi, scene, spp, settings.seed, max_pass_samples, integrator)
         seconds = time.perf_counter() - start
-        if own_geometry:
-            _, normals = first_hit(mi, scene, parts)
-        else:  # the shared layers (position, uv, ids): the meshes' own, traced once per job
-            if hit is None:
-                hit, shared_normals = first_hit(mi, scene, parts)
-            normals = shared_normals
-        normal, bad = finite_normals(normals(parts))
+        with deferred_signals():
+            if own_geometry:
+                _, normals = first_hit(mi, scene, parts)
+            else:  # the shared layers (position, uv, ids): the meshes' own, traced once per job
+                if hit is None:
+                    hit, shared_normals = first_hit(mi, scene, parts)
+                normals = shared_normals
+            normal, bad = finite_normals(normals(parts))
         image = ModeImage(mode, np.ascontiguousarray(radiance[..., :3]), normal, seconds, bad)
         del radiance
         if own_geometry:
@@ -301,8 +325,9 @@ def render(
         if on_mode_done:
             on_mode_done(image)
     if hit is None:  # only modes with their own geometry: the meshes' layers, traced here
-        job = JobScene(mi, config, objects, plan)
-        hit, _ = first_hit(mi, job.scene, job.use("flat"))
+        with deferred_signals():
+            job = JobScene(mi, config, objects, plan)
+            hit, _ = first_hit(mi, job.scene, job.use("flat"))
     return RenderResult(
         config=config,
         objects=objects,
