@@ -653,13 +653,14 @@ def signal_after_lock(argv: list[str], out: Path, signum: int, delay: float):
 @pytest.mark.parametrize(
     "argv, signum, delay",
     [
-        (["stress", "--quick"], signal.SIGTERM, 1.0),
+        (["stress", "--quick"], signal.SIGTERM, 0.3),  # the whole run can take 1 s after the lock
         (["furnace", "--quick"], signal.SIGINT, 2.75),
     ],
 )
 def test_a_real_signal_during_a_run_gives_its_exit_status(argv, signum, delay, tmp_path):
     """The cases as found: SIGTERM during `stress`, SIGINT 2.75 s into `furnace` (after
-    the lock appears) gave a RuntimeError or a fatal error at exit."""
+    the lock appears) gave a RuntimeError or a fatal error at exit. A run that ends before
+    the signal fails the test (exit 0), so the delays stay well inside each run."""
     out = tmp_path / "out"
     code, err = signal_after_lock(argv, out, signum, delay)
     assert code == 128 + signum, err[-3000:]
