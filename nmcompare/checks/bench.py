@@ -6,22 +6,27 @@ point with `seeds` independent seeds. Per render: wall seconds, split by Dr.Jit'
 history into kernel compilation (codegen + backend), kernel execution and the rest
 (tracing: Python and other host work), and samples per second. Errors against
 
-(a) the same mode and plan at high spp (noise only), and
-(b) the geometry truth, the mode named `TRUTH_MODE` at high spp under plan `full`, where
-    the registry has it and the scene has a normal map (noise plus model bias);
+(a) the mode's reference: an independent render of plan `full` (Mitsuba's `path`, the
+    independent sampler, seeds of its own), one per mode, shared by every plan's series of
+    that mode (auto equals full in expectation: tests/test_plan.py); and
+(b) the geometry truth, the mode named `TRUTH_MODE` under plan `full`, where the registry
+    has it and the scene has a normal map (noise plus model bias);
 
 as RMSE, relMSE, HDR-FLIP and bias (`nmcompare.core.metrics`), and the efficiency
 1 / (seconds x MSE).
+
+Each reference is `REF_SPP_FACTOR` x the sweep's largest spp (the stated budget), in at
+least `REF_MIN_PASSES` independent passes, so its own MSE is measured from the spread of
+its passes; that MSE is subtracted from every MSE measured against it, and a point whose
+RMSE the reference cannot resolve (`equal_error.is_resolved`) is marked and left out of
+the tables, which interpolate only inside measured points (`nmcompare.checks.equal_error`).
 
 Warm renders: each scene is rendered once at 1 spp before its sweep; that first render
 (where kernels are compiled or loaded from Dr.Jit's disk cache) is reported on its own
 (`first_render` in the JSON) and is not a point of the sweep. Every sweep row records the
 kernels it compiled (`kernels_compiled`, 0 when spp and seed changes reuse kernels).
 
-References are cached (`ReferenceCache`) under a key of everything that changes the
-image; a reference's spp is chosen from the sweep's 1-spp variance (variance falls like
-1/spp) so that its own RMSE is under `REF_RATIO` of the smallest error measured against
-it, and the figure is checked after the sweep.
+References are cached (`ReferenceCache`) under a key of everything that changes the image.
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from nmcompare import modes as modes_registry
+from nmcompare.checks import equal_error
 from nmcompare.checks import truth_lights as truth_lights_mod
 from nmcompare.core import meshes, metrics, provenance
 from nmcompare.core.backend import load_mitsuba
@@ -58,12 +64,14 @@ QUICK_SIZE = 128  # --quick renders at most this many pixels on the longer side
 MIN_SEEDS = 4
 TRUTH_MODE = "displaced"  # the relief as geometry: error (b) is against it
 TRUTH_PLAN = "full"
-REF_RATIO = 0.2  # a reference's RMSE must be under this share of the smallest error
-REF_MARGIN = 1.25  # aim this much lower, since the 1-spp variance is itself an estimate
+REF_PLAN = "full"  # every mode's reference: Mitsuba's path, independent sampler
+REF_SPP_FACTOR = 16  # a reference's spp: this many times the sweep's largest spp
 REF_MIN_PASSES = 4  # independent passes of a reference, so its own variance is measured
 MAX_LANES = 1 << 21  # samples per render pass (memory: Dr.Jit's wavefront holds all)
-BIAS_SIGNIFICANT = 0.5  # a bias floor counts (equal-error "never") from this share of RMSE
 WARM_SEED = 0xFFFF0000
+REF_STREAM = 255  # seed streams of the references (sweep points use 1, 2, ...)
+TRUTH_REF_STREAM = 253
+TRUTH_ONES_STREAM = 254
 
 
 def sweep_spps(quick: bool) -> list[int]:
@@ -72,8 +80,19 @@ def sweep_spps(quick: bool) -> list[int]:
 
 
 def _seed(stream: int, seed: int, part: int) -> int:
-    """Distinct uint32 seeds for every (sweep point or reference, seed, pass)."""
+    """Distinct uint32 seeds for every (sweep point, seed, pass): stream < 253 for a sweep
+    point, seed and pass < 4096."""
     return (stream << 24) | (seed << 12) | part
+
+
+def reference_seed(stream: int, part: int) -> int:
+    """The seed of a reference's pass `part` (< 2^24): its own stream, no sweep's."""
+    return (stream << 24) | part
+
+
+def expand_seeds(ranges) -> list[int]:
+    """The seeds of a list of [first, count] ranges (`seed_ranges` in the JSON)."""
+    return [first + i for first, count in ranges for i in range(count)]
 
 
 # --------------------------------------------------------------------------- timing
@@ -228,8 +247,11 @@ class Reference:
     predicted_rmse: float  # sqrt(1-spp variance / spp)
     cached: bool
     seconds: float
+    seed_ranges: list  # [[first seed, count]] of its passes
     flip_parameters: dict | None = None
-    smallest_error: float = float("nan")  # the smallest RMSE measured against it
+    smallest_error: float = float("nan")  # the full series' smallest error against it
+    shared_by: list = field(default_factory=list)  # the series measured against it
+    resolved: tuple[int, int] = (0, 0)  # points resolved, points measured against it
 
     def summary(self) -> dict:
         ratio = self.rmse / self.smallest_error if self.smallest_error > 0 else float("nan")
@@ -241,22 +263,28 @@ class Reference:
             "predicted_rmse": self.predicted_rmse,
             "smallest_error": self.smallest_error,
             "ratio": ratio,
-            "ok": bool(ratio < REF_RATIO),
+            "ok": bool(ratio <= equal_error.RESOLVE_SHARE),
+            "resolved": list(self.resolved),
+            "shared_by": list(self.shared_by),
+            "seed_ranges": self.seed_ranges,
             "cached": self.cached,
             "seconds": self.seconds,
         }
 
 
-def reference_spp(variance_1spp: float, smallest_error: float, pixels: int) -> tuple[int, int]:
-    """Spp for a reference whose RMSE, sqrt(variance_1spp / spp), is REF_RATIO / REF_MARGIN
-    of `smallest_error`, as (spp per pass, passes): a power-of-2 spp, at least
-    REF_MIN_PASSES independent passes."""
-    target = smallest_error * REF_RATIO / REF_MARGIN
-    need = variance_1spp / max(target**2, 1e-30)
-    per = timed_pass_spp(1 << 30, pixels)  # the largest pass that fits
-    if need < REF_MIN_PASSES * per:
-        per = 1 << max(0, math.ceil(math.log2(max(1.0, need / REF_MIN_PASSES))))
-    return per, max(REF_MIN_PASSES, math.ceil(need / per))
+def own_rmse(passes: list[np.ndarray]) -> float:
+    """A reference's own RMSE, the mean of `passes` independent renders: the per-pixel
+    variance between them (ddof 1, averaged over pixels) over their count, square-rooted."""
+    return math.sqrt(metrics.seed_variance(passes) / len(passes))
+
+
+def reference_passes(sweep_max_spp: int, pixels: int) -> tuple[int, int]:
+    """(spp per pass, passes) of a reference: REF_SPP_FACTOR x the sweep's largest spp
+    (a power of 2), in passes that fit MAX_LANES, at least REF_MIN_PASSES of them. Its RMSE
+    is then 1 / sqrt(REF_SPP_FACTOR) of the full series' at its largest spp."""
+    spp = REF_SPP_FACTOR * sweep_max_spp
+    per = min(timed_pass_spp(spp, pixels), max(1, spp // REF_MIN_PASSES))
+    return per, max(REF_MIN_PASSES, spp // per)
 
 
 # --------------------------------------------------------------------------- the sweep
@@ -355,16 +383,19 @@ def run_bench(
         return build_scene(mi, config, objects, mode, plan=plan)[0]
 
     def point_images(scene, spp, stream, label):
+        """[(image, timing, [first seed, passes])] per seed of one sweep point."""
         per = timed_pass_spp(spp, pixels)
         out = []
         for k in range(seeds):
             parts = [_seed(stream, k, j) for j in range(spp // per)]
-            out.append(timed_render(mi, scene, spp, parts))
+            out.append((*timed_render(mi, scene, spp, parts), [parts[0], len(parts)]))
             progress.advance(spp, label)
         return out
 
-    def reference(mode, plan_name, scene, var1, smallest) -> Reference:
-        per, n_passes = reference_spp(var1, smallest, pixels)
+    def reference(mode, plan_name, scene, var1, stream) -> Reference:
+        """The reference of `mode` under `plan_name`: REF_SPP_FACTOR x the sweep's largest
+        spp in passes of seed stream `stream`, cached."""
+        per, n_passes = reference_passes(spps[-1], pixels)
         spp = per * n_passes
         key = ref_key(mode, plan_name)
         found = cache.get(key, spp)
@@ -373,28 +404,31 @@ def run_bench(
             progress.log(
                 f"reference {mode}/{plan_name}: cached ({meta['spp']} spp, RMSE {meta['rmse']:.3g})"
             )
+            ranges = meta.get("seed_ranges") or [[reference_seed(stream, 0), n_passes]]
             ref = Reference(
                 mode, plan_name, image, meta["spp"], meta["rmse"], meta["predicted_rmse"],
-                True, 0.0,
+                True, 0.0, ranges,
             )  # fmt: skip
         else:
             progress.add(spp)
             passes, start = [], time.perf_counter()
             for j in range(n_passes):
-                image, _ = timed_render(mi, scene, per, [_seed(255, 0, j)])
+                image, _ = timed_render(mi, scene, per, [reference_seed(stream, j)])
                 passes.append(image)
                 progress.advance(per, f"reference {mode}/{plan_name}")
             seconds = time.perf_counter() - start
             image = np.mean(np.stack(passes), axis=0, dtype=np.float64).astype(np.float32)
-            own = math.sqrt(metrics.seed_variance(passes) / len(passes))
+            own = own_rmse(passes)
             predicted = math.sqrt(var1 / spp)
-            cache.put(key, image, {"spp": spp, "rmse": own, "predicted_rmse": predicted})
+            ranges = [[reference_seed(stream, 0), n_passes]]
+            meta = {"spp": spp, "rmse": own, "predicted_rmse": predicted, "seed_ranges": ranges}
+            cache.put(key, image, meta)
             cache.rendered += 1
             progress.log(
                 f"reference {mode}/{plan_name}: rendered {spp} spp in {seconds:.1f} s, "
                 f"RMSE {own:.3g} (1-spp variance predicts {predicted:.3g})"
             )
-            ref = Reference(mode, plan_name, image, spp, own, predicted, False, seconds)
+            ref = Reference(mode, plan_name, image, spp, own, predicted, False, seconds, ranges)
         ref.flip_parameters = metrics.flip_parameters(ref.image) if flip else None
         return ref
 
@@ -408,13 +442,12 @@ def run_bench(
                 skipped[f"{mode}/{plan_name}"] = f"same as {same[mode]} (no normal map)"
                 continue
             series.append(Series(mode, plan_name, build(mode, plan_name)))
-    sweep_units = sum(spps) * seeds
-    guess_ref = 25 * REF_MARGIN**2 * spps[-1]
-    progress.add(len(series) * (sweep_units + guess_ref))
+    series_modes = list(dict.fromkeys(s.mode for s in series))
+    ref_units = REF_SPP_FACTOR * spps[-1]
+    progress.add(len(series) * sum(spps) * seeds + len(series_modes) * ref_units)
 
     # The geometry truth, where there is one.
     truth: Reference | None = None
-    truth_var1 = None
     if TRUTH_MODE not in modes_registry.REGISTRY:
         skipped["truth"] = f"no mode named {TRUTH_MODE} in the registry"
     elif not any(obj.normal_map is not None for obj in objects):
@@ -422,48 +455,59 @@ def run_bench(
     else:
         truth_scene = build(TRUTH_MODE, TRUTH_PLAN)
         timed_render(mi, truth_scene, 1, [WARM_SEED])
-        ones = point_images(truth_scene, 1, 254, f"{TRUTH_MODE} 1 spp")
-        truth_var1 = metrics.seed_variance([im for im, _ in ones])
-        truth = reference(
-            TRUTH_MODE, TRUTH_PLAN, truth_scene, truth_var1, math.sqrt(truth_var1 / spps[-1])
-        )
+        ones = point_images(truth_scene, 1, TRUTH_ONES_STREAM, f"{TRUTH_MODE} 1 spp")
+        truth_var1 = metrics.seed_variance([im for im, _, _ in ones])
+        truth = reference(TRUTH_MODE, TRUTH_PLAN, truth_scene, truth_var1, TRUTH_REF_STREAM)
 
     rows: list[dict] = []
     points: list[dict] = []
     refs: list[Reference] = [truth] if truth else []
     first: dict[str, dict] = {}
-    for s in series:
-        label = f"{s.mode}/{s.plan}"
-        _, warm = timed_render(mi, s.scene, 1, [WARM_SEED])
-        first[label] = {
-            "seconds": warm.wall,
-            "compile_seconds": warm.compile,
-            "kernels_compiled": warm.compiled,
-        }
-        progress.log(
-            f"{label}: first render {warm.wall:.2f} s ({warm.compile:.2f} s kernel compilation, "
-            f"{warm.compiled} kernels compiled), not counted in the sweep"
-        )
-        results = {spps[0]: point_images(s.scene, spps[0], 1, f"{label} {spps[0]} spp")}
-        var1 = metrics.seed_variance([im for im, _ in results[spps[0]]]) * spps[0]
-        own = reference(s.mode, s.plan, s.scene, var1, math.sqrt(var1 / spps[-1]))
-        progress.add(-guess_ref)
-        refs.append(own)
-        for i, spp in enumerate(spps):
-            if spp not in results:
-                results[spp] = point_images(s.scene, spp, i + 1, f"{label} {spp} spp")
-            point, point_rows = _measure(s, spp, results.pop(spp), own, truth, pixels, flip)
-            rows.extend(point_rows)
-            points.append(point)
+    for mode in series_modes:
+        # The mode's reference: plan full, shared by the mode's series; its 1-spp variance
+        # (for the predicted RMSE) from full's first sweep point, rendered once.
+        of_mode = [s for s in series if s.mode == mode]
+        full = next((s for s in of_mode if s.plan == REF_PLAN), None)
+        ref_scene = full.scene if full is not None else build(mode, REF_PLAN)
+        timed_render(mi, ref_scene, 1, [WARM_SEED])
+        ones = point_images(ref_scene, spps[0], 1, f"{mode}/{REF_PLAN} {spps[0]} spp")
+        if full is None:
+            progress.add(spps[0] * seeds)
+        var1 = metrics.seed_variance([im for im, _, _ in ones]) * spps[0]
+        ref = reference(mode, REF_PLAN, ref_scene, var1, REF_STREAM)
+        refs.append(ref)
+        for s in of_mode:
+            label = f"{s.mode}/{s.plan}"
+            ref.shared_by.append(label)
+            _, warm = timed_render(mi, s.scene, 1, [WARM_SEED])
+            first[label] = {
+                "seconds": warm.wall,
+                "compile_seconds": warm.compile,
+                "kernels_compiled": warm.compiled,
+            }
+            progress.log(
+                f"{label}: first render {warm.wall:.2f} s ({warm.compile:.2f} s kernel "
+                f"compilation, {warm.compiled} kernels compiled), not counted in the sweep"
+            )
+            results = {spps[0]: ones} if s is full else {}
+            for i, spp in enumerate(spps):
+                if spp not in results:
+                    results[spp] = point_images(s.scene, spp, i + 1, f"{label} {spp} spp")
+                point, point_rows = _measure(s, spp, results.pop(spp), ref, truth, pixels, flip)
+                rows.extend(point_rows)
+                points.append(point)
     for ref in refs:
         key = "rmse" if ref is not truth else "truth_rmse"
         measured = [
-            r[key]
-            for r in rows
-            if (ref is truth or (r["mode"], r["plan"]) == (ref.mode, ref.plan))
-            and r[key] is not None
+            p for p in points if ref is truth or (p["mode"], p["plan"]) == (ref.mode, ref.plan)
         ]
-        ref.smallest_error = min(measured) if measured else float("nan")
+        errors = [p[key] for p in measured if p[key]]
+        ref.smallest_error = min(errors) if errors else float("nan")
+        against = [p for p in points if ref is truth or p["mode"] == ref.mode]
+        resolved = key.replace("rmse", "resolved")
+        ref.resolved = (sum(bool(p[resolved]) for p in against), len(against))
+        if ref is truth:
+            ref.shared_by = list(dict.fromkeys(f"{p['mode']}/{p['plan']}" for p in points))
     header = {
         "scene": str(config.path.name),
         "scene_hash": s_hash,
@@ -481,7 +525,9 @@ def run_bench(
         "compile = codegen + backend, execution = kernel execution, tracing = the rest",
     }
     result = BenchResult(header, rows, points, [r.summary() for r in refs], skipped, first)
-    result.tables = tables(points, truth is not None)
+    result.tables = tables(points, spps, truth is not None)
+    if "equal_error" not in result.tables:
+        result.skipped["equal error"] = f"no {REF_PLAN} series: its errors are the targets"
     if tangents:
         result.tangents = tangent_costs(repeat=1 if quick else 3)
     if truth_lights and truth is not None:
@@ -491,12 +537,40 @@ def run_bench(
     return result
 
 
+def point_errors(images: list[np.ndarray], ref_image: np.ndarray, ref_rmse: float):
+    """Errors of one sweep point's images (one per seed) against a reference of own RMSE
+    `ref_rmse`: per seed, the MSE measured (`mse_raw`) and with the reference's MSE
+    subtracted (`mse`, `rmse`); over the seeds, the subtracted MSE of their mean MSE,
+    its RMSE, the spread of the seeds' RMSE, the bias (what the seeds' variance leaves)
+    and whether the reference resolves the point (`equal_error.is_resolved`)."""
+    ref_mse = ref_rmse**2
+    raw = np.array([metrics.mse(image, ref_image) for image in images])
+    per_seed = []
+    for value in raw:
+        mse = equal_error.noise_subtracted(value, ref_mse)
+        per_seed.append({"mse_raw": float(value), "mse": mse, "rmse": math.sqrt(mse)})
+    mse = equal_error.noise_subtracted(raw.mean(), ref_mse)
+    rmse = math.sqrt(mse)
+    seed_rmse = np.array([r["rmse"] for r in per_seed])
+    summary = {
+        "mse_raw": float(raw.mean()),
+        "mse": mse,
+        "rmse": rmse,
+        "rmse_std": float(seed_rmse.std(ddof=1)) if len(seed_rmse) > 1 else None,
+        "bias": metrics.bias(raw.mean(), metrics.seed_variance(images), ref_mse),
+        "reference_rmse": float(ref_rmse),
+        "resolved": equal_error.is_resolved(rmse, ref_rmse),
+    }
+    return per_seed, summary
+
+
 def _measure(s: Series, spp, renders, own: Reference, truth, pixels, flip):
     """One sweep point: a row per seed and the point's summary over the seeds."""
-    images = [im for im, _ in renders]
+    images = [im for im, _, _ in renders]
+    refs = {"": own, "truth_": truth}
+    errors = {p: point_errors(images, r.image, r.rmse) for p, r in refs.items() if r is not None}
     rows = []
-    for k, (image, t) in enumerate(renders):
-        mse = metrics.mse(image, own.image)
+    for k, (image, t, _) in enumerate(renders):
         row = {
             "mode": s.mode,
             "plan": s.plan,
@@ -511,20 +585,20 @@ def _measure(s: Series, spp, renders, own: Reference, truth, pixels, flip):
             "kernels": t.kernels,
             "kernels_compiled": t.compiled,
             "samples_per_s": pixels * spp / t.wall if t.wall > 0 else None,
-            "mse": mse,
-            "rmse": math.sqrt(mse),
-            "relmse": metrics.relmse(image, own.image),
-            "flip": metrics.flip_hdr(image, own.image, own.flip_parameters) if flip else None,
-            "efficiency": 1.0 / (t.wall * mse) if t.wall * mse > 0 else None,
+            "reference": f"{own.mode}/{own.plan}",
         }
-        for key in ("truth_mse", "truth_rmse", "truth_relmse", "truth_flip"):
-            row[key] = None
-        if truth is not None:
-            tm = metrics.mse(image, truth.image)
-            row["truth_mse"], row["truth_rmse"] = tm, math.sqrt(tm)
-            row["truth_relmse"] = metrics.relmse(image, truth.image)
+        for prefix, ref in refs.items():
+            keys = ("mse", "mse_raw", "rmse", "relmse", "flip", "efficiency")
+            row.update({prefix + key: None for key in keys})
+            if ref is None:
+                continue
+            e = errors[prefix][0][k]
+            row.update({prefix + key: e[key] for key in ("mse", "mse_raw", "rmse")})
+            row[prefix + "relmse"] = metrics.relmse(image, ref.image)
             if flip:
-                row["truth_flip"] = metrics.flip_hdr(image, truth.image, truth.flip_parameters)
+                row[prefix + "flip"] = metrics.flip_hdr(image, ref.image, ref.flip_parameters)
+            if t.wall * e["mse"] > 0:
+                row[prefix + "efficiency"] = 1.0 / (t.wall * e["mse"])
         rows.append(row)
     variance = metrics.seed_variance(images)
     point = {
@@ -532,133 +606,47 @@ def _measure(s: Series, spp, renders, own: Reference, truth, pixels, flip):
         "plan": s.plan,
         "spp": spp,
         "seeds": len(rows),
+        "seed_ranges": [r for _, _, r in renders],
+        "reference": f"{own.mode}/{own.plan}",
         "variance": variance,
         "kernels_compiled": sum(r["kernels_compiled"] for r in rows),
     }
     for key in ("seconds", "tracing_s", "compile_s", "execution_s", "samples_per_s"):
         point[key] = float(np.mean([r[key] for r in rows]))
-    for prefix, ref in (("", own), ("truth_", truth)):
+    for prefix, ref in refs.items():
+        keys = ("mse", "mse_raw", "rmse", "rmse_std", "reference_rmse", "resolved", "relmse")
+        point.update({prefix + key: None for key in (*keys, "flip", "bias", "efficiency")})
         if ref is None:
-            for key in ("mse", "rmse", "rmse_std", "relmse", "flip", "bias", "efficiency"):
-                point[prefix + key] = None
             continue
-        values = np.array([r[prefix + "mse"] for r in rows])
-        rm = np.sqrt(values)
-        point[prefix + "mse"] = float(values.mean())
-        point[prefix + "rmse"] = float(rm.mean())
-        point[prefix + "rmse_std"] = float(rm.std(ddof=1))
+        summary = errors[prefix][1]
+        point.update({prefix + key: summary[key] for key in summary})
         point[prefix + "relmse"] = float(np.mean([r[prefix + "relmse"] for r in rows]))
         flips = [r[prefix + "flip"] for r in rows if r[prefix + "flip"] is not None]
         point[prefix + "flip"] = float(np.mean(flips)) if flips else None
-        point[prefix + "bias"] = metrics.bias(values.mean(), variance, ref.rmse**2)
-        point[prefix + "efficiency"] = 1.0 / (point["seconds"] * values.mean())
+        if point["seconds"] * summary["mse"] > 0:
+            point[prefix + "efficiency"] = 1.0 / (point["seconds"] * summary["mse"])
     for r in rows:
         r["bias"], r["variance"] = point["bias"], variance
         r["truth_bias"] = point["truth_bias"]
+        r["resolved"], r["truth_resolved"] = point["resolved"], point["truth_resolved"]
     return point, rows
 
 
 # --------------------------------------------------------------------------- tables
 
 
-def _curves(points, key):
-    out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    for p in points:
-        if p.get(key) is None:
-            continue
-        label = f"{p['mode']}/{p['plan']}"
-        xs, ys = out.get(label, ([], []))
-        out[label] = ([*xs, p["seconds"]], [*ys, p[key]])
-    return {k: (np.array(x), np.array(y)) for k, (x, y) in out.items()}
-
-
-def _floors(points, key) -> dict[str, float]:
-    """Each series' bias at its highest spp: the floor its error cannot go under, where it
-    is at least BIAS_SIGNIFICANT of the RMSE there. A smaller bias estimate is not told
-    apart from the estimate's own noise (pure noise measured under 0.4 x RMSE with 8 seeds,
-    tests/test_bench.py) and is taken as 0."""
-    bias_key = key.replace("rmse", "bias")
-    out = {}
-    for p in points:  # in spp order: the last one per series stays
-        if p.get(bias_key) is not None:
-            significant = p[bias_key] >= BIAS_SIGNIFICANT * p[key]
-            out[f"{p['mode']}/{p['plan']}"] = p[bias_key] if significant else 0.0
-    return out
-
-
-def error_at(x, y, bias_floor, seconds) -> tuple[float | None, str]:
-    """A curve's error at `seconds`: log-log interpolation where measured, extrapolated
-    past its last point by MSE = bias^2 + c / seconds ("~"), None before its first."""
-    order = np.argsort(x)
-    x, y = x[order], y[order]
-    if seconds < x[0]:
-        return None, "-"
-    if seconds <= x[-1]:
-        ly = np.interp(math.log(seconds), np.log(x), np.log(np.maximum(y, 1e-30)))
-        return float(math.exp(ly)), ""
-    floor = bias_floor or 0.0
-    c = max(y[-1] ** 2 - floor**2, 0.0) * x[-1]
-    return float(math.sqrt(floor**2 + c / seconds)), "~"
-
-
-def equal_time(points, key="rmse", n=4) -> dict:
-    """Each series' error at common seconds, from the latest first point of any series
-    (where every one has been measured) to the largest seconds measured."""
-    curves = _curves(points, key)
-    if not curves:
-        return {"seconds": [], "errors": {}}
-    lo = max(float(x.min()) for x, _ in curves.values())
-    hi = max(float(x.max()) for x, _ in curves.values())
-    grid = np.geomspace(lo, hi, n) if hi > lo else np.array([lo])
-    floors = _floors(points, key)
-    errors = {
-        label: [error_at(x, y, floors.get(label), float(t)) for t in grid]
-        for label, (x, y) in curves.items()
-    }
-    return {"seconds": [float(t) for t in grid], "errors": errors}
-
-
-def seconds_to_reach(x, y, bias_floor, target) -> tuple[float | None, str]:
-    """Seconds for a curve (seconds x, error y) to reach `target`: interpolated in log-log
-    where measured, else extrapolated by MSE = bias^2 + c / seconds from its last point
-    ("~"), or never where the bias floor is at or above the target."""
-    order = np.argsort(x)
-    x, y = x[order], y[order]
-    below = np.nonzero(y <= target)[0]
-    if below.size:
-        k = int(below[0])
-        if k == 0:
-            return float(x[0]), "<="
-        lx, ly = np.log(x[k - 1 : k + 1]), np.log(y[k - 1 : k + 1])
-        frac = (math.log(target) - ly[0]) / (ly[1] - ly[0]) if ly[1] != ly[0] else 1.0
-        return float(math.exp(lx[0] + frac * (lx[1] - lx[0]))), ""
-    floor = bias_floor or 0.0
-    if floor >= target:
-        return None, "never"
-    c = max(y[-1] ** 2 - floor**2, 1e-30) * x[-1]
-    return float(c / (target**2 - floor**2)), "~"
-
-
-def equal_error(points, key="rmse", targets=None) -> dict:
-    curves = _curves(points, key)
-    if not curves:
-        return {"targets": [], "seconds": {}}
-    floors = _floors(points, key)
-    if targets is None:
-        smallest = sorted(float(y.min()) for _, y in curves.values())
-        lo, hi = smallest[0] / 2, smallest[-1]
-        targets = [float(t) for t in np.geomspace(hi, lo, 3)] if hi > lo else [lo]
-    out = {}
-    for label, (x, y) in curves.items():
-        out[label] = [seconds_to_reach(x, y, floors.get(label), t) for t in targets]
-    return {"targets": targets, "seconds": out}
-
-
-def tables(points, with_truth: bool) -> dict:
-    out = {"equal_time": equal_time(points), "equal_error": equal_error(points)}
+def tables(points, spps: list[int], with_truth: bool) -> dict:
+    """Equal-time and equal-error tables (`nmcompare.checks.equal_error`) against each
+    mode's reference and, `with_truth`, against the truth."""
+    out = {"equal_time": equal_error.equal_time(points)}
+    ee = equal_error.equal_error(points, spps)
+    if ee is not None:
+        out["equal_error"] = ee
     if with_truth:
-        out["equal_time_truth"] = equal_time(points, "truth_rmse")
-        out["equal_error_truth"] = equal_error(points, "truth_rmse")
+        out["equal_time_truth"] = equal_error.equal_time(points, "truth_rmse")
+        ee = equal_error.equal_error(points, spps, "truth_rmse")
+        if ee is not None:
+            out["equal_error_truth"] = ee
     return out
 
 
@@ -727,10 +715,13 @@ def tangent_costs(repeat: int = 3) -> dict:
 
 CSV_COLUMNS = (
     "mode", "plan", "spp", "seed", "seconds", "tracing_s", "compile_s", "codegen_s",
-    "backend_s", "execution_s", "kernels", "kernels_compiled", "samples_per_s", "mse", "rmse",
-    "relmse", "flip", "bias", "variance", "efficiency", "truth_mse", "truth_rmse",
-    "truth_relmse", "truth_flip", "truth_bias",
+    "backend_s", "execution_s", "kernels", "kernels_compiled", "samples_per_s", "reference",
+    "mse_raw", "mse", "rmse", "resolved", "relmse", "flip", "bias", "variance", "efficiency",
+    "truth_mse_raw", "truth_mse", "truth_rmse", "truth_resolved", "truth_relmse", "truth_flip",
+    "truth_bias",
 )  # fmt: skip
+"""`mse_raw`: against the reference as measured; `mse`, `rmse`: its own MSE subtracted;
+`resolved`: whether the reference resolves the point (else no table uses it)."""
 
 
 def write_csv(path, result: BenchResult) -> None:
@@ -770,8 +761,8 @@ def to_json(result: BenchResult) -> str:
 
 
 def write_plot(path, result: BenchResult) -> None:
-    """Error against seconds, log-log: noise-only (against the mode's own reference)
-    dashed, against the truth solid; error bars: the spread over the seeds."""
+    """Error against seconds, log-log, resolved points only: against the mode's full
+    reference dashed, against the truth solid; error bars: the spread over the seeds."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -783,15 +774,19 @@ def write_plot(path, result: BenchResult) -> None:
     labels = list(dict.fromkeys((p["mode"], p["plan"]) for p in result.points))
     mode_names = list(dict.fromkeys(m for m, _ in labels))
     for mode, plan in labels:  # a colour per mode, a marker per plan
-        pts = [p for p in result.points if (p["mode"], p["plan"]) == (mode, plan)]
-        x = [p["seconds"] for p in pts]
         color = colors[mode_names.index(mode) % len(colors)]
         marker = "o" if plan == "auto" else "s"
-        for prefix, style, name in (("", "--", "noise"), ("truth_", "-", "vs truth")):
-            if pts[0].get(prefix + "rmse") is None:
+        for prefix, style, name in (("", "--", "vs full"), ("truth_", "-", "vs truth")):
+            pts = [
+                p
+                for p in result.points
+                if (p["mode"], p["plan"]) == (mode, plan) and p.get(prefix + "resolved")
+            ]
+            if not pts:
                 continue
+            x = [p["seconds"] for p in pts]
             y = [p[prefix + "rmse"] for p in pts]
-            err = [p[prefix + "rmse_std"] for p in pts]
+            err = [p[prefix + "rmse_std"] or 0.0 for p in pts]
             ax.errorbar(
                 x, y, yerr=err, marker=marker, linestyle=style, markersize=3, capsize=2,
                 color=color, label=f"{mode}/{plan} ({name})",

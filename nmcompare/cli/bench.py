@@ -75,8 +75,9 @@ def run(args: argparse.Namespace) -> None:
         if not r["ok"]:
             out_console.print(
                 f"warning: reference {r['mode']}/{r['plan']}: its RMSE {_fmt(r['rmse'])} is "
-                f"{_fmt(r['ratio'], 2)} of the smallest error measured against it (aim: under "
-                f"{bench.REF_RATIO}): the 1-spp variance it was sized from underestimated it.",
+                f"{_fmt(r['ratio'], 2)} of the smallest full-series error measured against it "
+                f"(resolved up to {bench.equal_error.RESOLVE_SHARE}): that point is left out "
+                "of the tables.",
                 markup=False,
                 soft_wrap=True,
             )
@@ -87,41 +88,75 @@ def _fmt(value, digits=3) -> str:
     return "-" if value is None else f"{value:.{digits}g}"
 
 
+def _cell(value, mark, digits=3) -> str:
+    """A table figure with its bound mark; "-" where there is none."""
+    if value is None:
+        return "-" if mark in ("", "-", None) else mark
+    return f"{mark if mark not in ('', '-') else ''}{_fmt(value, digits)}"
+
+
 def terminal_tables(result) -> list:
-    """rich Tables: equal time, equal error (and against the truth), references, tangents."""
+    """rich Tables: equal time, equal error with the speed-ups (against each mode's full
+    reference and against the truth), references, tangents."""
     from rich.table import Table  # rich is imported when a table is drawn
 
-    from nmcompare.checks.bench import REF_RATIO  # deferred: loaded when the command runs
+    from nmcompare.checks.equal_error import RESOLVE_SHARE  # deferred: loaded when the command runs
 
     out = []
-    for suffix, what in (("", "against its own reference"), ("_truth", "against the truth")):
+    for suffix, what in (
+        ("", "against the mode's full reference"),
+        ("_truth", "against the truth"),
+    ):
         et = result.tables.get(f"equal_time{suffix}")
         if not et:
             continue
-        t = Table(title=f"equal time: RMSE {what} (~ extrapolated)")
+        t = Table(
+            title=f"equal time: RMSE {what} (interpolated between resolved points; "
+            "- outside a series' measured seconds)"
+        )
         t.add_column("mode/plan")
         for s in et["seconds"]:
             t.add_column(f"{s:.3g} s", justify="right")
         for label, errors in et["errors"].items():
-            t.add_row(label, *(f"{m if m != '-' else ''}{_fmt(e)}" for e, m in errors))
+            t.add_row(label, *(_cell(e, m) for e, m in errors))
         out.append(t)
-        ee = result.tables[f"equal_error{suffix}"]
-        t = Table(title=f"equal error: seconds to reach RMSE {what} (~ extrapolated)")
+        ee = result.tables.get(f"equal_error{suffix}")
+        if not ee:
+            continue
+        t = Table(
+            title=f"equal error: seconds to reach full's own RMSE {what} at N spp "
+            "(<= reached at the first resolved point, > not reached by the last)"
+        )
         t.add_column("mode/plan")
-        for target in ee["targets"]:
-            t.add_column(f"RMSE {target:.3g}", justify="right")
+        for spp in ee["targets"]:
+            t.add_column(f"N = {spp}: RMSE", justify="right")
+            t.add_column("seconds", justify="right")
+            t.add_column("full / this", justify="right")
         for label, cells in ee["seconds"].items():
-            t.add_row(label, *("never" if m == "never" else f"{m}{_fmt(s)}" for s, m in cells))
+            mode = label.split("/")[0]
+            goals = ee["target_rmse"].get(mode, [None] * len(cells))
+            ups = ee["speedup"].get(label)
+            row = []
+            for i, (s, m) in enumerate(cells):
+                up = _cell(*ups[i], digits=3) if ups else ""
+                row += [_fmt(goals[i]), _cell(s, m), up]
+            t.add_row(label, *row)
         out.append(t)
     if result.truth_lights.get("rows"):
         out.append(truth_lights_table(result.truth_lights))
-    t = Table(title=f"references (own RMSE must be under {REF_RATIO} of the smallest error)")
-    for col in ("mode/plan", "spp", "own RMSE", "predicted", "smallest error", "ratio", "cached"):
-        t.add_column(col, justify="left" if col == "mode/plan" else "right")
+    t = Table(
+        title=f"references: one per mode, independent; a point counts where the reference's "
+        f"RMSE is at most {RESOLVE_SHARE} of its error"
+    )
+    columns = ("reference", "shared by", "spp", "own RMSE", "predicted", "full's smallest",
+               "ratio", "points resolved", "cached")  # fmt: skip
+    for col in columns:
+        t.add_column(col, justify="left" if col in ("reference", "shared by") else "right")
     for r in result.references:
         t.add_row(
-            f"{r['mode']}/{r['plan']}", str(r["spp"]), _fmt(r["rmse"]),
-            _fmt(r["predicted_rmse"]), _fmt(r["smallest_error"]), _fmt(r["ratio"], 2),
+            f"{r['mode']}/{r['plan']}", ", ".join(r["shared_by"]), str(r["spp"]),
+            _fmt(r["rmse"]), _fmt(r["predicted_rmse"]), _fmt(r["smallest_error"]),
+            _fmt(r["ratio"], 2), f"{r['resolved'][0]} of {r['resolved'][1]}",
             "yes" if r["cached"] else "no",
         )  # fmt: skip
     out.append(t)
@@ -153,6 +188,9 @@ class RichProgress:
         from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
         from rich.progress import Progress as Bar
 
+        if hasattr(console, "made"):  # a LazyConsole: rich's Live needs the Console itself
+            _ = console.is_terminal  # made on first use
+            console = console.made
         self.console = console
         self.bar = Bar(
             TextColumn("{task.description:<28}"),
