@@ -21,8 +21,10 @@ test: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/pytest -q
 
+# One table: each performance target against its limit (benchmarks/bench_targets.py).
+# MIKKTSPACE_C=path/to/mikktspace.c (mmikk/MikkTSpace, not shipped) adds the ratios to C.
 bench: $(STAMP)
-	$(BIN)/python benchmarks/bench_modes.py
+	$(BIN)/python benchmarks/bench_targets.py $(if $(MIKKTSPACE_C),--c-source $(MIKKTSPACE_C))
 
 textures: $(STAMP)
 	$(BIN)/python res/make_textures.py

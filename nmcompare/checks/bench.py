@@ -249,9 +249,10 @@ class Reference:
     seconds: float
     seed_ranges: list  # [[first seed, count]] of its passes
     flip_parameters: dict | None = None
-    smallest_error: float = float("nan")  # the full series' smallest error against it
+    smallest_error: float = float("nan")  # the smallest error measured against it
     shared_by: list = field(default_factory=list)  # the series measured against it
     resolved: tuple[int, int] = (0, 0)  # points resolved, points measured against it
+    ok: bool = True  # it resolves every full-series point (without one: a point per series)
 
     def summary(self) -> dict:
         ratio = self.rmse / self.smallest_error if self.smallest_error > 0 else float("nan")
@@ -263,7 +264,7 @@ class Reference:
             "predicted_rmse": self.predicted_rmse,
             "smallest_error": self.smallest_error,
             "ratio": ratio,
-            "ok": bool(ratio <= equal_error.RESOLVE_SHARE),
+            "ok": self.ok,
             "resolved": list(self.resolved),
             "shared_by": list(self.shared_by),
             "seed_ranges": self.seed_ranges,
@@ -498,16 +499,19 @@ def run_bench(
                 points.append(point)
     for ref in refs:
         key = "rmse" if ref is not truth else "truth_rmse"
-        measured = [
-            p for p in points if ref is truth or (p["mode"], p["plan"]) == (ref.mode, ref.plan)
-        ]
-        errors = [p[key] for p in measured if p[key]]
-        ref.smallest_error = min(errors) if errors else float("nan")
-        against = [p for p in points if ref is truth or p["mode"] == ref.mode]
         resolved = key.replace("rmse", "resolved")
+        against = [p for p in points if ref is truth or p["mode"] == ref.mode]
+        errors = [p[key] for p in against if p[key]]
+        ref.smallest_error = min(errors) if errors else float("nan")
         ref.resolved = (sum(bool(p[resolved]) for p in against), len(against))
+        full_points = [p for p in against if p["plan"] == REF_PLAN]
+        by_series: dict[str, bool] = {}
+        for p in against:
+            label = f"{p['mode']}/{p['plan']}"
+            by_series[label] = by_series.get(label, False) or bool(p[resolved])
+        ref.ok = all(p[resolved] for p in full_points) if full_points else all(by_series.values())
         if ref is truth:
-            ref.shared_by = list(dict.fromkeys(f"{p['mode']}/{p['plan']}" for p in points))
+            ref.shared_by = list(by_series)
     header = {
         "scene": str(config.path.name),
         "scene_hash": s_hash,

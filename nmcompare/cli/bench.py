@@ -74,10 +74,11 @@ def run(args: argparse.Namespace) -> None:
     for r in result.references:
         if not r["ok"]:
             out_console.print(
-                f"warning: reference {r['mode']}/{r['plan']}: its RMSE {_fmt(r['rmse'])} is "
-                f"{_fmt(r['ratio'], 2)} of the smallest full-series error measured against it "
-                f"(resolved up to {bench.equal_error.RESOLVE_SHARE}): that point is left out "
-                "of the tables.",
+                f"warning: reference {r['mode']}/{r['plan']} (own RMSE {_fmt(r['rmse'])}, "
+                f"{r['spp']} spp) resolves {r['resolved'][0]} of the {r['resolved'][1]} points "
+                f"measured against it (a point needs its error at least "
+                f"1/{bench.equal_error.RESOLVE_SHARE:g} x the reference's): the full series' "
+                "own points, or a whole series, are left out of the tables.",
                 markup=False,
                 soft_wrap=True,
             )
@@ -148,7 +149,7 @@ def terminal_tables(result) -> list:
         title=f"references: one per mode, independent; a point counts where the reference's "
         f"RMSE is at most {RESOLVE_SHARE} of its error"
     )
-    columns = ("reference", "shared by", "spp", "own RMSE", "predicted", "full's smallest",
+    columns = ("reference", "shared by", "spp", "own RMSE", "predicted", "smallest error",
                "ratio", "points resolved", "cached")  # fmt: skip
     for col in columns:
         t.add_column(col, justify="left" if col in ("reference", "shared by") else "right")

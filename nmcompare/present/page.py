@@ -297,7 +297,10 @@ def bench_section(path: Path) -> dict:
     try:
         header, tabs = data["header"], data["tables"]
         tables = []
-        for key, what in (("", "against its own reference"), ("_truth", "against the truth")):
+        for key, what in (
+            ("", "against the mode's full reference"),
+            ("_truth", "against the truth"),
+        ):
             et, ee = tabs.get(f"equal_time{key}"), tabs.get(f"equal_error{key}")
             if et:
                 tables.append(
@@ -314,7 +317,8 @@ def bench_section(path: Path) -> dict:
             if ee:
                 tables.append(
                     curve_table(
-                        f"Equal error: seconds to reach RMSE {what}",
+                        f"Equal error: seconds to reach full's own RMSE at N spp (the columns) "
+                        f"{what}",
                         "RMSE",
                         ee["targets"],
                         ee["seconds"],
