@@ -254,3 +254,22 @@ def test_affine_interpolants_by_chunks_equal_all_at_once():
         np.testing.assert_array_equal(got.view(np.uint32), whole.view(np.uint32))
     assert np.all(whole[:5, :4, :3] == 0) and np.any(whole[5:, :4, :3] != 0)
     np.testing.assert_array_equal(whole[:, 4, :3], positions[faces[:, 0]].astype(np.float32))
+
+
+@pytest.mark.parametrize("shape", [(8, 16), (5, 12), (1, 16), (7, 1)])
+@pytest.mark.parametrize("filter_type", ["bilinear", "nearest"])
+def test_hit_masked_texture_equals_mitsubas_bitmap(shape, filter_type):
+    """The modes' own lookup (repeat wrap with the resolution as a literal: a mask for
+    power-of-two sizes, a remainder otherwise) against Mitsuba's `bitmap` on the same
+    texels, at 100,000 uv from -3 to 3 (every wrap, negative coordinates, texel edges)."""
+    rng = np.random.default_rng(shape[0] * 31 + shape[1])
+    texels = rng.random((*shape, 3)).astype(np.float32)
+    wrapped = mode_texture.texture(mi, texels, filter_type)
+    si = dr.zeros(mi.SurfaceInteraction3f, 100_000)
+    uv = rng.uniform(-3.0, 3.0, (2, 100_000))
+    uv[:, :64] = np.linspace(-2.0, 2.0, 64)  # exact texel edges and corners too
+    si.uv = mi.Point2f(*uv.astype(np.float32))
+    si.t = mi.Float(np.ones(100_000, np.float32))
+    got = np.array(wrapped.eval(si, True))
+    want = np.array(wrapped.inner.eval(si, True))
+    np.testing.assert_allclose(got, want, rtol=0, atol=2e-7)

@@ -320,12 +320,16 @@ class Progress:
     def log(self, text: str) -> None: ...
 
 
-def bench_config(config, quick: bool):
-    """The config as benched: --quick shrinks the image to QUICK_SIZE on its longer side."""
-    if not quick:
+def bench_config(config, quick: bool, size: int | None = None):
+    """The config as benched: the image shrunk to `size` pixels on its longer side (--quick:
+    QUICK_SIZE), never enlarged."""
+    target = size or (QUICK_SIZE if quick else None)
+    if target is None:
         return config
     cam = config.scene.camera
-    scale = min(1.0, QUICK_SIZE / max(cam.width, cam.height))
+    scale = min(1.0, target / max(cam.width, cam.height))
+    if scale == 1.0:
+        return config
     size = {"width": max(1, round(cam.width * scale)), "height": max(1, round(cam.height * scale))}
     camera = cam.model_copy(update=size)
     scene = config.scene.model_copy(update={"camera": camera})
@@ -345,8 +349,10 @@ def run_bench(
     flip: bool = True,
     tangents: bool = True,
     truth_lights: bool = True,
+    size: int | None = None,
 ) -> BenchResult:
-    """The whole benchmark in this process; see the module docstring."""
+    """The whole benchmark in this process; see the module docstring. `size`: the image's
+    longer side (default: the scene's; --quick: QUICK_SIZE)."""
 
     if seeds < MIN_SEEDS:
         raise UserError(
@@ -355,7 +361,7 @@ def run_bench(
     progress = progress or Progress()
     cache = cache or ReferenceCache()
     cache.check()
-    config = bench_config(config, quick)
+    config = bench_config(config, quick, size)
     objects = objects if objects is not None else prepare_objects(config)
     modes = list(modes or config.scene.modes)
     spps = list(spps or sweep_spps(quick))
@@ -517,6 +523,7 @@ def run_bench(
         "scene_hash": s_hash,
         "size": [cam.width, cam.height],
         "quick": quick,
+        "size_option": size,
         "spps": spps,
         "seeds": seeds,
         "modes": modes,
@@ -827,6 +834,7 @@ def bench(
     quick: bool = False,
     seeds: int = MIN_SEEDS,
     cache: str | Path | None = None,
+    size: int | None = None,
 ) -> BenchResult:
     """Error against seconds for every mode and plan, as `nmcompare bench` measures it.
 
@@ -844,6 +852,8 @@ def bench(
         Independent seeds per point (at least 4: variance and bias are estimated from them).
     cache : str or Path, optional
         Folder of converged references (default: the user's cache folder).
+    size : int, optional
+        The image's longer side in pixels (default: the scene's; `quick`: 128).
 
     Returns
     -------
@@ -855,5 +865,7 @@ def bench(
         raise UserError(f"seeds {seeds} is too few to estimate variance; use at least {MIN_SEEDS}.")
     references = ReferenceCache(cache)
     references.check()
-    objects = prepare_objects(bench_config(config, quick))
-    return run_bench(config, modes, tuple(plans), quick, seeds, references, objects=objects)
+    objects = prepare_objects(bench_config(config, quick, size))
+    return run_bench(
+        config, modes, tuple(plans), quick, seeds, references, objects=objects, size=size
+    )

@@ -27,6 +27,12 @@ def add_parser(sub) -> None:
     add_modes_argument(p)
     p.add_argument("--plans", default="auto,full", help="comma-separated plans (default: both)")
     p.add_argument("--quick", action="store_true", help="spp to 64, image at most 128 px")
+    p.add_argument(
+        "--size",
+        type=int,
+        help="image size: this many pixels on the longer side (never enlarged; with the "
+        "full spp sweep unless --quick)",
+    )
     p.add_argument("--cache", help="reference cache folder (default: the user's cache dir)")
     p.add_argument("--seeds", type=int, default=4, help="independent seeds per point (>= 4)")
 
@@ -48,7 +54,9 @@ def run(args: argparse.Namespace) -> None:
         )
     cache = bench.ReferenceCache(args.cache)
     cache.check()
-    objects = prepare_objects(bench.bench_config(cfg, args.quick))
+    if args.size is not None and not 1 <= args.size <= 16384:
+        raise UserError(f"--size {args.size} is not a pixel count from 1 to 16384.")
+    objects = prepare_objects(bench.bench_config(cfg, args.quick, args.size))
     out_dir = outputs.ensure_output_dir(args.out)
     outputs.check_targets(out_dir, list(bench.OUTPUT_FILES))
     start = time.perf_counter()
@@ -56,12 +64,13 @@ def run(args: argparse.Namespace) -> None:
         args.outputs = outs
         with RichProgress(console) as progress:
             result = bench.run_bench(
-                cfg, mode_list, plans, args.quick, args.seeds, cache, progress, objects=objects
-            )
+                cfg, mode_list, plans, args.quick, args.seeds, cache, progress,
+                objects=objects, size=args.size,
+            )  # fmt: skip
         written = bench.write_outputs(outs, result)
     w, h = result.header["size"]
     out_console.print(
-        f"{cfg.path.name}: {w}x{h}{' (--quick size)' if args.quick else ''}, spp "
+        f"{cfg.path.name}: {w}x{h}{' (--quick size)' if args.quick and not args.size else ''}, spp "
         f"{result.header['spps'][0]}..{result.header['spps'][-1]}, {args.seeds} seeds, "
         f"{time.perf_counter() - start:.1f} s in all",
         markup=False,

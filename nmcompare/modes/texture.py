@@ -131,7 +131,9 @@ def classes(variant: str) -> SimpleNamespace:
 
             def index(pos, n):  # repeat wrap of an integer texel coordinate
                 i = mi.Int32(dr.clip(pos, -(2.0**30), 2.0**30))
-                i = i & (n - 1) if n & (n - 1) == 0 else i % n
+                if n & (n - 1) == 0:  # two's complement: i & (n - 1) is in [0, n) already
+                    return i & (n - 1)
+                i = i % n
                 return dr.clip(dr.select(i < 0, i + n, i), 0, n - 1)
 
             def texel(x, y):
