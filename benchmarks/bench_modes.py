@@ -49,7 +49,9 @@ def make_timer(mi, config, objects, mode, spp):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("config", nargs="?", default=str(REPO / "scenes" / "cube.yaml"))
+    parser.add_argument(
+        "config", nargs="?", default=str(REPO / "nmcompare" / "data" / "scenes" / "cube.yaml")
+    )
     parser.add_argument("--spp", type=int, default=None)
     parser.add_argument("--repeats", type=int, default=9)
     parser.add_argument("--modes", default="flat,no_tangent,mitsuba,tbn")

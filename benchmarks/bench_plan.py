@@ -15,11 +15,13 @@ seconds (all Dr.Jit threads), which waits on a shared machine do not inflate.
 environment in closed form the integrand left is the pixel footprint. `--profile` splits
 a sample's CPU seconds per mode into stages (`STAGES`), round robin with the rest.
 `--loop` measures what Mitsuba's render loop itself costs (`loop_overhead`).
+`--stages` (alone) splits `auto`'s CPU seconds into cumulative stages over the camera-ray
+floor, with each kernel's operation count (`stage_profile`).
 `--first-hit` times the camera ray's hit (Embree against `first_hit`'s planes) on closed
 convex meshes of 4 to 80 triangles (`first_hit_sizes`: where `first_hit.TEST_LIMIT` comes from).
 
     .venv/bin/python benchmarks/bench_plan.py [scenes/cube.yaml] [--size 256] [--spp 64]
-        [--repeats 5] [--profile] [--samplers] [--loop] [--first-hit]
+        [--repeats 5] [--profile] [--samplers] [--loop] [--first-hit] [--stages]
 """
 
 from __future__ import annotations
@@ -191,6 +193,128 @@ def profile(mi, config, objects, modes, args):
     for mode in modes:
         row = "".join(f"{statistics.median(cpu[(mode, s)]):14.4f}" for s in (*STAGES, "full"))
         print(f"{mode:<11}{row}")
+
+
+STAGE_LEVELS = (
+    "loop",
+    "+ camera ray",
+    "+ plane hit",
+    "+ surface interaction",
+    "+ uv",
+    "+ albedo",
+    "+ normal map",
+    "+ mode's normal",
+)
+"""--stages: cumulative pieces of `auto`'s work per sample, each an integrator that returns a
+sum of what it computed (so nothing is dead code): the render loop and film (a constant);
+the camera ray; the hit by the plan's planes (`first_hit.preliminary_intersection`, t
+only); Mitsuba's surface interaction (the geometric normal: the mesh's index and vertex
+gathers); its uv; the albedo texture; the normal map texture (modes that use one); the
+mode's shading normal as the closed forms read it (`Shading.normal`: its frame, decode and
+below-surface bend). Then `auto` itself adds the lights and the environment."""
+
+
+def stage_integrators(mi, plan, objects):
+    """{stage: integrator} for `STAGE_LEVELS` (see there)."""
+    import drjit as dr
+
+    from nmcompare.modes.base import normal_texture
+    from nmcompare.modes.texture import texture
+    from nmcompare.rendering import polytope as first_hit
+
+    obj = objects[0]
+    albedo = texture(mi, obj.albedo, obj.filter)
+    normal_map = normal_texture(mi, obj) if obj.normal_map is not None else None
+
+    class Stage(mi.SamplingIntegrator):
+        def __init__(self, level: int):
+            super().__init__(mi.Properties())
+            self.level, self.normal = level, None
+
+        def bind(self, parts):
+            self.normal = parts[0][1].normal
+
+        def sample(self, scene, sampler, ray, medium=None, active=True):
+            if self.level == 0:
+                return mi.Spectrum(0.5), active, []
+            value = ray.d.z
+            if self.level >= 2:
+                shape = mi.ShapePtr(scene.shapes()[0])
+                pi = first_hit.preliminary_intersection(mi, shape, plan.polytope, ray, active)
+                value = dr.select(pi.valid, pi.t, value)
+            if self.level >= 3:
+                si = pi.compute_surface_interaction(ray, mi.RayFlags.All, pi.valid)
+                value += si.n.x
+            if self.level >= 4:
+                value += si.uv.x
+            if self.level >= 5:
+                value += albedo.eval(si, pi.valid).x
+            if self.level >= 6 and normal_map is not None:
+                value += normal_map.eval(si, pi.valid).y
+            if self.level >= 7:
+                value += self.normal(si, pi.valid).z
+            return mi.Spectrum(value), active, []
+
+        def aov_names(self):
+            return []
+
+        def to_string(self):
+            return "Stage[]"
+
+    return {name: Stage(level) for level, name in enumerate(STAGE_LEVELS)}
+
+
+def stage_profile(mi, config, objects, modes, args):
+    """Median process CPU seconds, round robin, of `STAGE_LEVELS` and `auto` per mode over
+    the camera-ray floor (Mitsuba's `aov` integrator, depth only: Embree's hit), and each
+    kernel's operation count (Dr.Jit's kernel history): on this backend the seconds follow
+    the operations, a gather costing several."""
+    import drjit as dr
+
+    plan = make_plan(config, objects, modes, spp=args.spp)
+    if plan.polytope is None:
+        print("\nstages: the plan takes Embree's hit here, not the planes; nothing to split")
+        return
+    sampler = plan.sampler_dict(args.spp)
+    floor = {"type": "aov", "aovs": "dd:depth"}
+    scenes = {("-", "floor"): build_scene(mi, config, objects, modes[0], floor, sampler)[0]}
+    for mode in modes:
+        for stage, integrator in stage_integrators(mi, plan, objects).items():
+            if stage == "+ normal map" and mode == "flat":
+                continue
+            scenes[(mode, stage)] = build_scene(
+                mi, config, objects, mode, integrator=integrator, sampler=sampler, plan=plan
+            )[0]
+        scenes[(mode, "auto")] = build_scene(mi, config, objects, mode, plan=plan)[0]
+    ops = {}
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    for key, scene in scenes.items():
+        dr.kernel_history()
+        render(mi, scene, args.spp, 0)
+        jit = [k for k in dr.kernel_history() if str(k.get("type", "")).endswith("JIT")]
+        ops[key] = max((k.get("operation_count", 0) for k in jit), default=0)
+    dr.set_flag(dr.JitFlag.KernelHistory, False)
+    cpu = {key: [] for key in scenes}
+    for r in range(args.repeats):
+        for key, scene in scenes.items():
+            render(mi, scene, args.spp, 100 + r)
+            cpu[key].append(CPU_SECONDS[-1])
+    floor_s = statistics.median(cpu[("-", "floor")])
+    print(
+        f"\nstages: process CPU seconds at {args.size}^2, {args.spp} spp (sampler "
+        f"{plan.sampler}), median of {args.repeats}; x: over the camera-ray floor "
+        f"(aov dd:depth, Embree) {floor_s:.4f} s, {ops[('-', 'floor')]} operations"
+    )
+    print(f"{'mode':<11} {'stage':<22} {'CPU s':>8} {'x floor':>8} {'+ CPU s':>8} {'ops':>6}")
+    for mode in modes:
+        last = None
+        for (m, stage), values in cpu.items():
+            if m != mode:
+                continue
+            c = statistics.median(values)
+            step = f"{c - last:8.4f}" if last is not None else " " * 8
+            print(f"{mode:<11} {stage:<22} {c:8.4f} {c / floor_s:8.2f} {step} {ops[(m, stage)]:6d}")
+            last = c
 
 
 def minimal_render(mi, scene, spp, seed):
@@ -374,7 +498,9 @@ def first_hit_sizes(mi, config, args):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("config", nargs="?", default=str(REPO / "scenes" / "cube.yaml"))
+    parser.add_argument(
+        "config", nargs="?", default=str(REPO / "nmcompare" / "data" / "scenes" / "cube.yaml")
+    )
     parser.add_argument("--size", type=int, default=256, help="image width and height")
     parser.add_argument("--spp", type=int, default=64)
     parser.add_argument("--repeats", type=int, default=5)
@@ -384,6 +510,7 @@ def main(argv=None):
     parser.add_argument("--samplers", action="store_true")
     parser.add_argument("--profile", action="store_true")
     parser.add_argument("--loop", action="store_true")
+    parser.add_argument("--stages", action="store_true", help="only the per-stage profile")
     parser.add_argument("--first-hit", action="store_true")
     args = parser.parse_args(argv)
     config = load_config(args.config)
@@ -396,6 +523,9 @@ def main(argv=None):
         return 0
     objects = prepare_objects(config)
     modes = args.modes.split(",") if args.modes else list(config.scene.modes)
+    if args.stages:
+        stage_profile(mi, config, objects, modes, args)
+        return 0
     print(
         f"{config.path.name}: {args.size}x{args.size}, {args.spp} spp, {args.repeats} warm "
         f"renders per plan and mode, round robin; {os.cpu_count()} cores, "

@@ -40,7 +40,9 @@ def seconds(fn, repeats=1):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("config", nargs="?", default=str(REPO / "scenes" / "cube.yaml"))
+    parser.add_argument(
+        "config", nargs="?", default=str(REPO / "nmcompare" / "data" / "scenes" / "cube.yaml")
+    )
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args(argv)
     config = load_config(args.config)

@@ -31,7 +31,7 @@ sys.path.insert(0, str(REPO))
 from nmcompare.core import relief  # noqa: E402
 from nmcompare.scene.config import load_config  # noqa: E402
 
-CUBE = REPO / "scenes" / "cube.yaml"
+CUBE = REPO / "nmcompare" / "data" / "scenes" / "cube.yaml"
 FACES = ("+x", "-x", "+y", "-y", "+z", "-z")  # meshes.CUBE_FACES order: prim // 2
 
 
