@@ -23,7 +23,8 @@ class LazyConsole:
         self.options = options
         self.made = None
 
-    def __getattr__(self, name):
+    def real(self):
+        """The rich Console itself (what rich's own classes need)."""
         if self.made is None:
             from rich.console import Console
 
@@ -31,7 +32,10 @@ class LazyConsole:
             if options.pop("wide", False):
                 options["width"] = max(120, shutil.get_terminal_size().columns)
             self.made = Console(**options)
-        return getattr(self.made, name)
+        return self.made
+
+    def __getattr__(self, name):
+        return getattr(self.real(), name)
 
 
 console = LazyConsole(stderr=True, highlight=False)
@@ -161,6 +165,12 @@ def add_asset_arguments(parser, views: bool) -> None:
     parser.add_argument(
         "--size", type=int, default=256, help="mesh files: pixels per side (default 256)"
     )
+    parser.add_argument(
+        "--material",
+        default="principled",
+        help="mesh files: principled (the file's metallic-roughness materials and emission) "
+        "or diffuse (the albedo alone, the lab's look) (default: principled)",
+    )
 
 
 def options_from(args):
@@ -175,6 +185,7 @@ def options_from(args):
         normal_convention=getattr(args, "normal_convention", None),
         tolerance=getattr(args, "tolerance", DEFAULT_TOLERANCE),
         size=getattr(args, "size", AssetOptions.size),
+        material=getattr(args, "material", AssetOptions.material),
         renderers=() if renderers is None else parse_renderers(renderers),
         renderer_tolerance=getattr(args, "renderer_tolerance", None)
         or AssetOptions.renderer_tolerance,

@@ -28,8 +28,12 @@ UVs
     already use it and are kept as they are; glTF's top-left UVs become (u, 1 - v). PLY
     UV properties are found under `u`/`v`, `s`/`t`, `texture_u`/`texture_v` or
     `texture_s`/`texture_t` (first pair present), or per-corner `texcoord` face lists.
-    glTF uses the TEXCOORD set the material's normalTexture names (`texCoord`, default 0);
-    KHR_texture_transform is not applied.
+    glTF uses the TEXCOORD set the material's normalTexture names (`texCoord`, default 0;
+    else its baseColorTexture's), mapped by that texture's KHR_texture_transform (glTF UV
+    space, before the flip): the mesh's UVs are the ones the normal map is looked up at, so
+    tangents computed from them follow the transform. A supplied TANGENT is kept under an
+    offset or a positive scale, which leave dP/du's direction and the handedness as they
+    are, and dropped (MikkTSpace then) under a rotation or a mirroring scale.
 Normals
     The file's vertex normals where it has them, normalised. A vertex without one gets the
     angle-weighted sum (corner angle times unit face normal, Thürmer and Wüthrich 1998) of
@@ -69,7 +73,7 @@ from nmcompare.core.meshes import Mesh
 from nmcompare.io import inputs
 from nmcompare.io.gltf import read_gltf
 from nmcompare.io.obj import read_obj
-from nmcompare.io.parsed import BadFile, RawMesh
+from nmcompare.io.parsed import BadFile, RawMesh, Unsupported
 from nmcompare.io.ply import read_ply
 
 __all__ = ["FORMATS", "LoadedMesh", "load_mesh_file"]
@@ -87,6 +91,11 @@ class LoadedMesh:
     part_info: tuple[tuple[str, object], ...] = ()
     """Per part: (label, material), the material a glTF material index (or None) or an OBJ
     material name (or None before any `usemtl`)."""
+    has_uv: np.ndarray | None = None
+    """(V,) bool: the vertices the file gives UVs (the others hold 0, 0); None: every one."""
+    has_tangent: np.ndarray | None = None
+    """(V,) bool: the vertices whose `tangents` row is the file's (a glTF whose primitives
+    do not all carry TANGENT; the others hold (1, 0, 0, 1)); None: every one."""
 
 
 def load_mesh_file(
@@ -108,8 +117,15 @@ def load_mesh_file(
             f"{where}: {name} has an unsupported extension '{path.suffix}'; "
             f"use one of {', '.join(FORMATS)}."
         )
+    kind = {".obj": "OBJ", ".ply": "PLY", ".gltf": "glTF", ".glb": "GLB"}[ext]
     try:
-        data = inputs.read_regular(path)  # a FIFO is refused, not waited on
+        if ext in (".gltf", ".glb"):  # reads its JSON, then only the bytes accessors use
+            raw = read_gltf(path, binary=ext == ".glb")
+        else:
+            data = inputs.read_regular(path)  # a FIFO is refused, not waited on
+            if data.startswith(b"\xef\xbb\xbf"):
+                data = data[3:]  # a UTF-8 byte-order mark would hide the first line
+            raw = read_obj(data) if ext == ".obj" else read_ply(data)
     except inputs.NotRegular as exc:
         raise UserError(
             f"{where}: {name} is {exc.kind}, not a regular file; point the key at a mesh file."
@@ -119,22 +135,19 @@ def load_mesh_file(
             f"{where}: cannot read {name} ({exc.strerror or exc}); check the path and "
             f"its permissions."
         ) from None
-    kind = {".obj": "OBJ", ".ply": "PLY", ".gltf": "glTF", ".glb": "GLB"}[ext]
-    if ext != ".glb" and data.startswith(b"\xef\xbb\xbf"):
-        data = data[3:]  # a UTF-8 byte-order mark would hide the first line or key
-    try:
-        if ext == ".obj":
-            raw = read_obj(data)
-        elif ext == ".ply":
-            raw = read_ply(data)
-        else:
-            raw = read_gltf(data, path, binary=ext == ".glb")
+    except Unsupported as exc:
+        raise UserError(f"{where}: {name} {cut(exc.what, 300)}; {exc.fix}.") from None
     except BadFile as exc:
         raise UserError(
             f"{where}: {name} is not a valid {kind} file ({cut(exc, 300)}); re-export it."
         ) from None
+    except MemoryError:
+        raise UserError(
+            f"{where}: {name} needs more memory than is available to read; free memory or "
+            "decimate the mesh."
+        ) from None
     except (
-        AttributeError, KeyError, IndexError, TypeError, ValueError, ArithmeticError, MemoryError,
+        AttributeError, KeyError, IndexError, TypeError, ValueError, ArithmeticError,
         RecursionError,
     ) as exc:  # fmt: skip
         # Structure the readers did not expect (a number where a list belongs, say).
@@ -142,7 +155,8 @@ def load_mesh_file(
             f"{where}: {name} is not a valid {kind} file ({type(exc).__name__}: {cut(exc)}); "
             "re-export it."
         ) from None
-    return _finish(raw, where, name, need_uvs, need_tangents)
+    with np.errstate(all="ignore"):  # non-finite values are found and named, not warned of
+        return _finish(raw, where, name, need_uvs, need_tangents)
 
 
 # ------------------------------------------------------------------------ shared finish
@@ -240,10 +254,13 @@ def _finish(raw: RawMesh, where: str, name: str, need_uvs: bool, need_tangents: 
 
     tangents = raw.tangents
     gap = raw.tangent_gap
+    has_tangent = raw.has_tangent
     if tangents is not None:
         # Only the tangents of vertices that faces use must be valid; others become +x.
         used = np.zeros(nv, dtype=bool)
         used[faces.ravel()] = True
+        if has_tangent is not None:
+            used &= has_tangent
         tangents = np.where(used[:, None], tangents, np.array([1.0, 0.0, 0.0, 1.0]))
         bad = _first_bad(tangents)
         xyz, t_ok = _unit(np.nan_to_num(tangents[:, :3]) if bad is not None else tangents[:, :3])
@@ -253,11 +270,11 @@ def _finish(raw: RawMesh, where: str, name: str, need_uvs: bool, need_tangents: 
         elif not t_ok.all() or zero_w.any():
             i = int(np.flatnonzero(~t_ok | zero_w)[0])
             gap = f"a zero TANGENT or w = 0 at vertex {i} ({raw.describe(i)})"
-        if gap is not None:
-            tangents = None
+        if gap is not None and (bad is not None or not t_ok.all() or zero_w.any()):
+            tangents = has_tangent = None
         else:
             tangents = np.concatenate([xyz, np.where(tangents[:, 3:] < 0, -1.0, 1.0)], axis=1)
-    if need_tangents and tangents is None:
+    if need_tangents and (tangents is None or has_tangent is not None):
         why = gap or "no glTF TANGENT attribute (only .gltf and .glb files can supply them)"
         raise UserError(
             f"{where}: `tangents: supplied` needs tangents from the file, but {name} has "
@@ -269,9 +286,12 @@ def _finish(raw: RawMesh, where: str, name: str, need_uvs: bool, need_tangents: 
         np.ascontiguousarray(uvs, dtype=np.float64),
         np.ascontiguousarray(faces, dtype=np.int64),
     )
+    has_uv = None if raw.has_uv is None or raw.has_uv.all() else raw.has_uv
     return LoadedMesh(
         mesh,
         None if tangents is None else tangents.astype(np.float64),
         None if raw.part is None else np.asarray(raw.part, np.int64),
         raw.part_info,
+        has_uv=np.zeros(nv, bool) if raw.uvs is None else has_uv,
+        has_tangent=has_tangent,
     )
