@@ -198,9 +198,6 @@ class RichProgress:
         from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
         from rich.progress import Progress as Bar
 
-        if hasattr(console, "made"):  # a LazyConsole: rich's Live needs the Console itself
-            _ = console.is_terminal  # made on first use
-            console = console.made
         self.console = console
         self.bar = Bar(
             TextColumn("{task.description:<28}"),
