@@ -1,14 +1,14 @@
-"""Effect plan `auto` against `full` per mode: seconds at equal spp and at equal error.
+"""Effect plan `auto` against `full` per mode: seconds and RMSE at equal spp.
 
 For each mode of the scene: the median of N warm renders per plan, taken round robin
 (so drift on a shared machine hits both alike); the RMSE of each plan at that spp
 against a converged reference (`reference_images`: the convex integrator with the
 `independent` sampler at --ref-spp, --ref-seeds seeds of its own; auto equals full in
 expectation, tests/test_plan.py), less the reference's own noise (its MSE, estimated from
-the spread of its seeds, is subtracted); and from both the ratio of seconds to reach the
-same RMSE (RMSE^2 falls like 1/spp, so the time to a target error is seconds x RMSE^2 up
-to a constant; a low-discrepancy sampler's error falls faster, so for auto this
-understates the gain). Also the camera-rays-only cost
+the spread of its seeds, is subtracted). Equal-error speed-ups are `nmcompare bench`'s:
+measured inside its sweep's points against an independent `full` reference (a ratio from
+one spp and the 1/spp model would extrapolate far past what was measured). Also the
+camera-rays-only cost
 (Mitsuba's `aov` integrator) for scale. `x CPU s` is the equal-spp ratio of process CPU
 seconds (all Dr.Jit threads), which waits on a shared machine do not inflate.
 `--samplers` compares samplers for `auto` at equal spp (RMSE and seconds): with the
@@ -45,7 +45,7 @@ from nmcompare.scene.build import build_scene  # noqa: E402
 from nmcompare.scene.config import load_config  # noqa: E402
 from nmcompare.scene.prepare import prepare_objects  # noqa: E402
 
-TARGETS = {"equal spp": 2.0, "equal RMSE": 3.0}
+TARGETS = {"equal spp": 2.0}
 CPU_SECONDS: list[float] = []  # process CPU seconds of each `render`, in call order
 
 
@@ -568,23 +568,21 @@ def main(argv=None):
     )
     print(
         f"{'mode':<11} {'auto (s)':>9} {'ind (s)':>8} {'full (s)':>9} {'x at spp':>9} "
-        f"{'x ind':>6} {'auto RMSE':>10} {'ind RMSE':>9} {'full RMSE':>10} {'x at RMSE':>10} "
+        f"{'x ind':>6} {'auto RMSE':>10} {'ind RMSE':>9} {'full RMSE':>10} "
         f"{'auto/aov':>9} {'x CPU s':>8} {'x CPU ind':>9}"
     )
     aov_median = statistics.median(aov_times)
-    worst = {"equal spp": np.inf, "equal RMSE": np.inf}
+    worst = {"equal spp": np.inf}
     for mode in modes:
         t = {n: statistics.median(times[(mode, n)]) for n in ("auto", "auto/ind", "full")}
         e = {n: statistics.mean(errors[(mode, n)]) for n in ("auto", "auto/ind", "full")}
         c = {n: statistics.median(cpu_times[(mode, n)]) for n in ("auto", "auto/ind", "full")}
         at_spp = t["full"] / t["auto"]
-        at_rmse = (t["full"] * e["full"] ** 2) / (t["auto"] * e["auto"] ** 2)
         worst["equal spp"] = min(worst["equal spp"], at_spp)
-        worst["equal RMSE"] = min(worst["equal RMSE"], at_rmse)
         print(
             f"{mode:<11} {t['auto']:9.3f} {t['auto/ind']:8.3f} {t['full']:9.3f} {at_spp:9.2f} "
             f"{t['full'] / t['auto/ind']:6.2f} {e['auto']:10.5f} {e['auto/ind']:9.5f} "
-            f"{e['full']:10.5f} {at_rmse:10.1f} {t['auto'] / aov_median:9.2f} "
+            f"{e['full']:10.5f} {t['auto'] / aov_median:9.2f} "
             f"{c['full'] / c['auto']:8.2f} {c['full'] / c['auto/ind']:9.2f}"
         )
     print(f"camera rays only (aov integrator): {aov_median:.3f} s")
