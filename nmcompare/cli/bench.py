@@ -105,6 +105,10 @@ def _cell(value, mark, digits=3) -> str:
     return f"{mark if mark not in ('', '-') else ''}{_fmt(value, digits)}"
 
 
+def _shared(labels: list[str]) -> str:
+    return ", ".join(labels) if len(labels) <= 3 else f"all {len(labels)} series"
+
+
 def terminal_tables(result) -> list:
     """rich Tables: equal time, equal error with the speed-ups (against each mode's full
     reference and against the truth), references, tangents."""
@@ -164,7 +168,7 @@ def terminal_tables(result) -> list:
         t.add_column(col, justify="left" if col in ("reference", "shared by") else "right")
     for r in result.references:
         t.add_row(
-            f"{r['mode']}/{r['plan']}", ", ".join(r["shared_by"]), str(r["spp"]),
+            f"{r['mode']}/{r['plan']}", _shared(r["shared_by"]), str(r["spp"]),
             _fmt(r["rmse"]), _fmt(r["predicted_rmse"]), _fmt(r["smallest_error"]),
             _fmt(r["ratio"], 2), f"{r['resolved'][0]} of {r['resolved'][1]}",
             "yes" if r["cached"] else "no",
