@@ -475,7 +475,7 @@ def run_bench(
         of_mode = [s for s in series if s.mode == mode]
         full = next((s for s in of_mode if s.plan == REF_PLAN), None)
         ref_scene = full.scene if full is not None else build(mode, REF_PLAN)
-        timed_render(mi, ref_scene, 1, [WARM_SEED])
+        _, ref_warm = timed_render(mi, ref_scene, 1, [WARM_SEED])
         ones = point_images(ref_scene, spps[0], 1, f"{mode}/{REF_PLAN} {spps[0]} spp")
         if full is None:
             progress.add(spps[0] * seeds)
@@ -485,7 +485,8 @@ def run_bench(
         for s in of_mode:
             label = f"{s.mode}/{s.plan}"
             ref.shared_by.append(label)
-            _, warm = timed_render(mi, s.scene, 1, [WARM_SEED])
+            # The full series' scene is the reference's: its first render was that one.
+            warm = ref_warm if s is full else timed_render(mi, s.scene, 1, [WARM_SEED])[1]
             first[label] = {
                 "seconds": warm.wall,
                 "compile_seconds": warm.compile,
