@@ -26,6 +26,7 @@ import numpy as np
 from nmcompare import modes as modes_registry
 from nmcompare.checks.furnace import face_labels, interior
 from nmcompare.core.backend import load_mitsuba
+from nmcompare.io.outputs import deferred_signals
 from nmcompare.rendering.plan import make_plan
 from nmcompare.rendering.renderer import mode_normals, render_passes
 from nmcompare.scene.build import build_scene
@@ -95,6 +96,11 @@ def compare(config, objects, quick: bool, modes=MODES, elevations=ELEVATIONS, lo
     spp = SPP[bool(quick)]
     camera = np.asarray(config.scene.camera.origin, float)
     faces = _faces(config, objects)
+    if not faces:  # a small image: an IndexError below before (bench at 16x16)
+        return {
+            "skipped": f"no face of the cube covers {MIN_PIXELS} interior pixels at "
+            f"{config.scene.camera.width}x{config.scene.camera.height}"
+        }
     setups = [
         (elevation, face, light_direction(normal, camera - centre, elevation))
         for elevation in elevations
@@ -110,7 +116,8 @@ def compare(config, objects, quick: bool, modes=MODES, elevations=ELEVATIONS, lo
         """{setup index: [one image per seed]} of a mode under every setup's light."""
         plan = make_plan(cfg, objects, [mode], plan_name, command="bench")
         assert plan.lights == (0,), plan.dropped  # every setup lights a visible face
-        scene, _ = build_scene(mi, cfg, objects, mode, plan=plan)
+        with deferred_signals():  # Mitsuba builds Python plugins (renderer.first_hit)
+            scene, _ = build_scene(mi, cfg, objects, mode, plan=plan)
         params = mi.traverse(scene)
         out = {}
         for i, (_, _, d) in enumerate(setups):
