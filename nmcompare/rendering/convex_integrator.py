@@ -64,7 +64,17 @@ def convex_integrator_class(variant: str):
         """Camera ray, an emitting surface's radiance at its hit, delta lights every sample,
         the environment in closed form or by MIS; no other ray. Given a
         `first_hit.Polytope` the camera ray's hit is found from its planes instead of by
-        Embree."""
+        Embree.
+
+        With a closed form, everything after the hit (the surface interaction, the
+        textures, the mode's normal, the lights) runs in a call that only the lanes that
+        hit enter (`_closed_form`): a packet of camera rays that all miss skips it. Inline,
+        every lane computed it and the misses threw it away: on scenes/cube.yaml at
+        512x512 in a job's one scene that cost 1.9-2.5x the CPU seconds of a depth-only
+        camera-ray pass, and costs 1.25-1.6x through the call, images bit-identical
+        (benchmarks/bench_targets.py). Dr.Jit inlines a call to a single target, so the
+        misses get a target of their own, which returns black.
+        """
 
         def __init__(self, props=None, closed_form=None, polytope=None):
             super().__init__(props if props is not None else mi.Properties())
@@ -86,6 +96,8 @@ def convex_integrator_class(variant: str):
                 self.normal = parts[0][1].normal
 
         def sample(self, scene, sampler, ray, medium=None, active=True):
+            if self.closed_form is not None:
+                return self._closed_form(scene, ray, active), active, []
             if self.polytope is None:
                 si = scene.ray_intersect(ray, mi.RayFlags.All, True, active)  # coherent
             else:
@@ -106,10 +118,49 @@ def convex_integrator_class(variant: str):
                 result += dr.select(front, glow.eval(si, front), 0.0)
             elif len(shapes) > 1:
                 result += dr.select(front, si.emitter(scene, front).eval(si, front), 0.0)
-            if self.closed_form is None:
-                return self._mis(scene, env, sampler, si, bsdf, ctx, front, result), active, []
+            return self._mis(scene, env, sampler, si, bsdf, ctx, front, result), active, []
+
+        def _closed_form(self, scene, ray, active):
+            """The environment on the misses; the hit's shading (`_shade`) in a call that
+            only the lanes that hit enter (see the class docstring)."""
             if self.normal is None:
                 raise RuntimeError("ConvexDirectIntegrator.bind(parts) was not called")
+            shape = scene.shapes()[0]
+            if self.polytope is None:
+                pi = scene.ray_intersect_preliminary(ray, True, active)  # coherent
+            else:
+                pi = first_hit.preliminary_intersection(
+                    mi, mi.ShapePtr(shape), self.polytope, ray, active
+                )
+            hit = active & pi.is_valid()
+            result = mi.Spectrum(0.0)
+            env = scene.environment()
+            if env is not None:  # on a miss, as Mitsuba's surface interaction holds it
+                miss = active & ~hit
+                si = dr.zeros(mi.SurfaceInteraction3f)
+                si.t, si.wi, si.time, si.wavelengths = dr.inf, -ray.d, ray.time, ray.wavelengths
+                result += dr.select(miss, env.eval(si, miss), 0.0)
+
+            def shade(ray, pi):
+                return self._shade(scene, shape, ray, pi)
+
+            def black(ray, pi):
+                return mi.Spectrum(0.0)
+
+            index = dr.select(hit, mi.UInt32(0), mi.UInt32(1))
+            return result + dr.switch(index, [shade, black], ray, pi)
+
+        def _shade(self, scene, shape, ray, pi):
+            """The closed forms at a hit: its emission, delta lights by formula, the
+            environment's lune."""
+            si = pi.compute_surface_interaction(ray, mi.RayFlags.All, pi.is_valid())
+            bsdf = shape.bsdf()
+            n_g = si.n
+            front = si.is_valid() & (dr.dot(n_g, -ray.d) > 0)  # the back of an open mesh
+            result = mi.Spectrum(0.0)
+            glow = shape.emitter()
+            if glow is not None:  # emission at the hit; a convex object cannot light itself
+                result += dr.select(front, glow.eval(si, front), 0.0)
             n_s = self.normal(si, front)
             albedo = bsdf.eval_diffuse_reflectance(si, front)
             facing = front & (dr.dot(n_s, -ray.d) > 0)  # diffuse: cos_theta_i > 0
@@ -121,10 +172,11 @@ def convex_integrator_class(variant: str):
                     if self.closed_form == "normalmap_shadowed":
                         cosine *= self._shadowing(si.to_local(n_s), si.to_local(ds.d))
                     result += dr.select(ok, albedo * (dr.inv_pi * cosine) * weight, 0.0)
+            env = scene.environment()
             if env is not None:
                 radiance = env.eval(dr.zeros(mi.SurfaceInteraction3f), front)  # constant
                 result += dr.select(facing, radiance * albedo * self._lune(dr.dot(n_s, n_g)), 0)
-            return result, active, []
+            return result
 
         @staticmethod
         def _shadowing(n_local, wo_local):
