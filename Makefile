@@ -5,7 +5,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: render test lint bench textures clean
+.PHONY: render test docs lint bench textures clean
 
 $(STAMP): pyproject.toml setup.py nmcompare/core/_tangent_kernels.c
 	$(PYTHON) -m venv $(VENV)
@@ -21,6 +21,9 @@ test: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/pytest -q
 
+docs: $(STAMP)
+	$(BIN)/mkdocs build --strict
+
 # One table: each performance target against its limit (benchmarks/bench_targets.py).
 # MIKKTSPACE_C=path/to/mikktspace.c (mmikk/MikkTSpace, not shipped) adds the ratios to C.
 bench: $(STAMP)
@@ -30,4 +33,4 @@ textures: $(STAMP)
 	$(BIN)/python res/make_textures.py
 
 clean:
-	rm -rf out .pytest_cache
+	rm -rf out site .pytest_cache

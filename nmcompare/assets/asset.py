@@ -74,6 +74,11 @@ in the README; `benchmarks/bench_materials.py --rig` measures them."""
 
 @dataclass(frozen=True)
 class AssetOptions:
+    """How a mesh file is validated or read as a scene: the asset flags of `nmcompare
+    validate model.glb` (`--views`, `--tangents`, `--normal-convention`, `--tolerance`,
+    `--size`) as Python values, plus the modes validated and render's spp and view; None
+    takes what the file implies."""
+
     views: int | None = None  # None: the rig of 6 axes + 8 diagonals (14)
     tangents: str | None = None  # None: 'supplied' if the file has TANGENT, else 'mikktspace'
     normal_convention: str | None = None  # OBJ only; glTF is always OpenGL
@@ -245,12 +250,14 @@ def validate_asset(path: Path, out_dir: Path, options: AssetOptions = AssetOptio
     out_dir : str or Path
         The output folder.
     options : AssetOptions
-        Views, tangents, normal convention, tolerance, size and modes.
+        Views, tangents, normal convention, tolerances, size, modes and the renderers
+        whose compatibility counts toward the verdict.
 
     Returns
     -------
     dict
-        The asset's summary row (plain JSON types): its verdict, worst island and coverage.
+        The asset's summary row (plain JSON types): its verdict ("right" or "wrong"), the
+        failed checks with their fix, each renderer's islands visibly off, coverage, seconds.
     """
     return validate_and_write(Path(path), Path(out_dir), options)[0]
 
