@@ -438,7 +438,8 @@ def test_a_cache_entry_of_the_wrong_shape_is_rendered_again(bench_scene, tmp_pat
     assert first.returncode == 0, first.stderr
     (path,) = (cache / "references").glob("*.npz")
     config = load_config(bench_scene)  # the key the fuzzer places its entries at, too
-    assert bench.reference_entry(config, "flat", "auto", quick=True)[0] == path.stem
+    # --plans auto is measured against the mode's full reference: the one entry
+    assert bench.reference_entry(config, "flat", bench.REF_PLAN, quick=True)[0] == path.stem
     with np.load(path) as data:
         meta = json.loads(str(data["meta"]))
     meta["spp"] = 1e9

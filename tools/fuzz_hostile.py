@@ -232,7 +232,7 @@ def prepare_bench(folder: Path, case: dict) -> None:
 
     seeds = case.get("cache_mutations") or []
     key, parts, shape = bench.reference_entry(load_config(folder / "scene.yaml"), "flat",
-                                              "auto", quick=True)  # fmt: skip
+                                              bench.REF_PLAN, quick=True)  # fmt: skip
     target = folder / "cache" / "references" / f"{key}.npz"
     placed = folder / "cache" / "references" / f"{CACHE_KEY}.npz"
     if placed.exists() or placed.is_symlink():  # a placement: move it to the real key

@@ -31,7 +31,7 @@ CACHE_FORMAT = 2
 """Bumped when an entry's layout changes; entries of another format are misses."""
 MAX_META_BYTES = 1 << 20
 MAX_REFERENCE_SPP = 1 << 40
-"""The most samples a reference records (`bench.reference_spp` plans far fewer)."""
+"""The most samples a reference records (`bench.reference_passes` plans far fewer)."""
 _NPY_SLACK = 4096  # an .npy member's header and padding, beyond its pixels
 
 

@@ -30,6 +30,12 @@ def add_parser(sub) -> None:
     add_modes_argument(p)
     p.add_argument("--plans", default="auto,full", help="comma-separated plans (default: both)")
     p.add_argument("--quick", action="store_true", help="spp to 64, image at most 128 px")
+    p.add_argument(
+        "--size",
+        type=int,
+        help="image size: this many pixels on the longer side (never enlarged; with the "
+        "full spp sweep unless --quick)",
+    )
     p.add_argument("--cache", help="reference cache folder (default: the user's cache dir)")
     p.add_argument(
         "--seeds",
@@ -56,7 +62,9 @@ def run(args: argparse.Namespace) -> None:
         )
     cache = bench.ReferenceCache(args.cache)
     cache.check()
-    objects = prepare_objects(bench.bench_config(cfg, args.quick))
+    if args.size is not None and not 1 <= args.size <= 16384:
+        raise UserError(f"--size {args.size} is not a pixel count from 1 to 16384.")
+    objects = prepare_objects(bench.bench_config(cfg, args.quick, args.size))
     out_dir = outputs.ensure_output_dir(args.out)
     outputs.check_targets(out_dir, list(bench.OUTPUT_FILES))
     start = time.perf_counter()
@@ -64,12 +72,13 @@ def run(args: argparse.Namespace) -> None:
         args.outputs = outs
         with RichProgress(console) as progress:
             result = bench.run_bench(
-                cfg, mode_list, plans, args.quick, args.seeds, cache, progress, objects=objects
-            )
+                cfg, mode_list, plans, args.quick, args.seeds, cache, progress,
+                objects=objects, size=args.size,
+            )  # fmt: skip
         written = bench.write_outputs(outs, result)
     w, h = result.header["size"]
     out_console.print(
-        f"{cfg.path.name}: {w}x{h}{' (--quick size)' if args.quick else ''}, spp "
+        f"{cfg.path.name}: {w}x{h}{' (--quick size)' if args.quick and not args.size else ''}, spp "
         f"{result.header['spps'][0]}..{result.header['spps'][-1]}, {args.seeds} seeds, "
         f"{time.perf_counter() - start:.1f} s in all",
         markup=False,
@@ -82,9 +91,11 @@ def run(args: argparse.Namespace) -> None:
     for r in result.references:
         if not r["ok"]:
             out_console.print(
-                f"warning: reference {r['mode']}/{r['plan']}: its RMSE {_fmt(r['rmse'])} is "
-                f"{_fmt(r['ratio'], 2)} of the smallest error measured against it (aim: under "
-                f"{bench.REF_RATIO}): the 1-spp variance it was sized from underestimated it.",
+                f"warning: reference {r['mode']}/{r['plan']} (own RMSE {_fmt(r['rmse'])}, "
+                f"{r['spp']} spp) resolves {r['resolved'][0]} of the {r['resolved'][1]} points "
+                f"measured against it (a point needs its error at least "
+                f"1/{bench.equal_error.RESOLVE_SHARE:g} x the reference's): the full series' "
+                "own points, or a whole series, are left out of the tables.",
                 markup=False,
                 soft_wrap=True,
             )
@@ -95,41 +106,79 @@ def _fmt(value, digits=3) -> str:
     return "-" if value is None else f"{value:.{digits}g}"
 
 
+def _cell(value, mark, digits=3) -> str:
+    """A table figure with its bound mark; "-" where there is none."""
+    if value is None:
+        return "-" if mark in ("", "-", None) else mark
+    return f"{mark if mark not in ('', '-') else ''}{_fmt(value, digits)}"
+
+
+def _shared(labels: list[str]) -> str:
+    return ", ".join(labels) if len(labels) <= 3 else f"all {len(labels)} series"
+
+
 def terminal_tables(result) -> list:
-    """rich Tables: equal time, equal error (and against the truth), references, tangents."""
+    """rich Tables: equal time, equal error with the speed-ups (against each mode's full
+    reference and against the truth), references, tangents."""
     from rich.table import Table  # rich is imported when a table is drawn
 
-    from nmcompare.checks.bench import REF_RATIO  # deferred: loaded when the command runs
+    from nmcompare.checks.equal_error import RESOLVE_SHARE  # deferred: loaded when the command runs
 
     out = []
-    for suffix, what in (("", "against its own reference"), ("_truth", "against the truth")):
+    for suffix, what in (
+        ("", "against the mode's full reference"),
+        ("_truth", "against the truth"),
+    ):
         et = result.tables.get(f"equal_time{suffix}")
         if not et:
             continue
-        t = Table(title=f"equal time: RMSE {what} (~ extrapolated)")
+        t = Table(
+            title=f"equal time: RMSE {what} (interpolated between resolved points; "
+            "- outside a series' measured seconds)"
+        )
         t.add_column("mode/plan")
         for s in et["seconds"]:
             t.add_column(f"{s:.3g} s", justify="right")
         for label, errors in et["errors"].items():
-            t.add_row(label, *(f"{m if m != '-' else ''}{_fmt(e)}" for e, m in errors))
+            t.add_row(label, *(_cell(e, m) for e, m in errors))
         out.append(t)
-        ee = result.tables[f"equal_error{suffix}"]
-        t = Table(title=f"equal error: seconds to reach RMSE {what} (~ extrapolated)")
+        ee = result.tables.get(f"equal_error{suffix}")
+        if not ee:
+            continue
+        t = Table(
+            title=f"equal error: seconds to reach full's own RMSE {what} at N spp "
+            "(<= reached at the first resolved point, > not reached by the last)"
+        )
         t.add_column("mode/plan")
-        for target in ee["targets"]:
-            t.add_column(f"RMSE {target:.3g}", justify="right")
+        for spp in ee["targets"]:
+            t.add_column(f"N = {spp}: RMSE", justify="right")
+            t.add_column("seconds", justify="right")
+            t.add_column("full / this", justify="right")
         for label, cells in ee["seconds"].items():
-            t.add_row(label, *("never" if m == "never" else f"{m}{_fmt(s)}" for s, m in cells))
+            mode = label.split("/")[0]
+            goals = ee["target_rmse"].get(mode, [None] * len(cells))
+            ups = ee["speedup"].get(label)
+            row = []
+            for i, (s, m) in enumerate(cells):
+                up = _cell(*ups[i], digits=3) if ups else ""
+                row += [_fmt(goals[i]), _cell(s, m), up]
+            t.add_row(label, *row)
         out.append(t)
     if result.truth_lights.get("rows"):
         out.append(truth_lights_table(result.truth_lights))
-    t = Table(title=f"references (own RMSE must be under {REF_RATIO} of the smallest error)")
-    for col in ("mode/plan", "spp", "own RMSE", "predicted", "smallest error", "ratio", "cached"):
-        t.add_column(col, justify="left" if col == "mode/plan" else "right")
+    t = Table(
+        title=f"references: one per mode, independent; a point counts where the reference's "
+        f"RMSE is at most {RESOLVE_SHARE} of its error"
+    )
+    columns = ("reference", "shared by", "spp", "own RMSE", "predicted", "smallest error",
+               "ratio", "points resolved", "cached")  # fmt: skip
+    for col in columns:
+        t.add_column(col, justify="left" if col in ("reference", "shared by") else "right")
     for r in result.references:
         t.add_row(
-            f"{r['mode']}/{r['plan']}", str(r["spp"]), _fmt(r["rmse"]),
-            _fmt(r["predicted_rmse"]), _fmt(r["smallest_error"]), _fmt(r["ratio"], 2),
+            f"{r['mode']}/{r['plan']}", _shared(r["shared_by"]), str(r["spp"]),
+            _fmt(r["rmse"]), _fmt(r["predicted_rmse"]), _fmt(r["smallest_error"]),
+            _fmt(r["ratio"], 2), f"{r['resolved'][0]} of {r['resolved'][1]}",
             "yes" if r["cached"] else "no",
         )  # fmt: skip
     out.append(t)
