@@ -18,8 +18,9 @@ def add_parser(sub) -> None:
         help="white furnace: the energy each mode keeps, against its derived value",
         description="Render an albedo-1 cube in a constant environment of radiance 1 in every "
         "mode (a constant 60-degree tilt and the lab's brick map); write OUT/furnace.json and "
-        "OUT/furnace.png. Exit 0: every checked row (the constant tilt) within its Student-t "
-        "bound of its derived value; 1: some row is not.",
+        "OUT/furnace.png. Exit 0: every checked row (the constant tilt, and on the brick map "
+        "the modes that keep energy 1 whatever the map) within its Student-t bound of its "
+        "derived value; 1: some row is not.",
     )
     p.add_argument("--out", default="out", help="output folder (default: out)")
     p.add_argument("--quick", action="store_true", help="32x32 at 4 spp x 16 seeds")

@@ -1,4 +1,5 @@
-"""Reports a person reads: validation tables on the terminal, heatmaps and EXR layers.
+"""What a person reads of a validation: cause lines, the shading line, JSON, EXR layers and
+heatmaps (the terminal's tables are the CLI's).
 
 Kept apart from `validate` so the numbers can be computed (and tested) without drawing.
 """
