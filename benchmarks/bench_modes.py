@@ -6,7 +6,8 @@ compiles its kernels (or loads them from Dr.Jit's cache), is timed separately an
 out. Warm renders go round robin over the modes, so a machine whose speed drifts
 affects every mode alike.
 
-    .venv/bin/python benchmarks/bench_modes.py [SCENE (default: the packaged cube.yaml)] [--spp 64] [--repeats 9]
+    .venv/bin/python benchmarks/bench_modes.py [SCENE] [--spp 64] [--repeats 9]
+    (SCENE: default the packaged cube.yaml)
 """
 
 from __future__ import annotations

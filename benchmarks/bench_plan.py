@@ -20,7 +20,7 @@ floor, with each kernel's operation count (`stage_profile`).
 `--first-hit` times the camera ray's hit (Embree against `first_hit`'s planes) on closed
 convex meshes of 4 to 80 triangles (`first_hit_sizes`: where `first_hit.TEST_LIMIT` comes from).
 
-    .venv/bin/python benchmarks/bench_plan.py [SCENE (default: the packaged cube.yaml)] [--size 256] [--spp 64]
+    .venv/bin/python benchmarks/bench_plan.py [SCENE] [--size 256] [--spp 64]
         [--repeats 5] [--profile] [--samplers] [--loop] [--first-hit] [--stages]
 """
 

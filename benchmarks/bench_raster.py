@@ -5,7 +5,7 @@ the median of warm rasterizations, and one warm path-traced render of the same s
 (mode `tbn`) at the scene's spp, plus the median of the first-hit normal pass that
 `validate` uses instead of a full render.
 
-    .venv/bin/python benchmarks/bench_raster.py [SCENE (default: the packaged cube.yaml)] [--repeats 5]
+    .venv/bin/python benchmarks/bench_raster.py [SCENE] [--repeats 5]
 """
 
 from __future__ import annotations
