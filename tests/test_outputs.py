@@ -12,6 +12,7 @@ import os
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import yaml
@@ -219,14 +220,16 @@ def test_a_folder_in_the_way_is_refused_before_rendering(tiny_scene, tmp_path, c
 
 
 def test_a_full_disk_through_the_cli(tiny_scene, tmp_path, monkeypatch, capsys):
-    from nmcompare.io import preview
+    """The disk fills while the PNG's bytes are written (after the EXR was staged)."""
+    real_write_bytes = Path.write_bytes
 
-    class FullDisk:
-        def save(self, path, fmt):
-            open(path, "wb").write(b"half a png")
-            raise OSError(errno.ENOSPC, "No space left on device")
+    def full_disk(self, data):
+        if not self.name.endswith(".png.tmp"):
+            return real_write_bytes(self, data)
+        real_write_bytes(self, data[: len(data) // 2])
+        raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(preview, "modes_preview", lambda result: FullDisk())
+    monkeypatch.setattr(Path, "write_bytes", full_disk)
     out = tmp_path / "out"
     before = earlier_set(out)
     code, _, err = run_main(["render", tiny_scene, "--out", out], capsys)
