@@ -192,6 +192,31 @@ def test_a_full_disk_at_the_lock_is_one_sentence(command, tiny, tmp_path, monkey
         assert not (out / LOCK_NAME).exists()
 
 
+@pytest.mark.parametrize(
+    "point, command",
+    [("lock", "render"), ("temporary", "render"), ("lock", "library"), ("staging", "library")],
+)
+def test_a_signal_just_after_a_hidden_file_is_made_leaves_none(
+    point, command, tiny, tmp_path, monkeypatch, capsys
+):
+    """Before: a signal between making the lock file, a staged temporary or a library's
+    staging folder and the `try` that removes it left that hidden file in OUT (found by the
+    fuzzer: SIGTERM 19 ms into a run left `.nmcompare.lock` or `.t.<random>.exr.tmp`)."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "earlier.txt").write_text("kept")
+    assets = tmp_path / "assets"
+    assets.mkdir()
+    (assets / "quad.obj").write_text(QUAD)
+    monkeypatch.setenv(TEST_HOOK, f"{point}:SIGTERM")
+    argv = {"render": ["render", tiny], "library": ["validate", assets]}[command]
+    code, _, err = run_main([*argv, "--out", out], capsys)
+    assert code == 143, err[-3000:]
+    assert "Traceback" not in err
+    assert err.strip().splitlines()[-1] == f"nmcompare: interrupted; {out} was left as it was."
+    assert sorted(p.name for p in out.iterdir()) == ["earlier.txt"]
+
+
 def quad_row(path: Path, out_dir: Path, options) -> dict:
     """A worker for the library's plumbing (nothing rendered): writes one file."""
     out_dir.mkdir()

@@ -48,11 +48,13 @@ CACHE_KEY = "0123456789abcdef0123456789abcdef"
 REPORT_FILES = ("fz.exr", "fz.validate.exr", "bench.json", "stress.json", "furnace.json",
                 "assets.jsonl")  # fmt: skip
 HOOK_POINTS = {
-    "render": ("trace", "stage:fz.exr", "stage:fz.png", "staged", "renamed:1", "committed"),
-    "validate": ("trace", "stage:fz.validate.exr", "staged", "renamed:1", "committed"),
-    "report": ("stage:index.html", "staged", "committed"),
-    "bench": ("trace", "stage:bench.json", "staged", "committed"),
-}
+    "render": ("lock", "temporary", "trace", "stage:fz.exr", "stage:fz.png", "staged",
+               "renamed:1", "committed"),
+    "validate": ("lock", "temporary", "trace", "stage:fz.validate.exr", "staged", "renamed:1",
+                 "committed"),
+    "report": ("lock", "temporary", "stage:index.html", "staged", "committed"),
+    "bench": ("lock", "trace", "stage:bench.json", "staged", "committed"),
+}  # fmt: skip
 SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
 
 

@@ -497,13 +497,17 @@ def validate_library(
         # The run's outputs are one set: every asset writes under a hidden staging folder,
         # and only when all are done are their folders and assets.jsonl moved into OUT
         # together; a failure or a signal before that leaves OUT as it was.
+        release = outputs.hold_signals()  # until the folder's removal is armed below
         try:
             staging = Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{os.getpid()}-", dir=out_dir))
+            outputs.signal_hook("staging")
         except OSError as err:
+            release()
             raise UserError(
                 f"Cannot create a staging folder in '{out_dir}' ({outputs.os_sentence(err)})."
             ) from None
         try:
+            release()
             job_list = [
                 Job(a.name, str(a.path), str(staging / a.id), options, worker, timeout_s,
                     memory_gib, threads)

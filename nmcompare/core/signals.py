@@ -14,14 +14,16 @@ import contextlib
 import os
 import signal
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 DEFERRED_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 TEST_HOOK = "NMCOMPARE_TEST_SIGNAL_AT"
 """Tests only: `<point>:<SIGNAL>` makes the process send itself SIGNAL at a named point
-(`stage:<file name>` after that file is staged, `staged`, `renamed:<k>` after the k-th
-rename, `committed`; `trace` each time a mode's Python shader is traced inside a Mitsuba
-pass), so signals are tested at fixed points, not by timing."""
+(`lock` right after the lock file is opened, `temporary` right after a staged temporary
+is made, `staging` right after a library's staging folder is made, `stage:<file name>`
+after that file is staged, `staged`, `renamed:<k>` after the k-th rename, `committed`;
+`trace` each time a mode's Python shader is traced inside a Mitsuba pass), so signals are
+tested at fixed points, not by timing."""
 
 
 def signal_hook(point: str) -> None:
@@ -57,3 +59,12 @@ def deferred_signals() -> Iterator[None]:
             signal.signal(signum, signal.SIG_DFL if handler is None else handler)
         if caught:
             signal.raise_signal(caught[0])
+
+
+def hold_signals() -> Callable[[], None]:
+    """`deferred_signals` begun now and ended by calling what it returns, for something
+    that is made and then guarded by a `try`: a signal between the two would leave it
+    behind. Call the release first thing inside the `try` (a held signal is raised there)."""
+    block = deferred_signals()
+    block.__enter__()
+    return lambda: block.__exit__(None, None, None)

@@ -47,6 +47,7 @@ from nmcompare.core.signals import (  # noqa: F401 (the API of this module too)
     DEFERRED_SIGNALS,
     TEST_HOOK,
     deferred_signals,
+    hold_signals,
     signal_hook,
 )
 
@@ -137,33 +138,24 @@ def output_lock(out_dir: Path) -> Iterator[None]:
     The lock file is created new (`create_new`); one found there is opened without
     following a link and must be a regular file. Getting the `flock` of a lock file that
     was already there means the run that made it died without removing it: what that run
-    left (`clean_leftovers`) is removed and a note says so.
+    left (`clean_leftovers`) is removed and a note says so. Signals are held back from
+    before the file is created until the block that removes it is entered: one in between
+    left the lock behind (found by the fuzzer, a SIGTERM 11 ms into a run).
     """
     out_dir = Path(out_dir)
     path = out_dir / LOCK_NAME
-    while True:
-        fd, created = _open_lock(path)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = _read_holder(fd)
-            os.close(fd)
-            who = f" (process {holder})" if holder else ""
-            raise UserError(
-                f"Another nmcompare run{who} is writing into '{out_dir}'; wait for it to "
-                "finish or choose another --out."
-            ) from None
-        except OSError:  # a file system without flock: run unlocked rather than refuse
-            os.close(fd)
-            yield
-            return
-        # The holder before us may have removed the file after we opened it: lock the
-        # file that is at `path` now, or try again.
-        with contextlib.suppress(OSError):
-            if os.fstat(fd).st_ino == os.lstat(path).st_ino:
-                break
-        os.close(fd)
+    release = hold_signals()
     try:
+        fd, created = _take_lock(path, out_dir)
+    except BaseException:
+        release()
+        raise
+    if fd is None:  # a file system without flock: run unlocked rather than refuse
+        release()
+        yield
+        return
+    try:
+        release()  # a signal that came meanwhile is raised here
         # A lock file we did not make whose flock we got: its maker is gone (an empty one
         # may be a run that has just made it and not yet locked it: that run is refused).
         dead = None if created else _read_holder(fd)
@@ -187,6 +179,33 @@ def output_lock(out_dir: Path) -> Iterator[None]:
             with contextlib.suppress(OSError):
                 os.unlink(path)
             os.close(fd)
+
+
+def _take_lock(path: Path, out_dir: Path) -> tuple[int | None, bool]:
+    """(descriptor, created) of the lock file at `path` with its `flock` held; (None, False)
+    where the file system has no flock."""
+    while True:
+        fd, created = _open_lock(path)
+        signal_hook("lock")
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = _read_holder(fd)
+            os.close(fd)
+            who = f" (process {holder})" if holder else ""
+            raise UserError(
+                f"Another nmcompare run{who} is writing into '{out_dir}'; wait for it to "
+                "finish or choose another --out."
+            ) from None
+        except OSError:
+            os.close(fd)
+            return None, False
+        # The holder before us may have removed the file after we opened it: lock the
+        # file that is at `path` now, or try again.
+        with contextlib.suppress(OSError):
+            if os.fstat(fd).st_ino == os.lstat(path).st_ino:
+                return fd, created
+        os.close(fd)
 
 
 def _open_lock(path: Path) -> tuple[int, bool]:
@@ -344,11 +363,13 @@ class OutputSet:
         """Call `write(temp_path)` for the file `name`; a full disk is a `UserError`."""
         target = self.path(name)
         try:
-            fd, temp = tempfile.mkstemp(
-                prefix=f".{target.stem}.", suffix=target.suffix + ".tmp", dir=self.out_dir
-            )
-            os.close(fd)
-            self.staged[name] = temp
+            with deferred_signals():  # a temporary made is a temporary known to __exit__
+                fd, temp = tempfile.mkstemp(
+                    prefix=f".{target.stem}.", suffix=target.suffix + ".tmp", dir=self.out_dir
+                )
+                signal_hook("temporary")
+                os.close(fd)
+                self.staged[name] = temp
             write(temp)
             os.chmod(temp, 0o644)
         except OSError as err:
