@@ -45,3 +45,19 @@ def write_scene(tmp_path):
         return path
 
     return write
+
+
+CHROMIUM = Path("/usr/bin/chromium")
+"""Debian's Chromium, which the page tests drive through Playwright (.ci/run installs it)."""
+NO_CHROMIUM = "no /usr/bin/chromium (.ci/run installs Debian's chromium)"
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """One Chromium for a test module."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        chromium = p.chromium.launch(executable_path=str(CHROMIUM))
+        yield chromium
+        chromium.close()

@@ -20,16 +20,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 from check_assets import panel, rotated_tangents, write_gltf
+from conftest import CHROMIUM, NO_CHROMIUM
 
 from nmcompare.assets import uv_maps
 from nmcompare.assets.library import asset_id
 from nmcompare.checks.asset import FAIL, PASS, CheckPart, CheckResult, Row
 from nmcompare.cli import main
 
-CHROMIUM = Path("/usr/bin/chromium")
-browser_only = pytest.mark.skipif(
-    not CHROMIUM.exists(), reason="no /usr/bin/chromium (.ci/run installs Debian's chromium)"
-)
+browser_only = pytest.mark.skipif(not CHROMIUM.exists(), reason=NO_CHROMIUM)
 FAIL_RGB = np.array([int(uv_maps.STATUS_COLOURS[FAIL][i : i + 2], 16) for i in (1, 3, 5)])
 BACKGROUND_RGB = np.array([int(uv_maps.BACKGROUND[i : i + 2], 16) for i in (1, 3, 5)])
 LONG = (
@@ -68,16 +66,6 @@ def outputs(tmp_path_factory):
                  "--jobs", "2"]) == 1  # fmt: skip
     assert main(["report", str(library)]) == 0
     return {"one": one, "library": library}
-
-
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        chromium = p.chromium.launch(executable_path=str(CHROMIUM))
-        yield chromium
-        chromium.close()
 
 
 def open_page(browser, path: Path, width: int = 1400):

@@ -18,20 +18,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import REPO, TEXTURES, scene_dict
+from conftest import CHROMIUM, NO_CHROMIUM, REPO, TEXTURES, scene_dict
 
 from nmcompare.checks import bench
 from nmcompare.cli import main
 from nmcompare.io import exr
 from nmcompare.present import page
 
-CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACTS = REPO / "test-artifacts" / "page"
 SIZE = 32
 
-pytestmark = pytest.mark.skipif(
-    not CHROMIUM.exists(), reason="no /usr/bin/chromium (.ci/run installs Debian's chromium)"
-)
+pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason=NO_CHROMIUM)
 
 
 @pytest.fixture(scope="module")
@@ -86,16 +83,6 @@ def outputs(tmp_path_factory):
     (out / "assets.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     assert main(["report", str(out)]) == 0
     return out
-
-
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        chromium = p.chromium.launch(executable_path=str(CHROMIUM))
-        yield chromium
-        chromium.close()
 
 
 @pytest.fixture
