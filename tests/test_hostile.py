@@ -724,6 +724,37 @@ def test_a_signal_while_nmcompare_starts_gives_its_exit_status_and_sentence(tmp_
     assert not out.exists()
 
 
+def test_a_signal_while_a_16_bit_png_loads_dr_jit_gives_its_exit_status(tmp_path):
+    """Before: SIGHUP while the 16-bit PNG reader imported Mitsuba (before any render: Dr.Jit
+    initialising its extension) left `drjit` half-imported, a NameError traceback (found
+    by the fuzzer, 124 ms into a render). Sent as soon as Dr.Jit's extension is mapped."""
+    import png
+
+    rows = np.full((4, 4 * 3), 40000, np.uint16)
+    with open(tmp_path / "albedo16.png", "wb") as f:
+        png.Writer(4, 4, bitdepth=16, greyscale=False).write(f, rows.tolist())
+    scene = tmp_path / "s.yaml"
+    scene.write_text(
+        "camera: {width: 8, height: 8}\nrender: {spp: 1}\n"
+        "objects: [{mesh: cube, albedo: albedo16.png}]\n"
+    )
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "nmcompare", "render", scene, "--out", out],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 120
+    while not loaded(proc.pid, "_drjit_ext"):
+        assert time.monotonic() < deadline and proc.poll() is None, proc.communicate()
+        time.sleep(0.001)
+    proc.send_signal(signal.SIGHUP)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 129, err[-2000:]
+    assert "Traceback" not in err and "Error" not in err, err[-2000:]
+    assert err.strip().splitlines()[-1] == f"nmcompare: interrupted; {out} was left as it was."
+    assert not out.exists()
+
+
 # --- 6. the command line: one sentence per mistake, numbers bounded, no numpy warnings -----
 
 

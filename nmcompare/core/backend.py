@@ -25,14 +25,19 @@ its share of the cores (Dr.Jit has no environment variable of its own for it).""
 
 
 @functools.cache
-def _import_mitsuba():
-    if "drjit" not in sys.modules:
-        ensure_libllvm()  # the clear error where no usable libLLVM exists
-    import drjit  # (imported first for its side effect of loading libLLVM)
-    import mitsuba
+def import_mitsuba():
+    """The mitsuba module, imported once, no variant chosen (for readers such as 16-bit PNG
+    that need only its Bitmap). Signals are held back meanwhile: one raised inside Dr.Jit's
+    extension initialisation left `drjit` half-imported (a NameError, found by the fuzzer:
+    SIGHUP 124 ms into a render reading a 16-bit PNG)."""
+    with deferred_signals():
+        if "drjit" not in sys.modules:
+            ensure_libllvm()  # the clear error where no usable libLLVM exists
+        import drjit  # (imported first for its side effect of loading libLLVM)
+        import mitsuba
 
-    if os.environ.get(THREADS_ENV, "").isdigit() and int(os.environ[THREADS_ENV]) > 0:
-        drjit.set_thread_count(int(os.environ[THREADS_ENV]))
+        if os.environ.get(THREADS_ENV, "").isdigit() and int(os.environ[THREADS_ENV]) > 0:
+            drjit.set_thread_count(int(os.environ[THREADS_ENV]))
 
     return mitsuba
 
@@ -50,7 +55,7 @@ def _load(variant: str):
         raise UserError(
             f"Variant '{variant}' is not supported; use one of {', '.join(SUPPORTED_VARIANTS)}."
         )
-    mi = _import_mitsuba()
+    mi = import_mitsuba()
     if variant.startswith("llvm"):
         _check_llvm_backend()
     if mi.variant() != variant:

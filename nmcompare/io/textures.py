@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nmcompare.core.backend import _import_mitsuba
+from nmcompare.core.backend import import_mitsuba
 from nmcompare.core.conventions import adjust_encoded_normals, texel_table
 from nmcompare.core.errors import UserError, cut
 from nmcompare.io.inputs import quiet
@@ -168,7 +168,7 @@ def _read_png_16(path: Path, where: str) -> np.ndarray:
     """16-bit colour PNGs through Mitsuba's libpng reader: C speed, uint16 kept as is
     (pypng unfilters in pure Python, minutes for an 8k map)."""
 
-    mi = _import_mitsuba()
+    mi = import_mitsuba()
     try:
         with quiet():  # libpng's own warnings go through Mitsuba's logger to stderr
             bitmap = mi.Bitmap(str(path))

@@ -227,15 +227,20 @@ def check(part: CheckPart) -> CheckResult:
             where = f" on island(s) {', '.join(str(r.island) for r in failing[:5])}" + (
                 f" (and {len(failing) - 5} more)" if len(failing) > 5 else ""
             )
-        shown = worst.figure if worst and where else confidence
+        # islands named: their own confidence (the part's pooled one may be the other way)
+        shown = (
+            f"island confidence up to {worst.figure:.1f}"
+            if worst and where
+            else f"confidence {confidence:.1f}"
+        )
         if part.container == "gltf":
             fix = (
-                f"flip the green channel of {name}{where}: it is DirectX (confidence "
-                f"{shown:.1f}), and glTF requires OpenGL"
+                f"flip the green channel of {name}{where}: "
+                f"{'they read' if where else 'it is'} DirectX ({shown}), and glTF requires OpenGL"
             )
         else:
             fix = (
-                f"{name}{where} reads as {wrong} (confidence {shown:.1f}) but the scene "
+                f"{name}{where} reads as {wrong} ({shown}) but the scene "
                 f"declares {part.convention}: flip its green channel or declare "
                 f"normal_convention: {wrong}"
             )
