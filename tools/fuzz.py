@@ -878,6 +878,9 @@ def _check(
     interrupted = hostile.interrupted_code(code, signal_spec)
     if code not in ok_codes and not interrupted:
         problems.append(("exit-code", f"exit {code} from {command}"))
+    # a killed run's leftovers are cleaned, rightly, when the lock is taken (with a note),
+    # whatever happens after
+    before = {k: v for k, v in before.items() if not hostile.leftover(k)}  # cleaned, rightly
     if interrupted:  # native lines (Mitsuba's "winding down") may follow: ours come first here
         ours = [line for line in lines if line.startswith("nmcompare:")]
         last = ours[-1] if ours else ""
@@ -885,7 +888,11 @@ def _check(
             problems.append(("signal-message", "a signal's exit without its sentence"))
         if last.endswith("was left as it was.") and (
             any(after.get(k) != v for k, v in before.items() if k.startswith("out/"))
-            or [k for k in after if k not in before and k.startswith("out/")]
+            or [
+                k
+                for k in after
+                if k not in before and k.startswith("out/") and not hostile.leftover(k)
+            ]
         ):
             problems.append(("mixed-output", "interrupted run changed the output folder"))
     out_arg = argv[argv.index("--out") + 1] if "--out" in argv[:-1] else None
@@ -900,7 +907,6 @@ def _check(
         why = hostile.page_problem(folder)
         if why:
             problems.append(("page", why))
-    before = {k: v for k, v in before.items() if not hostile.leftover(k)}  # cleaned, rightly
     if code == 2:
         if len(error_lines) != 1 or lines[-1] != error_lines[0]:
             problems.append(("error-format", "exit 2 without exactly one final error line"))
