@@ -239,6 +239,23 @@ def test_a_full_disk_through_the_cli(tiny_scene, tmp_path, monkeypatch, capsys):
     assert digests(out) == before
 
 
+def test_without_flock_the_run_goes_on_unlocked_and_leaves_no_lock_file(tmp_path, monkeypatch):
+    """A file system without flock (some network mounts): the run is not refused, and the
+    lock file it made is removed at once (it stayed behind, looking like a dead run's)."""
+    import fcntl
+
+    def no_flock(fd, op):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(fcntl, "flock", no_flock)
+    out = tmp_path / "out"
+    out.mkdir()
+    with output_lock(out):
+        (out / "result.txt").write_text("written unlocked")
+        assert not (out / LOCK_NAME).exists()
+    assert sorted(p.name for p in out.iterdir()) == ["result.txt"]
+
+
 def test_a_concurrent_run_is_refused(tiny_scene, tmp_path, capsys):
     out = tmp_path / "out"
     before = earlier_set(out)

@@ -197,8 +197,11 @@ def _take_lock(path: Path, out_dir: Path) -> tuple[int | None, bool]:
                 f"Another nmcompare run{who} is writing into '{out_dir}'; wait for it to "
                 "finish or choose another --out."
             ) from None
-        except OSError:
+        except OSError:  # no flock here: run unlocked, leaving no lock file behind
             os.close(fd)
+            if created:
+                with contextlib.suppress(OSError):
+                    os.unlink(path)
             return None, False
         # The holder before us may have removed the file after we opened it: lock the
         # file that is at `path` now, or try again.
