@@ -24,6 +24,7 @@ from test_tangents import (
     off_pole_uv_fan,
     quad,
     strip_with_zero_uv_face,
+    zero_uv_fan,
 )
 
 from nmcompare.core import tangents
@@ -76,20 +77,6 @@ def zero_area_triangles():
     n = np.vstack([n, [0, 0, 1], [0, 0, 1]])
     uv = np.vstack([uv, [0.9, 0.9], [0.3, 0.2]])
     return p, n, uv, np.vstack([f, [3, 4, 6], [0, 1, 7]])
-
-
-def zero_uv_fan(k=100):
-    """test_tangents' cone of k zero-UV-area faces but one: orientation adoption runs past
-    its 32 breadth-first layers into the region step."""
-    ang = np.linspace(0, 2 * np.pi, k, endpoint=False)
-    p = np.vstack([[0, 0, 1], np.stack([np.cos(ang), np.sin(ang), np.zeros(k)], 1)])
-    n = p.copy()
-    n[1:, 2] = 1.0
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    uv = np.zeros((k + 1, 2))
-    uv[1], uv[2] = (0, 1), (1, 0)
-    f = np.stack([np.zeros(k, int), 1 + np.arange(k), 1 + (np.arange(k) + 1) % k], 1)
-    return p, n, uv, f
 
 
 def polar_fan(k=200, normal_length=1.0):

@@ -554,12 +554,8 @@ def test_split_by_w_only_and_signed_zero():
         split_by_corner_tangents(p, n, uv, f, t[:1])
 
 
-def test_high_valence_fan_of_zero_uv_faces():
-    """A cone of 100 faces round one apex, all of zero UV area but face 0 (mirrored). The
-    zero-area faces adopt face 0's orientation round the whole ring (past the 32 breadth-
-    first layers, the rest of the region takes it at once), so all 100 apex corners form
-    one group with face 0's frame and w = -1; corners elsewhere fall back."""
-    k = 100
+def zero_uv_fan(k=100):
+    """A cone of k faces round one apex, all of zero UV area but face 0 (mirrored)."""
     ang = np.linspace(0, 2 * np.pi, k, endpoint=False)
     p = np.vstack([[0, 0, 1], np.stack([np.cos(ang), np.sin(ang), np.zeros(k)], 1)])
     n = p.copy()
@@ -568,6 +564,16 @@ def test_high_valence_fan_of_zero_uv_faces():
     uv = np.zeros((k + 1, 2))
     uv[1], uv[2] = (0, 1), (1, 0)
     f = np.stack([np.zeros(k, int), 1 + np.arange(k), 1 + (np.arange(k) + 1) % k], 1)
+    return p, n, uv, f
+
+
+def test_high_valence_fan_of_zero_uv_faces():
+    """A cone of 100 faces round one apex, all of zero UV area but face 0 (mirrored). The
+    zero-area faces adopt face 0's orientation round the whole ring (past the 32 breadth-
+    first layers, the rest of the region takes it at once), so all 100 apex corners form
+    one group with face 0's frame and w = -1; corners elsewhere fall back."""
+    k = 100
+    p, n, uv, f = zero_uv_fan(k)
     assert (
         uv_area_sign(*uv[f[0]]) == -1 and (uv_area_sign(*uv[f[1:]].transpose(1, 0, 2)) == 0).all()
     )
