@@ -39,7 +39,12 @@ per further mode and 189 MB of base; RENDER_WORKING is what is left of the 214 a
 images kept. Estimate / measured: 1.13, 1.00, 1.05, 1.00 at those four; 1.03 at 3072x3072
 in flat and tbn (2309 MiB, not used in the fit); 1.18 at 256x256 with two 4096x4096 8-bit
 textures (1811 MiB: 51 B/texel measured, 60 modelled). So 16384x16384 (2^28 px) needs about
-54 GiB in one mode and 73 GiB in four: more than a 24 GiB machine has.
+54 GiB in one mode and 101 GiB in four: more than a 24 GiB machine has.
+The write phase, recalibrated when the PNG moved to a thread beside the EXR's write:
+`/usr/bin/time -f %M nmcompare render` of the lab cube at 4 spp, four modes (2026-12-21,
+quiet): 2048x2048 1775 MiB, 4096x4096 6544 MiB (5647 MiB with the PNG after the EXR),
+397 B/px between the two against the 293 modelled before; now 403 B/px, estimate /
+measured 1.04 and 1.02.
 Checked with benchmarks/bench_assets.py (1M triangles, two 4096x4096 maps, 256x256, 2 cores,
 `/usr/bin/time -v`): validate (mitsuba, tbn) measured 2.13 GiB, estimated 2.54; render (four
 modes) 1.73 GiB, estimated 2.52. Before the modes' textures shared one padded texel copy
@@ -74,8 +79,8 @@ KEPT_PER_MODE = 24  # radiance + shading normal, float32 RGB each
 FIRST_HIT_KEPT = 41  # valid (1), position (12), uv (8), geo_normal (12), object/prim id (8)
 RENDER_WORKING = 149  # calibrated: 214 B/px for one mode, less the images kept above
 PASS_ACCUMULATOR = 48  # float64 RGB sum and the float64 copy of one pass
-EXR_PER_CHANNEL = 4  # a contiguous float32 copy of each channel (written one by one)
-PNG_PER_MODE = 8  # uint8 radiance and normal tiles (6) and a share of the tonemap
+EXR_PER_CHANNEL = 6  # float32 channels as written, and OpenEXR's own buffers (measured, below)
+PNG_PER_MODE = 20  # tonemap intermediates, uint8 tiles and canvas, drawn while the EXR is written
 TEXEL_BYTES = 12 * 5  # float32 RGB: the array, Mitsuba's tensor and bitmap, x2 scenes
 VERTEX_BYTES = 80 + 2 * 96  # numpy float64 p, n, uv + float32 tangents; Mitsuba's, x2
 FACE_BYTES = 24 + 2 * (24 + 128)  # int64 faces; Mitsuba's uint32 faces and Embree's BVH, x2
