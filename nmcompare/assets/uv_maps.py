@@ -168,6 +168,8 @@ def draw_layout(layout: Layout) -> None:
     ranks = {name: np.full((h, w), -1, np.int8) for name in [OVERALL, *names]}
     keys = []  # global key -> (asset part index, part, island)
     failing_by_layer: dict[str, set[int]] = {name: set() for name in ranks}
+    statuses, uvs, faces, keys_of_face = [], [], [], []
+    vertices = 0
     for k, part, own in layout.parts:
         g = part.geometry
         n = g.n_islands
@@ -177,30 +179,14 @@ def draw_layout(layout: Layout) -> None:
             for name in names
         }
         status[OVERALL] = np.max(np.stack([status[name] for name in names]), axis=0)
-        face_island = g.island
-        # One draw per distinct status pattern (a check whose islands share one status
-        # needs none), all from one vertex buffer: the highest value wins where islands
-        # overlap, so island numbers replaced by status ranks show the worst.
-        patterns = {v.tobytes(): v for v in status.values() if not (v == v[0]).all()}
-        drawn = label_texels(
-            part.uvs, g.faces, [face_island, *(v[face_island] for v in patterns.values())], w, h
-        )
-        if drawn is None:
-            layout.skipped = (
-                f"the UVs of {part.label} repeat the image too often to draw their islands"
-            )
-            return
-        own_ids, by_pattern = drawn[0], dict(zip(patterns, drawn[1:], strict=True))
-        covered = own_ids >= 0
         offset = len(keys)
         keys += [(k, part, i) for i in range(n)]
-        ids[covered] = own_ids[covered] + offset
+        statuses.append((offset, g.island, status))
+        uvs.append(np.asarray(part.uvs, np.float64))
+        faces.append(np.asarray(g.faces, np.int64) + vertices)
+        keys_of_face.append(g.island + offset)
+        vertices += len(part.uvs)
         for name, vector in status.items():
-            if (vector == vector[0]).all():
-                image = np.where(covered, vector[0], -1).astype(np.int8)
-            else:
-                image = by_pattern[vector.tobytes()].astype(np.int8)
-            np.maximum(ranks[name], image, out=ranks[name])
             failing_by_layer[name].update(offset + np.flatnonzero(vector == RANK[FAIL]))
         for i in np.flatnonzero(status[OVERALL] == RANK[FAIL]):
             layout.failing.append(
@@ -211,6 +197,37 @@ def draw_layout(layout: Layout) -> None:
                     "checks": [name for name in names if status[name][i] == RANK[FAIL]],
                 }
             )
+    # Every part of the map in one draw per distinct per-face status pattern (a check
+    # whose faces share one status needs none): the highest value wins where faces
+    # overlap, so the global island key shows the last part's island (as drawing the parts
+    # in order would) and a status rank shows the worst. Per part, 1,001 parts of one map
+    # drew and read back 1,001 pictures per pattern.
+    per_face = {
+        name: np.concatenate([status[name][island] for _, island, status in statuses])
+        for name in ranks
+    }
+    patterns = {v.tobytes(): v for v in per_face.values() if len(v) and not (v == v[0]).all()}
+    drawn = label_texels(
+        np.concatenate(uvs), np.concatenate(faces),
+        [np.concatenate(keys_of_face), *patterns.values()], w, h,
+    )  # fmt: skip
+    if drawn is None:
+        labels_ = ", ".join(part.label for _, part, _ in layout.parts[:3])
+        more = f" and {len(layout.parts) - 3} more" if len(layout.parts) > 3 else ""
+        layout.skipped = (
+            f"the UVs of {labels_}{more} repeat the image too often to draw their islands"
+        )
+        return
+    ids[:] = drawn[0]
+    covered = ids >= 0
+    by_pattern = dict(zip(patterns, drawn[1:], strict=True))
+    for name, vector in per_face.items():
+        if not len(vector):
+            continue
+        if (vector == vector[0]).all():
+            ranks[name] = np.where(covered, vector[0], -1).astype(np.int8)
+        else:
+            ranks[name] = by_pattern[vector.tobytes()].astype(np.int8)
     border = island_borders(ids)
     palette = np.stack([srgb_float(BACKGROUND), *(srgb_float(STATUS_COLOURS[s])
                                                   for s in STATUS_ORDER)])  # fmt: skip

@@ -33,11 +33,12 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from nmcompare.checks.uv_raster import UVSamples, part_object, rasterize_uv
+from nmcompare.checks.uv_raster import UVSamples, part_object, rasterize_uv, shared_targets
 from nmcompare.core.backend import load_mitsuba
 from nmcompare.core.errors import UserError
 from nmcompare.core.tangents import compute_tangents
 from nmcompare.scene.build import mitsuba_mesh, shading_for
+from nmcompare.scene.groups import group_objects
 
 VISIBLE_DEG = 2.0
 """Default "visibly off" threshold on an island's p99 angle, in degrees. A normal tilted by
@@ -613,6 +614,23 @@ def check_compat(
         clock = now
 
     lap("setup")
+    with shared_targets():  # the parts of one map share its GL texture and the targets
+        _check_parts(config, objects, chosen, threshold, islands, max_samples, mi, report, lap)
+    report.seconds = time.perf_counter() - start
+    return report
+
+
+def _check_parts(config, objects, chosen, threshold, islands, max_samples, mi, report, lap):
+    """`check_compat`'s rows, part by part. The Mitsuba modes evaluate each part on the mesh
+    of its shading group (`scene.groups`: the parts that shade alike, one mesh and one BSDF
+    per mode, built and bound once), at the part's triangles there."""
+    results = report.renderers
+    groups = group_objects(objects) if mi is not None else []
+    group_of = {int(m): (g, int(group.face_starts[j])) for g, group in enumerate(groups)
+                for j, m in enumerate(group.members)}  # fmt: skip
+    meshes: dict[int, _MitsubaPart] = {}  # while a group has parts to come
+    left = {g: sum(objects[int(m)].normal_map is not None for m in group.members)
+            for g, group in enumerate(groups)}  # fmt: skip
     for k, obj in enumerate(objects):
         if obj.normal_map is None:
             report.not_checked.append(obj.index)
@@ -640,7 +658,15 @@ def check_compat(
         if any(r.recomputes_mikktspace for r in chosen):
             mikk = obj.tangents[m.faces] if not has_tangent else _mikktspace(m)
         lap("geometry")
-        part = _MitsubaPart(mi, config, obj) if mi is not None else None
+        part, first_face = None, 0
+        if mi is not None:
+            g, first_face = group_of[k]
+            if g not in meshes:
+                meshes[g] = _MitsubaPart(mi, config, groups[g].merged(objects))
+            part = meshes[g]
+            left[g] -= 1
+            if left[g] == 0:  # its last part: freed when this one is done
+                del meshes[g]
         lap("mitsuba setup")
         angles = {r.name: np.empty(len(samples), np.float32) for r in chosen}
         usable = np.empty(len(samples), bool)
@@ -656,7 +682,7 @@ def check_compat(
                         where = surface_points(obj, samples, sl)
                     points, ng = where
                     normal = part.mapped_normals(
-                        r.mode, samples.face[sl], samples.bary[sl], points, ng
+                        r.mode, samples.face[sl] + first_face, samples.bary[sl], points, ng
                     )
                 else:
                     if geometry is None:
@@ -684,8 +710,6 @@ def check_compat(
                            int((~ok).sum()), threshold)
                 )  # fmt: skip
         lap("statistics")
-    report.seconds = time.perf_counter() - start
-    return report
 
 
 def _mikktspace(mesh) -> np.ndarray:

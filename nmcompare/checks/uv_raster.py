@@ -44,6 +44,7 @@ its reference normal was computed.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -331,6 +332,48 @@ def _strides(lo, hi, max_samples: int, max_island: int) -> np.ndarray:
     return np.maximum(own, stride)
 
 
+_session: dict | None = None
+"""The GL objects `rasterize_uv` calls share inside `shared_targets()`, else None."""
+
+
+@contextlib.contextmanager
+def shared_targets():
+    """Inside it, `rasterize_uv` calls keep their render targets and the last normal map's
+    texture for the next call: the parts of one map (1,001 instances of one glTF mesh)
+    uploaded the map and made three 1024^2 float targets each, 8.0 s of 10.6 s. Released at
+    the end, so nothing outlives the caller's loop."""
+    global _session
+    if _session is not None:  # nested: the outer one owns them
+        yield
+        return
+    _session = {}
+    try:
+        yield
+    finally:
+        held, _session = _session, None
+        for _, things in held.values():
+            for thing in things:
+                thing.release()
+
+
+def _held(key, make):
+    """`make()` -> (value, GL objects to release), kept in the session under `key`'s slot
+    (one per slot: a new key releases the old value), or made for this call only."""
+    if _session is None:
+        return make()
+    slot, ident = key
+    old = _session.get(slot)
+    if old is not None and old[0][0] == ident:
+        return old[0][1], []
+    if old is not None:
+        for thing in old[1]:
+            thing.release()
+        del _session[slot]
+    value, things = make()
+    _session[slot] = ((ident, value), things)
+    return value, []
+
+
 def rasterize_uv(
     obj: RasterObject,
     islands: tuple[np.ndarray, np.ndarray] | None = None,
@@ -382,25 +425,34 @@ def rasterize_uv(
     owned = []
     grid: dict[str, list[np.ndarray]] = {k: [] for k in _FIELDS}
     try:
-        stored, row = fold_texels(texels, max_texture_size(ctx))  # a side over GL's limit
-        tex = ctx.texture((stored.shape[1], stored.shape[0]), 3, data=stored, dtype="f4")
-        owned.append(tex)
-        tex.filter = (moderngl.NEAREST, moderngl.NEAREST)  # unused: texelFetch
+
+        def map_texture():
+            stored, row = fold_texels(texels, max_texture_size(ctx))  # a side over GL's limit
+            tex = ctx.texture((stored.shape[1], stored.shape[0]), 3, data=stored, dtype="f4")
+            tex.filter = (moderngl.NEAREST, moderngl.NEAREST)  # unused: texelFetch
+            return (tex, row, obj.normal_map), [tex]  # the map kept: its id stays its own
+
+        (tex, row, _), made = _held(("map", (id(ctx), id(obj.normal_map))), map_texture)
+        owned += made
         tex.use(location=0)
         filter_mode = 0 if obj.filter == "nearest" else 1
         for prog in (tri_prog, point_prog):
             prog["normal_tex"].value = 0
             prog["normal_size"].value = (width, height, row)
             prog["filter_mode"].value = filter_mode
-        size = (TILE, TILE)
-        targets = [
-            ctx.texture(size, 4, dtype="f4"),
-            ctx.texture(size, 4, dtype="f4"),
-            ctx.texture(size, 2, dtype="f4"),
-        ]
-        owned += targets
-        fbo = ctx.framebuffer(color_attachments=targets)
-        owned.append(fbo)
+
+        def render_targets():
+            size = (TILE, TILE)
+            targets = [
+                ctx.texture(size, 4, dtype="f4"),
+                ctx.texture(size, 4, dtype="f4"),
+                ctx.texture(size, 2, dtype="f4"),
+            ]
+            fbo = ctx.framebuffer(color_attachments=targets)
+            return fbo, [fbo, *targets]
+
+        fbo, made = _held(("targets", id(ctx)), render_targets)
+        owned += made
         fbo.use()
         ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE | moderngl.BLEND)
 

@@ -24,6 +24,7 @@ from nmcompare.io.outputs import deferred_signals
 from nmcompare.rendering.plan import Plan, make_plan
 from nmcompare.scene.build import JobScene, build_scene, sensor_dict
 from nmcompare.scene.config import MAX_SPP, SceneConfig
+from nmcompare.scene.groups import objects_of
 from nmcompare.scene.prepare import PreparedObject, prepare_objects
 
 
@@ -93,14 +94,18 @@ def pixel_centre_rays(mi, sensor):
 
 
 def _object_ids(mi, si, shapes):
-    """Per lane the index of the shape its first hit is on, len(shapes) for a miss."""
+    """Per lane the index of the shape its first hit is on, len(shapes) for a miss: a
+    gather by the shape's registry id (what a `ShapePtr` holds in a JIT variant), one
+    lookup per pixel however many shapes there are."""
     import drjit as dr
 
-    ids = dr.full(mi.UInt32, len(shapes), dr.width(si.t))
-    valid = si.is_valid()
-    for k, shape in enumerate(shapes):
-        ids = dr.select(valid & (si.shape == mi.ShapePtr(shape)), k, ids)
-    return ids
+    registry = [int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s))[0]) for s in shapes]
+    table = np.full(max(registry, default=0) + 1, len(shapes), np.uint32)
+    table[registry] = np.arange(len(shapes), dtype=np.uint32)
+    key = dr.reinterpret_array(mi.UInt32, si.shape)
+    known = si.is_valid() & (key < len(table))
+    ids = dr.gather(mi.UInt32, mi.UInt32(table), key, known)
+    return dr.select(known, ids, len(shapes))
 
 
 def _image(values: np.ndarray, valid: np.ndarray, h: int, w: int) -> np.ndarray:
@@ -108,10 +113,11 @@ def _image(values: np.ndarray, valid: np.ndarray, h: int, w: int) -> np.ndarray:
     return values.reshape(h, w, -1).astype(np.float32)
 
 
-def first_hit(mi, scene, parts, sensor=None) -> tuple[FirstHit, Callable]:
+def first_hit(mi, scene, parts, sensor=None, groups=None) -> tuple[FirstHit, Callable]:
     """Trace one ray per pixel centre (of `sensor`, default the scene's); return the
     mode-independent layers and a function giving the world-space shading normals of a
-    mode's `parts` at those same hits.
+    mode's `parts` at those same hits. `groups`: the objects of each shape, when a shape
+    holds several (`JobScene.groups`): the layers number objects and their triangles.
 
     Callers hold SIGINT/SIGTERM/SIGHUP back around this, as around every Mitsuba pass
     (`outputs.deferred_signals`): the modes' shaders are Python, run by Dr.Jit while it
@@ -129,7 +135,7 @@ def first_hit(mi, scene, parts, sensor=None) -> tuple[FirstHit, Callable]:
     si = scene.ray_intersect(rays)
     object_id = _object_ids(mi, si, [shape for shape, _ in parts])
     dr.eval(object_id, si.p, si.uv, si.n, si.prim_index)  # one trace for the layers
-    hit = _first_hit_layers(si, np.array(object_id, dtype=np.int64), len(parts), h, w)
+    hit = _first_hit_layers(si, np.array(object_id, dtype=np.int64), len(parts), h, w, groups)
 
     def normals(mode_parts, which: str = "normal") -> np.ndarray:
         if len(mode_parts) == 1:
@@ -176,7 +182,7 @@ def _mode_normals(mi, config, objects, modes, cache):
         cache["job"] = JobScene(mi, config, objects)
     job = cache["job"]
     sensor = mi.load_dict(sensor_dict(mi, config)) if shared else None  # this call's camera
-    hit, normals = first_hit(mi, job.scene, job.use("flat"), sensor)
+    hit, normals = first_hit(mi, job.scene, job.use("flat"), sensor, job.groups)
     out = {}
     for mode in modes:
         parts = job.use(mode)
@@ -314,7 +320,7 @@ def render(
                 _, normals = first_hit(mi, scene, parts)
             else:  # the shared layers (position, uv, ids): the meshes' own, traced once per job
                 if hit is None:
-                    hit, shared_normals = first_hit(mi, scene, parts)
+                    hit, shared_normals = first_hit(mi, scene, parts, groups=job.groups)
                 normals = shared_normals
             normal, bad = finite_normals(normals(parts))
         image = ModeImage(mode, np.ascontiguousarray(radiance[..., :3]), normal, seconds, bad)
@@ -327,7 +333,7 @@ def render(
     if hit is None:  # only modes with their own geometry: the meshes' layers, traced here
         with deferred_signals():
             job = JobScene(mi, config, objects, plan)
-            hit, _ = first_hit(mi, job.scene, job.use("flat"))
+            hit, _ = first_hit(mi, job.scene, job.use("flat"), groups=job.groups)
     return RenderResult(
         config=config,
         objects=objects,
@@ -353,16 +359,18 @@ def geometry_cost(objects: list[PreparedObject]) -> str:
     return f"{tris / 1e6:.2f}M tris, built in {seconds:.2f} s, {mib:.0f} MiB"
 
 
-def _first_hit_layers(si, ids: np.ndarray, count: int, h: int, w: int) -> FirstHit:
-    object_id = np.where(ids < count, ids, -1).astype(np.int32)
-    valid = object_id >= 0
-    prim = np.where(valid, np.array(si.prim_index, dtype=np.int64), -1).astype(np.int32)
+def _first_hit_layers(si, ids: np.ndarray, count: int, h: int, w: int, groups=None) -> FirstHit:
+    valid = ids < count
+    prim = np.where(valid, np.array(si.prim_index, dtype=np.int64), -1)
+    object_id = np.where(valid, ids, -1)
+    if groups is not None and valid.any():
+        object_id[valid], prim[valid] = objects_of(groups, ids[valid], prim[valid])
     uv_mi = np.array(si.uv, dtype=np.float64).T
     return FirstHit(
         valid=valid.reshape(h, w),
         position=_image(np.array(si.p).T, valid, h, w),
         uv=_image(uv_to_mitsuba(uv_mi), valid, h, w),  # (u, 1 - v) is its own inverse
         geo_normal=_image(np.array(si.n).T, valid, h, w),
-        object_id=object_id.reshape(h, w),
-        prim_id=prim.reshape(h, w),
+        object_id=object_id.astype(np.int32).reshape(h, w),
+        prim_id=prim.astype(np.int32).reshape(h, w),
     )

@@ -18,6 +18,7 @@ from nmcompare.modes import Shading, material
 from nmcompare.modes.tbn import SIGN_ATTRIBUTE, TANGENT_ATTRIBUTE
 from nmcompare.modes.texture import rgb_dict
 from nmcompare.scene.config import SceneConfig
+from nmcompare.scene.groups import group_objects
 from nmcompare.scene.prepare import PreparedObject
 
 DIRECT_ONLY_DEPTH = 2  # camera ray + one bounce to the lights
@@ -211,14 +212,19 @@ class JobScene:
     meshes (with their tangent attributes), their BVH, the sensor and the emitters are
     built once; `use(mode)` gives each shape that mode's BSDF, bound once per mode.
 
+    Objects that shade alike are one shape (`nmcompare.scene.groups`): `groups[k]` lists
+    the objects of shape k, and `first_hit` maps its hits back to them.
+
     Measured on a 1M-triangle asset: building the mesh and its BVH took 1.8 s, which the
     per-mode scenes (`build_scene`) paid once per mode.
     """
 
     def __init__(self, mi, config: SceneConfig, objects: list[PreparedObject], plan=None):
         self.mi, self.config, self.objects, self.plan = mi, config, objects, plan
+        self.groups = group_objects(objects)
+        self.leads = [objects[int(g.members[0])] for g in self.groups]  # material and maps
         self.shadings: dict[str, list[Shading]] = {}
-        first = [shading_for(mi, config, obj, "flat") for obj in objects]
+        first = [shading_for(mi, config, obj, "flat") for obj in self.leads]
         switch = switch_class(mi.variant())
         self.switches = [switch(shading.bsdf) for shading in first]
         sampler = plan.sampler_dict(config.scene.render.spp) if plan is not None else None
@@ -229,20 +235,22 @@ class JobScene:
             **emitter_dicts(config, plan.lights if plan is not None else None),
         }
         self.shapes = []
-        for obj, bsdf in zip(objects, self.switches, strict=True):
+        for group, bsdf in zip(self.groups, self.switches, strict=True):
+            obj = group.merged(objects)
             shape = mitsuba_mesh(mi, obj, bsdf)
-            scene[f"object_{obj.index}"] = shape
+            del obj  # a merged copy: Mitsuba holds the mesh now
+            scene[f"object_{self.leads[len(self.shapes)].index}"] = shape
             self.shapes.append(shape)
         self.scene = mi.load_dict(scene, optimize=False)
         self.shadings["flat"] = first
 
     def use(self, mode: str) -> list[tuple[object, Shading]]:
-        """Switch every shape to `mode`'s BSDF; its (shape, Shading) pairs, in object order.
+        """Switch every shape to `mode`'s BSDF; its (shape, Shading) pairs, one per group.
         Not for modes with their own geometry (`Mode.changes_geometry`): `build_scene`."""
         if modes_registry.get(mode).changes_geometry:
             raise ValueError(f"mode {mode} renders its own geometry: use build_scene")
         if mode not in self.shadings:
-            made = [shading_for(self.mi, self.config, obj, mode) for obj in self.objects]
+            made = [shading_for(self.mi, self.config, obj, mode) for obj in self.leads]
             for shape, shading in zip(self.shapes, made, strict=True):
                 shading.bind(shape)
             self.shadings[mode] = made
