@@ -447,6 +447,53 @@ def test_coverage_one_view_sees_three_faces_the_default_views_all_six(tmp_path):
     assert none["verdict"] == "right" and none["checks"] == every["checks"]
 
 
+def placed_cubes(tmp_path, name: str, negate_w: bool = False) -> Path:
+    """One cube mesh with its MikkTSpace TANGENT, placed by three nodes (moved, rotated,
+    mirrored in x); `negate_w`: every w negated (a file whose tangent signs are all wrong)."""
+    from nmcompare.core.tangents import compute_tangents
+
+    p, n, uv, f = box()
+    corner = compute_tangents(p, n, uv, f, "mikktspace")  # (F, 3, 4); no corner disagrees
+    tangents = np.zeros((len(p), 4))
+    tangents[f.reshape(-1)] = corner.reshape(-1, 4)
+    if negate_w:
+        tangents[:, 3] *= -1
+    path = write_gltf(
+        tmp_path / name, [(p, n, uv, f, 0, tangents)], [material("cube", normal=0)],
+        [png(normal_codes())], image_mode="data",
+    )  # fmt: skip
+    doc = json.loads(path.read_text())
+    doc["scenes"] = [{"nodes": [0]}]
+    doc["nodes"] = [
+        {"children": [1, 2, 3]},
+        {"mesh": 0, "translation": [-3.0, 0.0, 0.0]},
+        {"mesh": 0, "translation": [3.0, 0.0, 0.0], "rotation": [0.0, 0.38268, 0.0, 0.92388]},
+        {"mesh": 0, "translation": [0.0, 0.0, 3.0], "scale": [-1.0, 1.0, 1.0]},
+    ]
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def test_placements_of_one_mesh_are_one_part_and_checked_as_such(tmp_path):
+    """Three placements of a cube are one part of 36 triangles and 18 islands (its label
+    counts them): right as exported, wrong with every TANGENT w negated, on every
+    placement, the mirrored one included."""
+    row, detail = check_asset(placed_cubes(tmp_path, "placed.gltf"), AssetOptions(views=0))
+    assert row["verdict"] == "right", row["failed"]
+    assert detail["part_labels"] == ["meshes[0].primitives[0] (3 instances)"]
+    assert row["islands"] == 18
+    (hand,) = [c for c in detail["checks"] if c["name"] == "handedness"]
+    assert hand["status"] == "pass" and sum(r["values"]["checked"] for r in hand["rows"]) == 36
+    (tmp_path / "w").mkdir()
+    bad, detail = check_asset(
+        placed_cubes(tmp_path / "w", "placed.gltf", negate_w=True), AssetOptions(views=0)
+    )
+    assert bad["verdict"] == "wrong"
+    (hand,) = [c for c in detail["checks"] if c["name"] == "handedness"]
+    assert hand["status"] == "fail"
+    assert sum(r["values"]["contradicting"] for r in hand["rows"]) == 36
+
+
 def test_island_inside_a_closed_box_is_unseen_but_checked(tmp_path):
     """A self-occluding asset of two parts: no view sees the inner box, yet every one of its
     triangles is checked by the asset checks and sampled by the compatibility table."""

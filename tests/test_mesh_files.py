@@ -331,6 +331,35 @@ def test_gltf_layouts_transforms_and_primitive_order(tmp_path, mm):
     np.testing.assert_allclose(ours, theirs, atol=1e-9)
 
 
+def test_placements_of_a_mesh_are_one_part(tmp_path, mm):
+    """A mesh placed by three nodes (moved, rotated, mirrored) is one part: every
+    placement's triangles under its one number, each with its own transform, winding and
+    w, and one label that counts them (a part is a primitive, not a placement)."""
+    p, n, uv, t, f = mm.tangent_panel()
+    prim = {"positions": p, "normals": n, "uvs": uv, "tangents": t, "faces": f, "material": 0}
+    nodes = [
+        {"children": [1, 2, 3]},
+        {"mesh": 0, "translation": [-3.0, 0.0, 0.0]},
+        {"mesh": 0, "rotation": [0.0, np.sin(0.15), 0.0, np.cos(0.15)]},  # 0.3 rad about y
+        {"mesh": 0, "matrix": [-1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 3, 0, 0, 1]},  # mirror x
+    ]
+    doc, blob = mm.gltf_document([[prim]], nodes=nodes)
+    path = write(tmp_path, "placed.glb", mm.gltf_bytes(doc, blob, True))
+    lm = load(path, need_tangents=True)
+    v, k = len(p), len(f)
+    assert lm.parts.tolist() == [0] * (3 * k)
+    assert [label for label, _ in lm.part_info] == ["meshes[0].primitives[0] (3 instances)"]
+    check_supplied_match_mikktspace(lm)  # each placement's tangents are its own frame's
+    p32 = p.astype(np.float32).astype(np.float64)
+    np.testing.assert_allclose(lm.mesh.positions[:v], p32 + np.array([-3, 0, 0]), atol=1e-9)
+    rot = np.array([[np.cos(0.3), 0, np.sin(0.3)], [0, 1, 0], [-np.sin(0.3), 0, np.cos(0.3)]])
+    np.testing.assert_allclose(lm.mesh.positions[v : 2 * v], p32 @ rot.T, atol=1e-9)
+    np.testing.assert_allclose(lm.mesh.positions[2 * v :], p32 * [-1, 1, 1] + [3, 0, 0], atol=1e-9)
+    assert lm.mesh.faces[2 * k :].tolist() == (f[:, ::-1] + 2 * v).tolist()  # winding kept
+    assert (lm.tangents[2 * v :, 3] == -t[:, 3]).all()  # the mirror flips w
+    assert (lm.tangents[: 2 * v, 3] == np.tile(t[:, 3], 2)).all()
+
+
 def test_gltf_strip_and_sparse_accessor(tmp_path, mm):
     p = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], float)
     uv = p[:, :2].copy()

@@ -177,17 +177,28 @@ class TextureRef:
 
 @dataclass(frozen=True)
 class Part:
-    """A triangle primitive placed by a node (or once, without scenes)."""
+    """A triangle primitive with every placement of it: (node, world matrix) for each node
+    that places its mesh (one, untransformed, without scenes).
+
+    A part is a primitive, not a placement: instances of a mesh share its material, UVs
+    and map, so their triangles are one part's, checked and drawn together (1,001
+    placements as 1,001 parts cost 29 s in `validate --size 16 --views 1`, nearly all of it
+    per part)."""
 
     mesh: int
     prim: int
-    node: int | None
-    world: np.ndarray
+    placements: list  # [(node or None, (4, 4) world matrix)], in scene order
     data: dict
     label: str
     material: int | None
     normal: TextureRef | None
     base: TextureRef | None
+
+    @property
+    def name(self) -> str:
+        """The part's label in reports: its JSON path, with its count of placements."""
+        n = len(self.placements)
+        return self.label if n == 1 else f"{self.label} ({n} instances)"
 
     @property
     def uv_ref(self) -> TextureRef | None:
@@ -210,11 +221,18 @@ def _texture_ref(doc: dict, holder: dict, key: str, where: str) -> TextureRef | 
 
 
 def triangle_parts(doc: dict) -> list[Part]:
-    """Every triangle primitive instance, in the order parts are numbered everywhere
-    (`LoadedMesh.parts`): a pre-order walk of the scene's nodes, primitives in order;
-    points and lines are skipped. Types are checked on the way."""
+    """Every triangle primitive with its placements, in the order parts are numbered
+    everywhere (`LoadedMesh.parts`): a pre-order walk of the scene's nodes, a mesh's
+    primitives in order where the walk first places it; points and lines are skipped.
+    Types are checked on the way."""
     out = []
+    placed: dict[int, list[Part]] = {}  # mesh -> its parts, placed again by a later node
     for node, mesh_index, world in _mesh_instances(doc):
+        if mesh_index in placed:
+            for part in placed[mesh_index]:
+                part.placements.append((node, world))
+            continue
+        placed[mesh_index] = []
         mesh = J.item(doc, "meshes", mesh_index)
         prims = J.field(mesh, "primitives", f"meshes[{mesh_index}]", J.arr)
         if not prims:
@@ -236,7 +254,9 @@ def triangle_parts(doc: dict) -> list[Part]:
                 normal = _texture_ref(doc, material, "normalTexture", where)
                 pbr = J.field(material, "pbrMetallicRoughness", where, J.obj, {})
                 base = _texture_ref(doc, pbr, "baseColorTexture", f"{where}.pbrMetallicRoughness")
-            out.append(Part(mesh_index, pi, node, world, prim, label, m, normal, base))
+            part = Part(mesh_index, pi, [(node, world)], prim, label, m, normal, base)
+            out.append(part)
+            placed[mesh_index].append(part)
     return out
 
 
@@ -483,9 +503,11 @@ def _check_memory(doc: dict, parts: list[Part]) -> None:
             where = f"{part.label}.{'attributes.' if name == 'POSITION' else ''}{name}"
             acc = J.item(doc, "accessors", J.index(key, where, doc, "accessors"))
             count = J.integer(acc.get("count"), f"accessors[{key}].count", _MAX_ACCESSOR_COUNT)
-            vertices += count if name == "POSITION" else 0
+            placed = len(part.placements)
+            vertices += count * placed if name == "POSITION" else 0
             if name == "indices" or part.data.get("indices") is None:
-                faces += count // 3 if part.data.get("mode", 4) == 4 else max(count - 2, 0)
+                per = count // 3 if part.data.get("mode", 4) == 4 else max(count - 2, 0)
+                faces += per * placed
     if vertices > _MAX_VERTICES:
         raise Unsupported(
             f"holds {vertices:,} vertices in its mesh instances, more than nmcompare's "
@@ -526,9 +548,8 @@ def read_gltf(path: Path, binary: bool) -> RawMesh:
         ) from None
 
 
-def _world_linear(part: Part) -> tuple[np.ndarray, float]:
-    world = part.world
-    where = "the scene's transform" if part.node is None else f"nodes[{part.node}]"
+def _world_linear(part: Part, node: int | None, world: np.ndarray) -> tuple[np.ndarray, float]:
+    where = "the scene's transform" if node is None else f"nodes[{node}]"
     if not np.isfinite(world).all():
         raise BadFile(
             f"{where} places {part.label} with a non-finite matrix (its own and its "
@@ -549,7 +570,7 @@ def _world_linear(part: Part) -> tuple[np.ndarray, float]:
 
 def _read_parts(doc: dict, bufs: list[Buffer], parts: list[Part]) -> RawMesh:
     pos, nrm, hasn, uvs, hasuv, tan, hast, faces, origin = [], [], [], [], [], [], [], [], []
-    part_index, part_info, seen_labels = [], [], set()
+    part_index, part_info = [], []
     gap = None
     offset = 0
     uses: dict[int, int] = {}  # accessor -> primitive instances that read it
@@ -575,59 +596,60 @@ def _read_parts(doc: dict, bufs: list[Buffer], parts: list[Part]) -> RawMesh:
                     f"POSITION has {len(p)} vertices and {key} must be VEC{want}"
                 )
         p = p[:, :3]
-        if offset + len(p) > _MAX_VERTICES:
-            raise Unsupported(
-                f"holds more than {_MAX_VERTICES} vertices in all", "decimate the mesh"
-            )
         idx = attrs.indices(len(p))
         if len(idx) and (idx.min() < 0 or idx.max() >= len(p)):
             raise BadFile(f"{label} has indices outside its {len(p)} vertices")
         f = _triangles(idx, attrs.mode)
         nv = len(p)
-        lin, det = _world_linear(part)
-        pos.append(p @ lin.T + part.world[:3, 3])
-        if "NORMAL" in attrs:
-            nrm.append(attrs.get("NORMAL")[:, :3] @ np.linalg.inv(lin))
-            hasn.append(np.ones(nv, bool))
-        else:
-            nrm.append(np.zeros((nv, 3)))
-            hasn.append(np.zeros(nv, bool))
+        normal = attrs.get("NORMAL")[:, :3] if "NORMAL" in attrs else None
         ref = part.uv_ref
         tex_set = 0 if ref is None else ref.tex_coord
         key = f"TEXCOORD_{tex_set}"
+        uv = None
         if key in attrs:
             uv = attrs.get(key)[:, :2]
             transform = _mesh_uv_transform(ref, label)
             if transform is not None:
                 uv = tt.apply(transform, uv)
             uv = np.stack([uv[:, 0], 1.0 - uv[:, 1]], axis=1)  # glTF top-left -> bottom-left
-            uvs.append(uv)
-            hasuv.append(np.ones(nv, bool))
-        else:
-            uvs.append(np.zeros((nv, 2)))
-            hasuv.append(np.zeros(nv, bool))
+        tangent = None
         if "TANGENT" in attrs and _supplies_tangents(part):
-            t = attrs.get("TANGENT")
-            if t.shape[1] != 4:
+            tangent = attrs.get("TANGENT")
+            if tangent.shape[1] != 4:
                 raise BadFile(f"{label}.attributes.TANGENT is not VEC4")
-            tan.append(transformed_tangents(t, part.world))
-            hast.append(np.ones(nv, bool))
-        else:
-            tan.append(np.tile([1.0, 0.0, 0.0, 1.0], (nv, 1)))
-            hast.append(np.zeros(nv, bool))
-            if "TANGENT" in attrs:
-                gap = gap or (
-                    f"a TANGENT on {label} that does not follow its UVs ({ref.where} has a "
-                    f"{tt.EXTENSION} that rotates or mirrors them)"
-                )
+        elif "TANGENT" in attrs:
+            gap = gap or (
+                f"a TANGENT on {label} that does not follow its UVs ({ref.where} has a "
+                f"{tt.EXTENSION} that rotates or mirrors them)"
+            )
+        if tangent is None:
             gap = gap or f"no TANGENT attribute on {label}"
-        faces.append((f[:, ::-1] if det < 0 else f) + offset)
-        part_index.append(np.full(len(f), len(part_info), np.int64))
-        name = label if label not in seen_labels else f"{label} (instance {len(part_info)})"
-        seen_labels.add(label)
-        part_info.append((name, part.material))
-        origin.append((offset, nv, label))
-        offset += nv
+        for node, world in part.placements:  # every instance: the same data, placed
+            if offset + nv > _MAX_VERTICES:
+                raise Unsupported(
+                    f"holds more than {_MAX_VERTICES} vertices in all", "decimate the mesh"
+                )
+            lin, det = _world_linear(part, node, world)
+            pos.append(p @ lin.T + world[:3, 3])
+            if normal is not None:
+                nrm.append(normal @ np.linalg.inv(lin))
+                hasn.append(np.ones(nv, bool))
+            else:
+                nrm.append(np.zeros((nv, 3)))
+                hasn.append(np.zeros(nv, bool))
+            uvs.append(uv if uv is not None else np.zeros((nv, 2)))
+            hasuv.append(np.full(nv, uv is not None))
+            if tangent is not None:
+                tan.append(transformed_tangents(tangent, world))
+                hast.append(np.ones(nv, bool))
+            else:
+                tan.append(np.tile([1.0, 0.0, 0.0, 1.0], (nv, 1)))
+                hast.append(np.zeros(nv, bool))
+            faces.append((f[:, ::-1] if det < 0 else f) + offset)
+            part_index.append(np.full(len(f), len(part_info), np.int64))
+            origin.append((offset, nv, label))
+            offset += nv
+        part_info.append((part.name, part.material))
 
     def describe(i: int) -> str:
         for start, n, label in origin:
@@ -675,10 +697,9 @@ def gltf_doc(path: Path) -> tuple[dict, Buffer | None]:
 
 
 def gltf_parts(doc: dict) -> list[PartMaterial]:
-    out, seen = [], set()
+    out = []
     for k, part in enumerate(triangle_parts(doc)):
-        shown = part.label if part.label not in seen else f"{part.label} (instance {k})"
-        seen.add(part.label)
+        shown = part.name
         has_tangents = _supplies_tangents(part)
         if part.material is None:  # the spec's default material: white, metallic 1, roughness 1
             fields = (k, shown, "(none)", GLTF_DEFAULT_ALBEDO, False, False, 1.0)

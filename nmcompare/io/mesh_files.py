@@ -86,8 +86,9 @@ class LoadedMesh:
     mesh: Mesh
     tangents: np.ndarray | None  # (V, 4) float64 from the file (glTF TANGENT), else None
     parts: np.ndarray | None = None
-    """(F,) int: the part of each face (a glTF triangle primitive instance, in reading
-    order; an OBJ `usemtl` material, in order of first use); None for PLY."""
+    """(F,) int: the part of each face (a glTF triangle primitive with all its
+    placements, in reading order; an OBJ `usemtl` material, in order of first use); None
+    for PLY."""
     part_info: tuple[tuple[str, object], ...] = ()
     """Per part: (label, material), the material a glTF material index (or None) or an OBJ
     material name (or None before any `usemtl`)."""
