@@ -646,6 +646,34 @@ def test_a_signal_while_mitsuba_traces_a_shader_ends_the_run_cleanly(
     assert not out.exists()
 
 
+def test_a_signal_python_swallows_in_a_destructor_still_ends_the_run(
+    tiny, tmp_path, monkeypatch, capsys
+):
+    """Before: a SIGTERM whose handler ran in a weakref callback of the garbage collector
+    was printed as "Exception ignored in ..." and lost: `bench` exited 0 with its outputs
+    written (found by the fuzzer, 1.06 s into a run). A `__del__` that raises the signal
+    stands for that callback: the run ends at its commit, 143, OUT never made."""
+    from nmcompare.rendering import renderer
+
+    class Dropped:
+        def __del__(self):  # Python cannot propagate what the handler raises here
+            signal.raise_signal(signal.SIGTERM)
+
+    real = renderer.render_passes
+
+    def render_passes(*args, **kwargs):
+        Dropped()
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(renderer, "render_passes", render_passes)
+    out = tmp_path / "out"
+    code, _, err = run_main(["render", tiny, "--out", out], capsys)
+    assert code == 143, err[-3000:]
+    assert "Exception ignored" not in err and "Traceback" not in err
+    assert err.strip().splitlines()[-1] == f"nmcompare: interrupted; {out} was left as it was."
+    assert not out.exists()
+
+
 def test_a_signal_after_the_report_is_written_says_the_folder_was_updated(
     rendered, tmp_path, monkeypatch, capsys
 ):

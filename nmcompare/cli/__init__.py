@@ -52,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None, early: list[int] | None = None) -> int:
     """Run one command; `early`: signals recorded before this was called (`__main__`)."""
-    from nmcompare.core.signals import deferred_signals  # deferred: light, as below
+    from nmcompare.core.signals import catch_lost_signals, deferred_signals  # light
     from nmcompare.io import outputs  # deferred: loaded once a command runs
 
     handled = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
@@ -74,17 +74,21 @@ def main(argv: list[str] | None = None, early: list[int] | None = None) -> int:
         except (Interrupted, KeyboardInterrupt) as stop:
             console.print("nmcompare: interrupted.", markup=False, soft_wrap=True)
             return 128 + getattr(stop, "signum", signal.SIGINT)
-        return _run(args, outputs)
+        with catch_lost_signals():
+            return _run(args, outputs)
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
 
 
 def _run(args, outputs) -> int:
+    from nmcompare.core.signals import raise_lost_signal  # deferred: light
+
     outputs.forget_created_dirs()  # what an earlier in-process run created is not ours
     try:
         with quiet_numerics():
             code = args.run(args)
+        raise_lost_signal()  # one Python swallowed after the last checkpoint
     except UserError as err:
         outputs.remove_created_dirs()
         console.print(f"nmcompare: error: {err}", markup=False, soft_wrap=True)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import sys
 import threading
 from collections.abc import Callable, Iterator
 
@@ -31,6 +32,56 @@ def signal_hook(point: str) -> None:
     hook = os.environ.get(TEST_HOOK)
     if hook and hook.rpartition(":")[0] == point:
         signal.raise_signal(getattr(signal, hook.rpartition(":")[2]))
+
+
+_lost: list[int] = []
+"""Signals whose exception Python could not propagate (see `catch_lost_signals`)."""
+
+
+def _is_signal_exception(exc) -> int | None:
+    """The signal number an exception stands for (the CLI's `Interrupted`, a
+    KeyboardInterrupt), or None."""
+    if isinstance(exc, KeyboardInterrupt):
+        return signal.SIGINT
+    signum = getattr(exc, "signum", None)
+    if isinstance(exc, BaseException) and not isinstance(exc, Exception):
+        return signum if signum in DEFERRED_SIGNALS else None
+    return None
+
+
+@contextlib.contextmanager
+def catch_lost_signals() -> Iterator[None]:
+    """Inside it, a signal whose handler raised where Python cannot propagate an exception
+    (a weakref callback or `__del__` run by the garbage collector) is kept, not lost:
+    Python prints "Exception ignored in ..." with a traceback and runs on, so a SIGTERM
+    1.06 s into `bench` ended in exit 0 with its outputs written (found by the fuzzer).
+    `raise_lost_signal` raises it again at the next checkpoint (an output commit, the end
+    of a deferred block, the end of a command)."""
+    previous = sys.unraisablehook
+
+    def hook(args):
+        signum = _is_signal_exception(args.exc_value)
+        if signum is None:
+            previous(args)
+        elif not _lost:
+            _lost.append(signum)
+
+    _lost.clear()
+    sys.unraisablehook = hook
+    try:
+        yield
+    finally:
+        sys.unraisablehook = previous
+        _lost.clear()
+
+
+def raise_lost_signal() -> None:
+    """Send the process again the first signal `catch_lost_signals` kept, if any: its
+    handler then raises where the caller stands (main thread only)."""
+    if _lost and threading.current_thread() is threading.main_thread():
+        signum = _lost.pop(0)
+        _lost.clear()
+        signal.raise_signal(signum)
 
 
 @contextlib.contextmanager
@@ -59,6 +110,7 @@ def deferred_signals() -> Iterator[None]:
             signal.signal(signum, signal.SIG_DFL if handler is None else handler)
         if caught:
             signal.raise_signal(caught[0])
+        raise_lost_signal()
 
 
 def hold_signals() -> Callable[[], None]:

@@ -48,6 +48,7 @@ from nmcompare.core.signals import (  # noqa: F401 (the API of this module too)
     TEST_HOOK,
     deferred_signals,
     hold_signals,
+    raise_lost_signal,
     signal_hook,
 )
 
@@ -398,6 +399,7 @@ class OutputSet:
     def commit(self) -> list[Path]:
         """Rename every staged file onto its target, all or none; returns the targets."""
         signal_hook("staged")
+        raise_lost_signal()  # a signal Python swallowed ends the run before, not after
         names = list(self.staged)
         check_targets(self.out_dir, names)
         backups: dict[str, str] = {}
