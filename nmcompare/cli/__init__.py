@@ -52,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None, early: list[int] | None = None) -> int:
     """Run one command; `early`: signals recorded before this was called (`__main__`)."""
-    from nmcompare.core.signals import catch_lost_signals, deferred_signals  # light
+    from nmcompare.core.signals import catch_lost_signals, deferred_signals  # deferred: light
     from nmcompare.io import outputs  # deferred: loaded once a command runs
 
     handled = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
