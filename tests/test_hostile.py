@@ -578,6 +578,24 @@ def test_bad_header_values_are_left_out_with_a_note(rendered, tmp_path, capsys):
     assert "<" not in script[len('id="nm-data">') :] and '"key":"tbn"' in script
 
 
+def test_a_machine_record_without_its_optional_field_is_shown(rendered, tmp_path, capsys):
+    """Before: a `machine` without `drjit_threads` (optional: older outputs lack it) was a
+    jinja2 UndefinedError and no page (found by the fuzzer in a bench.json header)."""
+    folder = tmp_path / "out"
+    shutil.copytree(rendered, folder)
+    channels, meta = exr.read_layers(folder / "test.exr")
+    machine = json.loads(meta["machine"])
+    assert "drjit_threads" in machine
+    del machine["drjit_threads"]
+    meta["machine"] = json.dumps(machine)
+    exr.save(folder / "test.exr", channels, meta)
+    code, _, err = run_main(["report", folder], capsys)
+    assert code == 0, err
+    html = (folder / "index.html").read_text()
+    assert f"{machine['cores']} cores, Python {machine['python']}." in html
+    assert "Dr.Jit threads" not in html
+
+
 def test_a_layer_missing_a_channel_is_left_out_with_a_note(rendered, tmp_path, capsys):
     """Before: KeyError from exr.stack (found by the fuzzer: a render EXR without flat.B)."""
     folder = tmp_path / "out"

@@ -77,7 +77,8 @@ def json_value(meta: dict, key: str, file: str, notes: Notes, left: str = "it"):
 
 def machine(value, file: str, key: str, notes: Notes) -> dict | None:
     """The `machine` record (system, cpu, cores, python, optional drjit_threads) with
-    each field's type checked, or None (and a note) when any is missing or wrong."""
+    each field's type checked, or None (and a note) when any is missing or wrong; an
+    optional field that is absent is None (the page's template reads every field)."""
     if value is None:
         return None
     if not isinstance(value, dict):
@@ -87,6 +88,7 @@ def machine(value, file: str, key: str, notes: Notes) -> dict | None:
     for name, kind in {**MACHINE_FIELDS, **MACHINE_OPTIONAL}.items():
         field = value.get(name)
         if field is None and name in MACHINE_OPTIONAL:
+            out[name] = None
             continue
         if field is None:
             notes.skip(file, key, f"lacks {name}")
