@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from nmcompare.checks.asset.part import CheckPart
+from nmcompare.checks.asset.part import CheckPart, per_map
 from nmcompare.checks.asset.result import FAIL, PASS, UNDECIDED, CheckResult, Row, not_applicable
 from nmcompare.checks.asset.texels import WHOLE_IMAGE, block_labels, labels_of, row_blocks
 
@@ -77,10 +77,44 @@ def value_step(stored: np.ndarray) -> float:
     return 2.0**-12
 
 
-def curl_energies(stored: np.ndarray, labels: np.ndarray | None, n_labels: int):
+def _block_curls(stored: np.ndarray, r0: int, r1: int):
+    """(c_opengl, c_directx, ok) of the 2x2 blocks whose top-left texel is in rows
+    r0..r1-1 (rows and columns wrap): each reading's squared curl, float32, and whether all
+    four texels are usable (decoded z > MIN_Z)."""
+    h, w = stored.shape[:2]
+    rows = np.arange(r0, r1 + 1) % h  # one more row: the blocks' lower texels
+    t = stored[rows, :, :3].astype(np.float32) * np.float32(2) - np.float32(1)
+    z = t[..., 2]
+    valid = z > MIN_Z
+    zs = np.where(valid, z, np.float32(1))
+    a = np.where(valid, -t[..., 0] / zs, np.float32(0))
+    b = np.where(valid, -t[..., 1] / zs, np.float32(0))
+    del t, z, zs
+    # b's column differences, averaged over the block's two rows
+    db = np.roll(b, -1, axis=1) - b
+    db_dcol = np.float32(0.5) * (db[:-1] + db[1:])
+    da = a[1:] - a[:-1]  # a's row differences, averaged over the block's two columns
+    da_drow = np.float32(0.5) * (da + np.roll(da, -1, axis=1))
+    del db, da, a, b
+    du = np.float32(w) * db_dcol  # d b / d u
+    dv = np.float32(h) * da_drow  # -(d a / d v)
+    ok = valid[:-1] & valid[1:]
+    ok &= np.roll(ok, -1, axis=1)
+    return np.square(du + dv), np.square(dv - du), ok
+
+
+def curl_field(stored: np.ndarray):
+    """`_block_curls` of the whole map: made once for the parts that share a map
+    (`part.per_map`), 9 bytes a texel, instead of once per part."""
+    blocks = [_block_curls(stored, r0, r1) for r0, r1 in row_blocks(stored.shape[0])]
+    return tuple(np.concatenate(column) for column in zip(*blocks, strict=True))
+
+
+def curl_energies(stored: np.ndarray, labels: np.ndarray | None, n_labels: int, field=None):
     """(E_opengl, E_directx, blocks, active) per label: sums of the squared curl of each
     reading over the 2x2 blocks wholly inside the label, in (1 / UV unit)^2, the block
-    counts, and the counts of blocks above the quantisation noise."""
+    counts, and the counts of blocks above the quantisation noise. `field`: the map's
+    `curl_field`, when the caller has it."""
     h, w = stored.shape[:2]
     e_gl = np.zeros(n_labels)
     e_dx = np.zeros(n_labels)
@@ -88,27 +122,11 @@ def curl_energies(stored: np.ndarray, labels: np.ndarray | None, n_labels: int):
     active = np.zeros(n_labels, np.int64)
     noise = ACTIVE_FACTOR * value_step(stored) * (w + h)
     for r0, r1 in row_blocks(h):
-        rows = np.arange(r0, r1 + 1) % h  # one more row: the blocks' lower texels
-        t = stored[rows, :, :3].astype(np.float32) * np.float32(2) - np.float32(1)
-        z = t[..., 2]
-        valid = z > MIN_Z
-        zs = np.where(valid, z, np.float32(1))
-        a = np.where(valid, -t[..., 0] / zs, np.float32(0))
-        b = np.where(valid, -t[..., 1] / zs, np.float32(0))
-        del t, z, zs
-        # b's column differences, averaged over the block's two rows
-        db = np.roll(b, -1, axis=1) - b
-        db_dcol = np.float32(0.5) * (db[:-1] + db[1:])
-        da = a[1:] - a[:-1]  # a's row differences, averaged over the block's two columns
-        da_drow = np.float32(0.5) * (da + np.roll(da, -1, axis=1))
-        del db, da, a, b
-        du = np.float32(w) * db_dcol  # d b / d u
-        dv = np.float32(h) * da_drow  # -(d a / d v)
-        c_gl = np.square(du + dv)  # float32; bincount sums in float64
-        c_dx = np.square(dv - du)
+        if field is None:
+            c_gl, c_dx, ok = _block_curls(stored, r0, r1)
+        else:
+            c_gl, c_dx, ok = (column[r0:r1] for column in field)
         lab = block_labels(labels, r0, r1 + 1, w)
-        ok = valid[:-1] & valid[1:]
-        ok &= np.roll(ok, -1, axis=1)
         same = (lab[:-1] == lab[1:]) & (lab[:-1] == np.roll(lab[:-1], -1, axis=1))
         same &= lab[1:] == np.roll(lab[1:], -1, axis=1)
         keep = ok & same & (lab[:-1] >= 0)
@@ -177,7 +195,10 @@ def check(part: CheckPart) -> CheckResult:
     if part.normal_map is None:
         return not_applicable(NAME, part.label, "the part has no normal map", "ratio")
     labels, n_labels, ids = labels_of(part, part.normal_map.shape[:2])
-    e_gl, e_dx, blocks, active = curl_energies(part.normal_map, labels, n_labels)
+    field = None
+    if part.map_users > 1:  # the map's curls once for its parts (`part.per_map`)
+        field = per_map(part.normal_map, ("curl",), lambda: curl_field(part.normal_map))
+    e_gl, e_dx, blocks, active = curl_energies(part.normal_map, labels, n_labels, field)
     required = "opengl" if part.container == "gltf" else part.convention
     rows = []
     orientation = part.geometry.islands[1] if labels is not None else None

@@ -64,6 +64,13 @@ def load_parts(path, normal_convention: str | None = None, where: str | None = N
                 material=p.material,
             )
         )
+    users: dict[int, int] = {}
+    for part in out:
+        if part.normal_map is not None:
+            users[id(part.normal_map)] = users.get(id(part.normal_map), 0) + 1
+    for part in out:
+        if part.normal_map is not None:
+            part.map_users = users[id(part.normal_map)]
     return out
 
 

@@ -10,6 +10,7 @@ because two checks (`green`, `encoding`) judge the stored values themselves.
 from __future__ import annotations
 
 import functools
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,6 +26,34 @@ so a sign of an area smaller than what this rounding can move is not in the file
 SIGN_MARGIN = 8.0
 """How many float32 roundings of the inputs a signed area must exceed to have a sign: the
 area's rounding error is at most a few roundings of each input times the edge lengths."""
+
+
+_PER_MAP: dict = {}
+"""(id(map), what) -> a value derived from a whole normal map, while the map lives."""
+
+
+def per_map(texels: np.ndarray, what: tuple, make):
+    """`make()` once per map (by identity) and `what`, for every part that shares it.
+
+    Parts of one material share one stored map (`load.load_parts` reads an image once), and
+    what is derived from the whole image is the map's, not the part's: made per part, 64
+    parts of one 4096^2 map held 64 adjusted copies of it (`validate` of
+    benchmarks/bench_asset_views.py --primitives 64: 17.5 GiB peak) and computed them 64
+    times. The entry goes with the map (a finalizer), so a reused id never finds it.
+    """
+    key = (id(texels), what)
+    if key in _PER_MAP:
+        return _PER_MAP[key]
+    value = make()
+    for array in value if isinstance(value, tuple) else (value,):
+        if isinstance(array, np.ndarray):
+            array.flags.writeable = False  # shared: no part may change it
+    try:
+        weakref.finalize(texels, _PER_MAP.pop, key, None)
+    except TypeError:  # not weak-referenceable: not shared
+        return value
+    _PER_MAP[key] = value
+    return value
 
 
 @dataclass
@@ -55,6 +84,9 @@ class CheckPart:
     material: str = ""
     texel_islands: np.ndarray | None = None
     whole_image: bool = False
+    map_users: int = 1
+    """Parts whose `normal_map` is this very array (`load.load_parts`): above 1, what is
+    derived from the whole map is made once for them (`per_map`)."""
 
     @functools.cached_property
     def geometry(self) -> Geometry:
@@ -194,7 +226,11 @@ class Geometry:
         p = self.part
         if p.normal_map is None:
             return None
-        return adjust_encoded_normals(p.normal_map[..., :3], p.convention, p.scale)
+        return per_map(
+            p.normal_map,
+            ("shading", p.convention, float(p.scale)),
+            lambda: adjust_encoded_normals(p.normal_map[..., :3], p.convention, p.scale),
+        )
 
 
 ANGLE_BIN_DEG = 0.05
