@@ -253,6 +253,24 @@ def test_grouped_weighted_percentiles_match_a_direct_computation():
     assert np.isnan(got[5]).all()
 
 
+def test_parts_of_one_map_share_what_is_derived_from_it():
+    """Two parts naming one stored map share its adjusted copy (one array, read-only) and
+    the green check's block curls, made once, with the same figures as a part alone; a
+    broken copy of the map (green flipped) is a map of its own and fails."""
+    stored = bake()
+    a, b = panel(normal_map=stored, map_users=2), panel(normal_map=stored, map_users=2)
+    assert a.geometry.shading_map is b.geometry.shading_map
+    assert not a.geometry.shading_map.flags.writeable
+    alone = green.check(panel(normal_map=stored.copy()))
+    shared = green.check(a)
+    assert shared.status == alone.status == "pass"
+    assert shared.values == alone.values and shared.figure == alone.figure
+    assert [r.values for r in green.check(b).rows] == [r.values for r in alone.rows]
+    broken = green.check(panel(normal_map=flipped_green(stored), map_users=2))
+    assert broken.status == "fail"
+    assert broken.figure == pytest.approx(alone.figure, rel=1e-5)
+
+
 def test_files_read_through_the_project_s_readers(tmp_path):
     part = panel()
     results = by_name(check_asset(write_gltf(tmp_path / "panel.gltf", part)).results)
