@@ -692,6 +692,32 @@ def test_a_signal_python_swallows_in_a_destructor_still_ends_the_run(
     assert not out.exists()
 
 
+def test_a_signal_inside_a_held_import_waits_for_the_import(tmp_path, monkeypatch):
+    """Before: a SIGTERM while matplotlib was first imported left it half-made in
+    `sys.modules`, and the next run in the same process (the fuzzer's worker, an API user)
+    failed with KeyError 'Rectangle:kwdoc'. A package whose first import raises the signal
+    stands for it: the import completes, then the interrupt comes."""
+    from nmcompare.cli.common import Interrupted, on_signal
+    from nmcompare.core.signals import import_held
+
+    package = tmp_path / "slow_package"
+    package.mkdir()
+    (package / "__init__.py").write_text(
+        "import signal\nsignal.raise_signal(signal.SIGTERM)\nfrom . import rest\n"
+    )
+    (package / "rest.py").write_text("DONE = True\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    previous = signal.signal(signal.SIGTERM, on_signal)
+    try:
+        with pytest.raises(Interrupted):
+            import_held("slow_package")
+        assert sys.modules["slow_package"].rest.DONE
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        for name in ("slow_package", "slow_package.rest"):
+            sys.modules.pop(name, None)
+
+
 def test_a_signal_after_the_report_is_written_says_the_folder_was_updated(
     rendered, tmp_path, monkeypatch, capsys
 ):

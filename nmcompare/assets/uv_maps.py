@@ -33,6 +33,7 @@ from PIL import Image, ImageDraw
 from nmcompare.checks.asset import CHECKS, FAIL, INFO, NOT_APPLICABLE, PASS, UNDECIDED
 from nmcompare.checks.asset.texel_raster import label_texels
 from nmcompare.checks.asset.texels import WHOLE_IMAGE
+from nmcompare.core.signals import import_held
 from nmcompare.io.preview import _font
 
 MAP_SIDE = 1024
@@ -308,8 +309,7 @@ def outline_failing(image: np.ndarray, mask: np.ndarray) -> None:
     along its boundary with a black halo outside it, legible on any map."""
     if not mask.any():
         return
-    from scipy import ndimage
-
+    ndimage = import_held("scipy.ndimage")  # held: see `import_held`
     inner = mask & ~ndimage.binary_erosion(mask, iterations=1, border_value=0)
     line = ndimage.binary_dilation(inner, iterations=1)
     halo = ndimage.binary_dilation(line, iterations=1) & ~line

@@ -49,6 +49,7 @@ from nmcompare.core import meshes, metrics, provenance
 from nmcompare.core.backend import load_mitsuba
 from nmcompare.core.errors import UserError
 from nmcompare.core.provenance import package_versions
+from nmcompare.core.signals import import_held
 from nmcompare.core.tangents import METHODS, compute_tangents
 from nmcompare.data import MESHES, SCENES
 from nmcompare.io.mesh_files import load_mesh_file
@@ -757,10 +758,9 @@ def to_json(result: BenchResult) -> str:
 def write_plot(path, result: BenchResult) -> None:
     """Error against seconds, log-log, resolved points only: against the mode's full
     reference dashed, against the truth solid; error bars: the spread over the seeds."""
-    import matplotlib
-
+    matplotlib = import_held("matplotlib")  # held: a half-made import breaks later ones
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = import_held("matplotlib.pyplot")
     from matplotlib.ticker import NullFormatter
 
     fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=100)

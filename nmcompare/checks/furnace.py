@@ -42,6 +42,7 @@ import yaml
 
 from nmcompare.core.backend import load_mitsuba
 from nmcompare.core.conventions import encode_normals
+from nmcompare.core.signals import import_held
 from nmcompare.data import SCENES, TEXTURES
 from nmcompare.io.outputs import deferred_signals
 from nmcompare.rendering.convex_integrator import convex_integrator
@@ -198,7 +199,7 @@ def face_labels(geo_normal: np.ndarray, valid: np.ndarray) -> np.ndarray:
 def interior(labels: np.ndarray) -> np.ndarray:
     """Pixels whose 3x3 neighbourhood lies on one face: a pixel's samples spread over its
     footprint, so edge pixels mix in the environment (1) or another face."""
-    from scipy import ndimage
+    ndimage = import_held("scipy.ndimage")  # held: see `import_held`
 
     keep = np.zeros(labels.shape, bool)
     for face in set(labels.ravel()) - {""}:
@@ -339,7 +340,7 @@ class FurnaceReport:
     @property
     def t(self) -> float:
         """How many standard errors a checked row may miss by (see `FURNACE_ALPHA`)."""
-        from scipy import stats
+        stats = import_held("scipy.stats")  # held: see `import_held`
 
         checked = max(1, sum(row.checked for row, _, _ in self.rows))
         level = 1.0 - (1.0 - FURNACE_ALPHA) ** (1.0 / checked)
@@ -420,10 +421,9 @@ def run_suite(quick: bool, modes: list[str] | None = None, on_row=None) -> Furna
 def furnace_sheet(report: FurnaceReport, path) -> None:
     """The mean image of every row on one colour scale (1 = energy kept), titled with its
     figures: where a mode loses energy is where its face darkens."""
-    import matplotlib
-
+    matplotlib = import_held("matplotlib")  # held: a half-made import breaks later ones
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = import_held("matplotlib.pyplot")
 
     n = len(report.rows)
     cols = min(n, 6)

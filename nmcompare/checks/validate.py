@@ -20,6 +20,7 @@ from nmcompare.checks import raster
 from nmcompare.checks.raster import rasterize
 from nmcompare.core.backend import load_mitsuba
 from nmcompare.core.conventions import uv_area_sign
+from nmcompare.core.signals import import_held
 from nmcompare.io.outputs import deferred_signals
 from nmcompare.modes import TANGENT_MODES  # modes whose normal goes through a tangent frame
 from nmcompare.rendering.renderer import finite_normals, mode_normals
@@ -175,8 +176,8 @@ def uv_islands(positions, normals, uvs, faces) -> tuple[np.ndarray, np.ndarray]:
     order of their first face. Connected components of the face-corner graph (scipy),
     linear in the faces: no propagation whose rounds grow with an island's diameter.
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
+    coo_matrix = import_held("scipy.sparse").coo_matrix  # held: see `import_held`
+    connected_components = import_held("scipy.sparse.csgraph").connected_components
 
     # Rows as bytes (-0.0 made +0.0 first, so equal numbers weld): one sort, not a
     # lexicographic compare of float columns.

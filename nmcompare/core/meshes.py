@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nmcompare.core.signals import import_held
+
 
 @dataclass(frozen=True)
 class Mesh:
@@ -204,7 +206,8 @@ def _quick_refutation(positions, faces, n, offsets, tol, samples: int = 32) -> b
 
 def _hull(positions: np.ndarray):
     """(hull triangles, outward unit facet normals), or None when the hull has no volume."""
-    from scipy.spatial import ConvexHull, QhullError
+    spatial = import_held("scipy.spatial")  # held: see `import_held`
+    ConvexHull, QhullError = spatial.ConvexHull, spatial.QhullError
 
     if len(positions) < 4:
         return None
@@ -243,7 +246,7 @@ def _climb_is_convex(positions, faces, simplices, normals, n, offsets, tol, max_
     A hull vertex no neighbour beats is the maximum over the hull (a linear function on a
     convex polytope has no other local maxima), hence over all vertices.
     """
-    from scipy.spatial import cKDTree
+    cKDTree = import_held("scipy.spatial").cKDTree
 
     a = simplices[:, [0, 1, 2]].ravel()
     b = simplices[:, [1, 2, 0]].ravel()

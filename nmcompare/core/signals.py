@@ -11,6 +11,7 @@ when the block ends, so it takes effect between passes or after the commit.
 from __future__ import annotations
 
 import contextlib
+import importlib
 import os
 import signal
 import sys
@@ -120,3 +121,13 @@ def hold_signals() -> Callable[[], None]:
     block = deferred_signals()
     block.__enter__()
     return lambda: block.__exit__(None, None, None)
+
+
+def import_held(name: str):
+    """`importlib.import_module(name)` with signals held back until it is done: a signal
+    raised inside a package's first import leaves it half-made in `sys.modules`, and every
+    later import of it in the process fails (matplotlib: KeyError 'Rectangle:kwdoc', found
+    by the fuzzer, whose worker runs many cases in one process, as a Python API user does).
+    For the third-party packages nmcompare imports only when a step needs them."""
+    with deferred_signals():
+        return importlib.import_module(name)

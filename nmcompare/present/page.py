@@ -43,6 +43,7 @@ from nmcompare.assets.library import JSONL_NAME
 from nmcompare.assets.library import asset_id as library_id
 from nmcompare.core import budget
 from nmcompare.core.errors import UserError, cut
+from nmcompare.core.signals import import_held
 from nmcompare.io import exr, inputs, outputs
 from nmcompare.io.exr import stack
 from nmcompare.present import asset_page, headers
@@ -678,7 +679,7 @@ def script_json(value) -> str:
 
 
 def render_html(data: dict) -> str:
-    import jinja2
+    jinja2 = import_held("jinja2")  # held: see `import_held`
 
     env = jinja2.Environment(
         autoescape=True, undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True
@@ -791,8 +792,7 @@ def asset_viewers(folder: Path, doc: dict, name: str) -> tuple[list[dict], dict]
 
 def magma_lut() -> list[int]:
     """The angle colour scale: matplotlib's magma as 256 8-bit sRGB triples (flat)."""
-    from matplotlib import colormaps
-
+    colormaps = import_held("matplotlib").colormaps  # held: see `import_held`
     colours = colormaps["magma"](np.linspace(0.0, 1.0, 256))[:, :3]
     return [int(v) for v in np.round(colours * 255).astype(int).ravel()]
 

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from nmcompare.checks.validate import SHADING_TOLERANCE, AngleStats, ModeReport, ValidationReport
+from nmcompare.core.signals import import_held
 from nmcompare.io import exr
 from nmcompare.io.outputs import atomic_write
 from nmcompare.io.preview import normals_to_rgb
@@ -113,10 +114,9 @@ def write_heatmap(path: Path, report: ValidationReport, mode: str) -> Path:
 
 def save_heatmap(path: str | Path, report: ValidationReport, mode: str) -> None:
     """Raster normal | path-traced normal | angle heatmap with a colour bar, one PNG."""
-    import matplotlib
-
+    matplotlib = import_held("matplotlib")  # held: a half-made import breaks later ones
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = import_held("matplotlib.pyplot")
 
     r = report.modes[mode]
     h, w = report.compared.shape
