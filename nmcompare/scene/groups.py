@@ -8,7 +8,7 @@ keys, texel arrays and filter; see `shading_key`) are one mesh, one BSDF and one
 the cost is the triangles', not the objects'. An emissive object stays on its own: its
 area emitter is sampled per mesh.
 
-Object and triangle numbers stay the objects' own: `ShadingGroup.objects_of` maps a
+Object and triangle numbers stay the objects' own: `objects_of` maps a
 triangle of the merged mesh back to (object, triangle within it).
 """
 
